@@ -1,0 +1,151 @@
+"""Build this repo's FMUs from their C sources: gcc against fmpy's FMI 2.0 headers, zip, validate.
+
+Each model folder under ``plant_fmu/fmus/`` holds ``model.c``, ``model.h`` and ``modelDescription.xml``;
+``fmus/common/`` holds the FMI 2.0 co-simulation layer they share. The ``.fmu`` carries its sources under
+``sources/`` as well as the binary, so another tool can rebuild it (``fmpy compile``).
+
+Run as ``python -m plant_fmu.build [--out DIR] [MODEL ...]``; ``make fmu`` calls it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import shutil
+import subprocess
+import sys
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import fmpy
+from fmpy.validation import validate_fmu
+
+FMUS_DIR = Path(__file__).resolve().parent / "fmus"
+COMMON_DIR = FMUS_DIR / "common"
+MODELS = ("quadrotor", "double_integrator")
+DEFAULT_OUT = Path(__file__).resolve().parent.parent / "build" / "fmu"
+CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99", "-Wall", "-Wextra", "-fvisibility=default")
+
+
+class BuildError(RuntimeError):
+    """Compilation, packaging or validation of an FMU failed."""
+
+
+@dataclass(frozen=True)
+class FmuSources:
+    """The files one FMU is built from."""
+
+    name: str
+    model_dir: Path
+
+    @property
+    def c_files(self) -> tuple[Path, ...]:
+        return (COMMON_DIR / "fmi2_cs.c", self.model_dir / "model.c")
+
+    @property
+    def headers(self) -> tuple[Path, ...]:
+        return (COMMON_DIR / "fmi2_cs.h", self.model_dir / "model.h")
+
+    @property
+    def model_description(self) -> Path:
+        return self.model_dir / "modelDescription.xml"
+
+    def digest(self) -> str:
+        """A hash of every input, so an unchanged FMU is not rebuilt."""
+        h = hashlib.sha256()
+        for path in (*self.c_files, *self.headers, self.model_description, Path(__file__)):
+            h.update(path.name.encode())
+            h.update(path.read_bytes())
+        h.update(" ".join(CFLAGS).encode())
+        return h.hexdigest()
+
+
+def fmi_include_dir() -> Path:
+    """The FMI 2.0 headers that fmpy ships."""
+    return Path(fmpy.__file__).resolve().parent / "c-code"
+
+
+def compile_binary(sources: FmuSources, target: Path) -> None:
+    """Compile the shared library of one FMU with gcc."""
+    command = [
+        "gcc", *CFLAGS,
+        "-I", str(fmi_include_dir()), "-I", str(COMMON_DIR), "-I", str(sources.model_dir),
+        "-o", str(target), *map(str, sources.c_files), "-lm",
+    ]
+    try:
+        result = subprocess.run(command, capture_output=True, text=True, check=False)
+    except FileNotFoundError as exc:
+        raise BuildError("gcc not found: install gcc to build the FMUs") from exc
+    if result.returncode != 0:
+        raise BuildError(f"gcc failed for {sources.name}:\n{result.stderr}")
+    if result.stderr.strip():
+        print(result.stderr, file=sys.stderr)
+
+
+def package(sources: FmuSources, fmu_path: Path) -> None:
+    """Compile and zip one FMU: modelDescription.xml, binaries/<platform>/, sources/."""
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        binary_dir = root / "binaries" / fmpy.platform
+        binary_dir.mkdir(parents=True)
+        compile_binary(sources, binary_dir / f"{sources.name}{fmpy.sharedLibraryExtension}")
+        source_dir = root / "sources"
+        source_dir.mkdir()
+        for path in (*sources.c_files, *sources.headers):
+            shutil.copy2(path, source_dir / path.name)
+        shutil.copy2(sources.model_description, root / "modelDescription.xml")
+        partial = fmu_path.with_suffix(".fmu.part")
+        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as archive:
+            for path in sorted(root.rglob("*")):
+                if path.is_file():
+                    archive.write(path, path.relative_to(root).as_posix())
+        partial.replace(fmu_path)
+
+
+def validate(fmu_path: Path) -> None:
+    """Fail with every problem fmpy's validator finds."""
+    problems = validate_fmu(str(fmu_path))
+    if problems:
+        listing = "\n".join(f"  - {p}" for p in problems)
+        raise BuildError(f"{fmu_path.name} failed validation with {len(problems)} problem(s):\n{listing}")
+
+
+def build(name: str, out_dir: Path = DEFAULT_OUT, force: bool = False) -> Path:
+    """Build, package and validate one FMU; skip it when nothing it is made of changed."""
+    model_dir = FMUS_DIR / name
+    if not (model_dir / "model.c").is_file():
+        raise BuildError(f"unknown FMU {name!r}: expected one of {', '.join(MODELS)}")
+    sources = FmuSources(name, model_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    fmu_path = out_dir / f"{name}.fmu"
+    stamp = out_dir / f"{name}.sha256"
+    digest = sources.digest()
+    if not force and fmu_path.is_file() and stamp.is_file() and stamp.read_text().strip() == digest:
+        return fmu_path
+    stamp.unlink(missing_ok=True)
+    package(sources, fmu_path)
+    validate(fmu_path)
+    stamp.write_text(digest + "\n")
+    return fmu_path
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m plant_fmu.build", description=__doc__.splitlines()[0])
+    parser.add_argument("models", nargs="*", default=list(MODELS), help="FMUs to build (default: all)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder (default: build/fmu)")
+    parser.add_argument("--force", action="store_true", help="rebuild even if nothing changed")
+    args = parser.parse_args(argv)
+    try:
+        for name in args.models:
+            path = build(name, args.out, args.force)
+            print(f"{path}: built and validated, 0 problems")
+    except BuildError as exc:
+        print(f"plant_fmu.build: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
