@@ -1,0 +1,226 @@
+"""Acceleration commands u_a from the kinematic model: the ASR interface and the PD baseline.
+
+Sources: Fainekos, Girard, Kress-Gazit & Pappas, "Temporal logic motion planning for dynamic robots",
+Automatica 2009 (the interface and its bound); thesis sections 2.5, 5.2 and 6.2 (Table 1);
+`shared/MATH.md`, sections "Interface of the approximate simulation relation" and "PD baseline".
+
+Notation: z (m) and v (m/s) are the position and velocity of Sigma_k; r (m) and r_dot (m/s) the position
+and velocity of the vehicle; e = r - z the tracking error. All vectors are world-frame 3-vectors.
+
+Both laws clamp the norm of u_a to u_max, scaling the whole vector, so the commanded direction is kept
+(clipping each axis would bend it, and the transformation T turns that direction into the tilt).
+
+Default alpha = 1. With it the interface is u_a = (k/2) v - (k^2/2) e - k r_dot: a second-order loop with
+natural frequency k/sqrt(2) and damping ratio sqrt(alpha / (1 + alpha)) = 1/sqrt(2). Its input bound
+k v_max (1 + 1/(2 alpha)) = 1.5 k v_max is 2.1 m/s^2 at the thesis's fastest v_max = 1.4 m/s and k = 1,
+inside u_max = 4 m/s^2 with margin, and at alpha = 1 the paper's sufficient condition gives the same value,
+so the two checks agree. A larger alpha lowers the input bound but lets the steady lag
+2 alpha v_max / (k (1 + alpha)) approach the full 2 v_max / k and widens the disturbance term
+4 sqrt(alpha) d_max / k^2; alpha must stay >= 0.27 for the tight bound to hold at 1.4 m/s.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_ALPHA = 1.0  # dimensionless; see the module docstring
+DEFAULT_K = 1.0  # 1/s, time scale of the interface (the thesis has k = 1)
+DEFAULT_U_MAX = 4.0  # m/s^2, acceleration limit of MATH.md
+
+
+class InterfaceError(ValueError):
+    """Invalid parameters of an acceleration law or of a bound."""
+
+
+def _check_positive(name: str, value: float) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and value > 0.0):
+        raise InterfaceError(f"{name} must be a finite number > 0, got {value!r}")
+    return value
+
+
+def clamp_norm(u: ArrayLike, u_max: float) -> FloatArray:
+    """u scaled down to norm u_max if it is longer, keeping its direction (m/s^2)."""
+    u = np.asarray(u, dtype=float)
+    norm = math.sqrt(float(u @ u))
+    if norm > u_max:
+        return u * (u_max / norm)
+    return u
+
+
+def tracking_bound(k: float, v_max: float) -> float:
+    """|r - z| <= 2 v_max / k (m) for the double integrator started at rest with r(0) = z(0) (MATH.md)."""
+    return 2.0 * _check_positive("v_max", v_max) / _check_positive("k", k)
+
+
+def input_bound(alpha: float, k: float, v_max: float) -> float:
+    """k v_max (1 + 1/(2 alpha)): the largest |u_a| (m/s^2) of the interface while W <= 2 v_max / k.
+
+    With |v| <= v_max. Tight: it is reached with v, e and e + 2 r_dot / k suitably aligned (MATH.md).
+    """
+    alpha = _check_positive("alpha", alpha)
+    return _check_positive("k", k) * _check_positive("v_max", v_max) * (1.0 + 1.0 / (2.0 * alpha))
+
+
+def sufficient_bound(alpha: float, k: float, v_max: float) -> float:
+    """The paper's bound on |u_a| (m/s^2): k (v_max / 2) (1 + |1 - 1/alpha| + 2/sqrt(alpha)).
+
+    Fainekos et al. 2009, by the triangle inequality; it is >= input_bound, with equality at alpha = 1.
+    """
+    alpha = _check_positive("alpha", alpha)
+    k = _check_positive("k", k)
+    v_max = _check_positive("v_max", v_max)
+    return k * (v_max / 2.0) * (1.0 + abs(1.0 - 1.0 / alpha) + 2.0 / math.sqrt(alpha))
+
+
+def simulation_function(e: ArrayLike, r_dot: ArrayLike, alpha: float, k: float) -> float:
+    """W = sqrt(|e|^2 + alpha |e + 2 r_dot / k|^2) (m), with e = r - z (m) and r_dot (m/s).
+
+    Along the double integrator driven by the interface, d(W^2)/dt = -k W^2 - 2 e.v, so
+    W' <= -(k/2) W + v_max, and |e| <= W (Fainekos et al. 2009; MATH.md).
+    """
+    e = np.asarray(e, dtype=float)
+    q = e + (2.0 / k) * np.asarray(r_dot, dtype=float)
+    return math.sqrt(float(e @ e) + alpha * float(q @ q))
+
+
+@dataclass(frozen=True)
+class BoundReport:
+    """The interface's input bounds against the acceleration limit, for a scenario's parameters."""
+
+    alpha: float  # dimensionless
+    k: float  # 1/s
+    v_max: float  # m/s
+    u_max: float  # m/s^2
+    tight_bound: float  # m/s^2, input_bound(alpha, k, v_max)
+    sufficient_bound: float  # m/s^2, sufficient_bound(alpha, k, v_max)
+    tracking_bound: float  # m, 2 v_max / k
+
+    @property
+    def tight_holds(self) -> bool:
+        """Whether the tight input bound is within u_max: then the clamp never acts and the theorem holds."""
+        return self.tight_bound <= self.u_max
+
+    @property
+    def sufficient_holds(self) -> bool:
+        """Whether the paper's sufficient condition holds."""
+        return self.sufficient_bound <= self.u_max
+
+    def summary(self) -> str:
+        """One line for a run's summary."""
+        return (
+            f"ASR alpha={self.alpha:g} k={self.k:g} v_max={self.v_max:g} m/s: "
+            f"|u_a| <= {self.tight_bound:.3f} (tight, {'ok' if self.tight_holds else 'EXCEEDS'}), "
+            f"{self.sufficient_bound:.3f} (paper, {'ok' if self.sufficient_holds else 'EXCEEDS'}) "
+            f"vs u_max={self.u_max:g} m/s^2; tracking bound {self.tracking_bound:.3f} m"
+        )
+
+    def as_dict(self) -> dict[str, float | bool]:
+        """Plain values for metrics.json."""
+        return {
+            "alpha": self.alpha,
+            "k": self.k,
+            "v_max": self.v_max,
+            "u_max": self.u_max,
+            "tight_bound": self.tight_bound,
+            "sufficient_bound": self.sufficient_bound,
+            "tracking_bound": self.tracking_bound,
+            "tight_holds": self.tight_holds,
+            "sufficient_holds": self.sufficient_holds,
+        }
+
+
+def check_input_bound(alpha: float, k: float, v_max: float, u_max: float) -> BoundReport:
+    """Both input bounds of the interface for (alpha, k, v_max), compared with u_max (m/s^2)."""
+    return BoundReport(
+        alpha=alpha,
+        k=k,
+        v_max=v_max,
+        u_max=_check_positive("u_max", u_max),
+        tight_bound=input_bound(alpha, k, v_max),
+        sufficient_bound=sufficient_bound(alpha, k, v_max),
+        tracking_bound=tracking_bound(k, v_max),
+    )
+
+
+class AccelerationLaw(ABC):
+    """What the controller needs from the ASR interface or the PD baseline."""
+
+    name: ClassVar[str]  # as written in scenarios and metrics
+    u_max: float  # m/s^2
+
+    @abstractmethod
+    def raw_command(self, v: ArrayLike, z: ArrayLike, r: ArrayLike, r_dot: ArrayLike) -> FloatArray:
+        """u_a (m/s^2) before the clamp."""
+
+    def command(self, v: ArrayLike, z: ArrayLike, r: ArrayLike, r_dot: ArrayLike) -> FloatArray:
+        """u_a (m/s^2) with |u_a| <= u_max, direction kept."""
+        return clamp_norm(self.raw_command(v, z, r, r_dot), self.u_max)
+
+
+@dataclass(frozen=True)
+class AsrInterface(AccelerationLaw):
+    """The approximate-simulation interface: u_a = (k/2) v - k^2 ((1 + alpha)/(4 alpha)) (r - z) - k r_dot.
+
+    Fainekos et al. 2009 with time scale k (k = 1 is the thesis's form, section 5.2). On r'' = u_a started at
+    rest with r(0) = z(0), |r - z| <= 2 v_max / k; see check_input_bound for whether u_max allows it.
+    """
+
+    name: ClassVar[str] = "asr"
+    alpha: float = DEFAULT_ALPHA  # dimensionless, > 0
+    k: float = DEFAULT_K  # 1/s, > 0
+    u_max: float = DEFAULT_U_MAX  # m/s^2
+    position_gain: float = field(init=False)  # 1/s^2, k^2 (1 + alpha) / (4 alpha)
+
+    def __post_init__(self) -> None:
+        for name in ("alpha", "k", "u_max"):
+            object.__setattr__(self, name, _check_positive(name, getattr(self, name)))
+        object.__setattr__(self, "position_gain", self.k**2 * (1.0 + self.alpha) / (4.0 * self.alpha))
+
+    def raw_command(self, v: ArrayLike, z: ArrayLike, r: ArrayLike, r_dot: ArrayLike) -> FloatArray:
+        v, z, r, r_dot = (np.asarray(x, dtype=float) for x in (v, z, r, r_dot))
+        return (0.5 * self.k) * v - self.position_gain * (r - z) - self.k * r_dot
+
+    def tracking_bound(self, v_max: float) -> float:
+        """2 v_max / k (m)."""
+        return tracking_bound(self.k, v_max)
+
+    def check(self, v_max: float) -> BoundReport:
+        """The input bounds of this interface at v_max (m/s) against its u_max."""
+        return check_input_bound(self.alpha, self.k, v_max, self.u_max)
+
+
+@dataclass(frozen=True)
+class PdController(AccelerationLaw):
+    """The PD baseline: u_a = kp (z - r) + kd (v - r_dot) per axis; defaults are Table 1 (section 6.2).
+
+    The thesis writes r''_des = kp e + kd e' with e the error of the vehicle from the abstract model; the
+    signs here make a position error pull r toward z (MATH.md).
+    """
+
+    name: ClassVar[str] = "pd"
+    kp_xy: float = 1.061  # 1/s^2
+    kd_xy: float = 0.911  # 1/s
+    kp_z: float = 0.966  # 1/s^2
+    kd_z: float = 1.061  # 1/s
+    u_max: float = DEFAULT_U_MAX  # m/s^2
+    kp: FloatArray = field(init=False, repr=False, compare=False)  # 1/s^2, per axis
+    kd: FloatArray = field(init=False, repr=False, compare=False)  # 1/s, per axis
+
+    def __post_init__(self) -> None:
+        for name in ("kp_xy", "kd_xy", "kp_z", "kd_z", "u_max"):
+            object.__setattr__(self, name, _check_positive(name, getattr(self, name)))
+        object.__setattr__(self, "kp", np.array([self.kp_xy, self.kp_xy, self.kp_z]))
+        object.__setattr__(self, "kd", np.array([self.kd_xy, self.kd_xy, self.kd_z]))
+
+    def raw_command(self, v: ArrayLike, z: ArrayLike, r: ArrayLike, r_dot: ArrayLike) -> FloatArray:
+        v, z, r, r_dot = (np.asarray(x, dtype=float) for x in (v, z, r, r_dot))
+        return self.kp * (z - r) + self.kd * (v - r_dot)
