@@ -1,0 +1,166 @@
+"""Encoding and strict decoding of one message per datagram (DESIGN.md "Wire protocol").
+
+A datagram is one msgpack map: the protocol version under "v", the type code under "type", and the
+message's fields under their names (vectors as arrays, HELLO's params as a map). `decode` accepts only
+what `encode` could have produced for a valid message: any other input raises `DecodeError`, whose
+reason is one `DropReason`; no other exception leaves it for any input bytes.
+"""
+
+from __future__ import annotations
+
+import operator
+from dataclasses import fields
+
+import msgpack
+
+from protocol.errors import DecodeError, DropReason, EncodeError, InvalidMessage
+from protocol.messages import (
+    MAX_PARAMS,
+    MAX_TEXT_LEN,
+    MAX_VARIABLES,
+    MESSAGE_TYPES,
+    Hello,
+    Message,
+)
+
+PROTOCOL_VERSION = 1
+MAX_DATAGRAM = 1400  # bytes, the largest datagram sent or accepted
+VERSION_KEY = "v"
+TYPE_KEY = "type"
+
+
+class _Spec:
+    """What the codec needs of one message class: its code and its field names in order."""
+
+    __slots__ = ("cls", "code", "names", "n_keys", "values")
+
+    def __init__(self, cls: type[Message]) -> None:
+        self.cls = cls
+        self.code: str = cls.TYPE_CODE
+        self.names = tuple(f.name for f in fields(cls))
+        self.n_keys = len(self.names) + 2  # the fields, the version and the type code
+        self.values = operator.itemgetter(*self.names)  # body -> tuple of field values, in order
+
+
+_BY_CLASS = {cls: _Spec(cls) for cls in MESSAGE_TYPES}
+_BY_CODE = {spec.code: spec for spec in _BY_CLASS.values()}
+
+
+def encode(msg: Message) -> bytes:
+    """The datagram of `msg`. Raises EncodeError for a non-message or a datagram over MAX_DATAGRAM bytes."""
+    spec = _BY_CLASS.get(type(msg))
+    if spec is None:
+        raise EncodeError(f"not a protocol message: {type(msg).__name__}")
+    body: dict[str, object] = {VERSION_KEY: PROTOCOL_VERSION, TYPE_KEY: spec.code}
+    for name in spec.names:
+        body[name] = getattr(msg, name)
+    if spec.cls is Hello:
+        body["params"] = dict(msg.params)
+    data = msgpack.packb(body)
+    if len(data) > MAX_DATAGRAM:
+        raise EncodeError(f"{spec.code} datagram of {len(data)} bytes exceeds {MAX_DATAGRAM}")
+    return data
+
+
+class _ExtRejected(Exception):
+    """Raised by the ext hook: no msgpack ext type is part of the protocol."""
+
+
+class _DuplicateKey(Exception):
+    """Raised by the map hook when a map repeats a key."""
+
+
+def _reject_ext(code: int, data: bytes) -> object:
+    raise _ExtRejected(code)
+
+
+def _unique_map(pairs: list[tuple[object, object]]) -> dict[object, object]:
+    mapping = dict(pairs)
+    if len(mapping) != len(pairs):
+        raise _DuplicateKey
+    return mapping
+
+
+_UNPACK_OPTIONS = {
+    "raw": False,
+    "strict_map_key": True,
+    "use_list": False,  # arrays come back as tuples, the messages' vector type
+    "ext_hook": _reject_ext,
+    "object_pairs_hook": _unique_map,
+    "max_array_len": MAX_VARIABLES,
+    "max_map_len": MAX_PARAMS,
+    "max_str_len": 4 * MAX_TEXT_LEN,  # bytes: the longest text field in UTF-8
+    "max_bin_len": MAX_DATAGRAM,  # no field is binary: a bin is a wrong type, reported by validation
+    "max_ext_len": 0,  # ext values with data are rejected by this limit, empty ones by the hook
+}
+
+
+def _unpack_failure(text: str) -> DropReason:
+    """Reason for a ValueError of msgpack.unpackb, which uses that one class for several failures."""
+    if "incomplete input" in text:
+        return DropReason.TRUNCATED
+    if "max_ext_len" in text or "timestamp" in text:
+        return DropReason.EXT_TYPE
+    if "exceeds max_" in text:
+        return DropReason.TOO_LARGE
+    if "map key" in text:
+        return DropReason.BAD_KEY
+    return DropReason.NOT_MSGPACK
+
+
+def _unpack(data: bytes) -> object:
+    try:
+        return msgpack.unpackb(data, **_UNPACK_OPTIONS)
+    except _ExtRejected:
+        raise DecodeError(DropReason.EXT_TYPE) from None
+    except _DuplicateKey:
+        raise DecodeError(DropReason.DUPLICATE_KEY) from None
+    except msgpack.ExtraData:
+        raise DecodeError(DropReason.TRAILING_BYTES) from None
+    except msgpack.StackError:
+        raise DecodeError(DropReason.TOO_DEEP) from None
+    except msgpack.FormatError:
+        raise DecodeError(DropReason.NOT_MSGPACK) from None
+    except UnicodeDecodeError:
+        raise DecodeError(DropReason.BAD_UTF8) from None
+    except ValueError as exc:
+        raise DecodeError(_unpack_failure(str(exc)), str(exc)) from None
+    except Exception as exc:  # msgpack documents that "other exceptions can be raised during unpacking"
+        raise DecodeError(DropReason.NOT_MSGPACK, f"{type(exc).__name__}: {exc}") from None
+
+
+def decode(data: bytes, session: int | None = None) -> Message:
+    """The message in one datagram (bytes or any buffer, e.g. a memoryview of a receive buffer).
+
+    With `session` given, a valid message of another session raises DecodeError(WRONG_SESSION).
+    Raises DecodeError and nothing else.
+    """
+    if len(data) > MAX_DATAGRAM:
+        raise DecodeError(DropReason.OVERSIZE, f"{len(data)} bytes")
+    body = _unpack(data)
+    if type(body) is not dict:
+        raise DecodeError(DropReason.NOT_A_MAP, type(body).__name__)
+    version = body.get(VERSION_KEY)
+    if type(version) is not int or version != PROTOCOL_VERSION:
+        raise DecodeError(DropReason.UNKNOWN_VERSION, repr(version))
+    code = body.get(TYPE_KEY)
+    spec = _BY_CODE.get(code) if type(code) is str else None
+    if spec is None:
+        raise DecodeError(DropReason.UNKNOWN_TYPE, repr(code))
+    try:
+        values = spec.values(body)
+    except KeyError as exc:
+        raise DecodeError(DropReason.MISSING_FIELD, f"{spec.code}.{exc.args[0]}") from None
+    if len(body) != spec.n_keys:
+        extra = set(body) - set(spec.names) - {VERSION_KEY, TYPE_KEY}
+        raise DecodeError(DropReason.EXTRA_FIELD, f"{spec.code}: {sorted(map(repr, extra))}")
+    if spec.cls is Hello and type(body["params"]) is not dict:
+        # The constructor also takes (name, value) pairs; the wire form is a map only.
+        raise DecodeError(DropReason.WRONG_TYPE, "HELLO.params: expected a map")
+    try:
+        msg = spec.cls(*values)
+    except InvalidMessage as exc:
+        raise DecodeError(exc.reason, f"{spec.code}.{exc}") from None
+    if session is not None and msg.session != session:
+        raise DecodeError(DropReason.WRONG_SESSION, f"{msg.session:#x}, expected {session:#x}")
+    return msg

@@ -1,0 +1,303 @@
+"""Datagram transports with one interface: a UDP endpoint and an in-process pair.
+
+Both decode what they receive through `protocol.codec.decode`, drop what fails or does not pass the
+peer and session filters, count every drop by `DropReason`, and never raise for a bad datagram. An
+endpoint belongs to one thread at a time (a server loop, or a client).
+
+Timeouts are absolute deadlines on `time.monotonic()`; `recv(timeout)` is `recv_until(now + timeout)`,
+and a receive that drops a datagram keeps waiting until the same deadline.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import itertools
+import logging
+import math
+import queue
+import select
+import socket
+from abc import ABC, abstractmethod
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from time import monotonic
+from types import TracebackType
+from typing import Self, TypeVar
+
+from protocol.codec import MAX_DATAGRAM, decode, encode
+from protocol.errors import DecodeError, DropReason, TransportError
+from protocol.messages import Message
+
+Address = tuple[str, int]  # (IPv4 address or in-process name, port)
+
+DEFAULT_RCVBUF = 1 << 20  # bytes asked for the socket receive buffer (the kernel may cap it)
+DEFAULT_SPIN_S = 0.0  # s a receive busy-polls before it sleeps in poll(); 0: never spin (see recv_until)
+
+_log = logging.getLogger(__name__)
+_T = TypeVar("_T")
+
+
+def is_loopback(host: str) -> bool:
+    """True for "localhost" and loopback IP literals (127.0.0.0/8, ::1). Any other name counts as not
+    loopback: the check is for warning about exposure, so it errs towards warning."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass
+class Counters:
+    """Traffic of one endpoint. `received` counts valid messages handed to the caller; callers add their
+    own drops (STALE, DUPLICATE, UNEXPECTED) with `drop`."""
+
+    sent: int = 0  # datagrams sent, resends included
+    resent: int = 0  # of `sent`, the resends of a client waiting for an answer
+    received: int = 0  # valid messages returned by recv
+    dropped: Counter[DropReason] = field(default_factory=Counter)  # datagrams dropped, by reason
+
+    def drop(self, reason: DropReason) -> None:
+        self.dropped[reason] += 1
+
+    @property
+    def total_dropped(self) -> int:
+        return sum(self.dropped.values())
+
+    def summary(self) -> str:
+        """One line for a log or an exit message, e.g. `sent=3 resent=0 received=3 dropped=1 (stale=1)`."""
+        reasons = ", ".join(f"{reason.value}={n}" for reason, n in sorted(self.dropped.items(), key=_by_value))
+        line = f"sent={self.sent} resent={self.resent} received={self.received} dropped={self.total_dropped}"
+        return f"{line} ({reasons})" if reasons else line
+
+
+def _by_value(item: tuple[DropReason, int]) -> str:
+    return item[0].value
+
+
+class Transport(ABC):
+    """The interface of both transports, and the filtering and counting they share."""
+
+    def __init__(self) -> None:
+        self.counters = Counters()
+        self.expect_session: int | None = None  # when set, messages of other sessions are dropped
+        self._expect_peer: Address | None = None
+
+    @property
+    @abstractmethod
+    def address(self) -> Address:
+        """The address peers send to."""
+
+    @property
+    def expect_peer(self) -> Address | None:
+        """When set, datagrams from any other address are dropped (WRONG_PEER)."""
+        return self._expect_peer
+
+    @expect_peer.setter
+    def expect_peer(self, peer: Address | None) -> None:
+        self._expect_peer = None if peer is None else self._normalize(peer)
+
+    def send(self, msg: Message, addr: Address) -> None:
+        """Encode `msg` and send it to `addr`. Raises EncodeError or TransportError."""
+        self.send_raw(encode(msg), addr)
+
+    @abstractmethod
+    def send_raw(self, data: bytes, addr: Address) -> None:
+        """Send an already encoded datagram (a resend, or a test's garbage). Raises TransportError."""
+
+    def recv(self, timeout: float) -> tuple[Message, Address] | None:
+        """The next valid message and its sender within `timeout` seconds, or None."""
+        return self.recv_until(monotonic() + timeout)
+
+    @abstractmethod
+    def recv_until(self, deadline: float) -> tuple[Message, Address] | None:
+        """The next valid message and its sender before `deadline` (time.monotonic() seconds), or None.
+        A deadline already past still takes a datagram that is waiting."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the endpoint; later sends and receives raise TransportError."""
+
+    def _normalize(self, peer: Address) -> Address:
+        """The form in which this transport reports senders, so that filter comparisons are exact."""
+        return peer
+
+    def _accept(self, data: bytes | memoryview, sender: Address) -> Message | None:
+        """The decoded message, or None after counting why it was dropped."""
+        peer = self._expect_peer
+        if peer is not None and sender != peer:
+            self.counters.dropped[DropReason.WRONG_PEER] += 1
+            return None
+        try:
+            msg = decode(data, self.expect_session)
+        except DecodeError as exc:
+            self.counters.dropped[exc.reason] += 1
+            return None
+        self.counters.received += 1
+        return msg
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+def _socket_call(call: str, fn: Callable[..., _T], *args: object) -> _T | None:
+    """The one choke point for socket calls: an OSError becomes TransportError naming the call. A
+    non-blocking receive that finds nothing (BlockingIOError) returns None."""
+    try:
+        return fn(*args)
+    except BlockingIOError:
+        return None
+    except OSError as exc:
+        raise TransportError(call, str(exc), exc.errno) from exc
+
+
+class UdpEndpoint(Transport):
+    """A UDP/IPv4 socket bound to (bind_host, port); port 0 picks a free port, read it from `address`.
+
+    Binding an address that is not loopback is allowed and logs a warning: the protocol has no
+    authentication, so anyone who can reach the port can drive the session.
+    """
+
+    def __init__(self, bind_host: str = "127.0.0.1", port: int = 0, *, rcvbuf: int = DEFAULT_RCVBUF,
+                 spin_s: float = DEFAULT_SPIN_S) -> None:
+        super().__init__()
+        self.spin_s = spin_s  # s, see recv_until
+        sock = _socket_call("socket", socket.socket, socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            _socket_call("setsockopt", sock.setsockopt, socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
+            _socket_call("bind", sock.bind, (bind_host, port))
+            address = _socket_call("getsockname", sock.getsockname)
+            poller = select.poll()
+            _socket_call("poll.register", poller.register, sock, select.POLLIN)
+        except TransportError:
+            sock.close()
+            raise
+        self._sock = sock
+        self._address: Address = (address[0], address[1])
+        self._poller = poller
+        self._buffer = bytearray(MAX_DATAGRAM + 1)  # one byte more, so an oversize datagram is seen as such
+        self._view = memoryview(self._buffer)
+        self._closed = False
+        if not is_loopback(self._address[0]):
+            _log.warning(
+                "UDP endpoint bound to non-loopback address %s:%d; anyone who can reach it can send to it",
+                *self._address,
+            )
+
+    @property
+    def address(self) -> Address:
+        return self._address
+
+    def _normalize(self, peer: Address) -> Address:
+        host, port = peer
+        return (_socket_call("gethostbyname", socket.gethostbyname, host), int(port))
+
+    def send_raw(self, data: bytes, addr: Address) -> None:
+        _socket_call("sendto", self._sock.sendto, data, addr)
+        self.counters.sent += 1
+
+    def recv_until(self, deadline: float) -> tuple[Message, Address] | None:
+        if self._closed:
+            raise TransportError("recvfrom_into", "endpoint is closed")
+        poll = self._poller.poll
+        receive = self._sock.recvfrom_into
+        buffer = self._buffer
+        # Spin first: in lockstep the answer comes within tens of microseconds, and a timed wait in the
+        # kernel costs far more than that here (waking a thread blocked in poll(timeout) is what made
+        # lockstep 10x slower than a bare ping-pong). Past the spin window, or for a far-off deadline
+        # whose answer is not imminent, fall back to poll.
+        spin_until = min(monotonic() + self.spin_s, deadline)
+        while True:
+            got = _socket_call("recvfrom_into", receive, buffer, 0, socket.MSG_DONTWAIT)
+            if got is not None:
+                size, sender = got
+                msg = self._accept(self._view[:size], sender)
+                if msg is not None:
+                    return msg, sender
+                continue
+            if monotonic() >= spin_until:
+                break
+        while True:
+            remaining = deadline - monotonic()
+            timeout_ms = math.ceil(remaining * 1000.0) if remaining > 0.0 else 0
+            if _socket_call("poll", poll, timeout_ms):
+                # MSG_DONTWAIT: poll can report a datagram the kernel then discards; never block here.
+                got = _socket_call("recvfrom_into", receive, buffer, 0, socket.MSG_DONTWAIT)
+                if got is not None:
+                    size, sender = got
+                    msg = self._accept(self._view[:size], sender)
+                    if msg is not None:
+                        return msg, sender
+            if timeout_ms == 0:
+                return None
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._view.release()
+            _socket_call("close", self._sock.close)
+
+
+_inprocess_ids = itertools.count()
+
+
+class InProcessTransport(Transport):
+    """One end of an in-process datagram link; make connected ends with `InProcessTransport.pair()`.
+
+    Every message is encoded on send and decoded on receive, so filtering, limits and counters behave as
+    over UDP. A datagram sent to an address other than the peer's is lost, as UDP to nowhere is.
+    Thread-safe between the two ends (each end in its own thread).
+    """
+
+    def __init__(self, address: Address) -> None:
+        super().__init__()
+        self._address = address
+        self._inbox: queue.SimpleQueue[tuple[bytes, Address]] = queue.SimpleQueue()
+        self._peer: InProcessTransport | None = None
+        self._closed = False
+
+    @classmethod
+    def pair(cls) -> tuple[InProcessTransport, InProcessTransport]:
+        """Two connected ends, with unique addresses ("inprocess", n) and ("inprocess", n + 1)."""
+        n = next(_inprocess_ids)
+        first, second = cls(("inprocess", 2 * n)), cls(("inprocess", 2 * n + 1))
+        first._peer, second._peer = second, first
+        return first, second
+
+    @property
+    def address(self) -> Address:
+        return self._address
+
+    def send_raw(self, data: bytes, addr: Address) -> None:
+        if self._closed:
+            raise TransportError("sendto", "endpoint is closed")
+        peer = self._peer
+        if peer is not None and addr == peer._address and not peer._closed:
+            peer._inbox.put((bytes(data), self._address))
+        self.counters.sent += 1
+
+    def recv_until(self, deadline: float) -> tuple[Message, Address] | None:
+        if self._closed:
+            raise TransportError("recvfrom_into", "endpoint is closed")
+        inbox = self._inbox
+        while True:
+            remaining = deadline - monotonic()
+            try:
+                data, sender = inbox.get(timeout=remaining) if remaining > 0.0 else inbox.get_nowait()
+            except queue.Empty:
+                return None
+            msg = self._accept(data, sender)
+            if msg is not None:
+                return msg, sender
+            if remaining <= 0.0:
+                return None
+
+    def close(self) -> None:
+        self._closed = True

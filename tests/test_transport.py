@@ -1,0 +1,416 @@
+"""Transports (UDP on 127.0.0.1 and in-process) and the plant client against in-test responders."""
+
+from __future__ import annotations
+
+import dataclasses
+import errno
+import logging
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+import msgpack
+import pytest
+
+from protocol import (
+    LOST_S,
+    RESEND_S,
+    Bye,
+    Command,
+    DropReason,
+    EncodeError,
+    Hello,
+    HelloAck,
+    InProcessTransport,
+    Message,
+    Mode,
+    PlantClient,
+    PlantClosed,
+    PlantLost,
+    ProtocolError,
+    State,
+    Transport,
+    TransportError,
+    UdpEndpoint,
+    encode,
+    is_loopback,
+)
+from protocol import transport as transport_module
+
+SESSION = 0xFEED_0000_0000_0001
+OTHER_SESSION = 0xFEED_0000_0000_0002
+DT = 0.005  # s
+STATE = State(SESSION, 3, 0.015, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 9.81)
+
+
+def udp_pair() -> tuple[Transport, Transport]:
+    return UdpEndpoint(), UdpEndpoint()
+
+
+TRANSPORTS = {"udp": udp_pair, "inprocess": InProcessTransport.pair}
+
+
+@pytest.fixture(params=sorted(TRANSPORTS))
+def link(request: pytest.FixtureRequest) -> Iterator[tuple[Transport, Transport]]:
+    """Two connected ends of one transport kind; closed after the test."""
+    first, second = TRANSPORTS[request.param]()
+    with first, second:
+        yield first, second
+
+
+# ---------------------------------------------------------------- transports
+
+
+def test_message_round_trips_with_sender_address(link: tuple[Transport, Transport]) -> None:
+    a, b = link
+    a.send(STATE, b.address)
+    got = b.recv(1.0)
+    assert got == (STATE, a.address)
+    assert (a.counters.sent, b.counters.received, b.counters.total_dropped) == (1, 1, 0)
+
+
+def test_recv_timeout_returns_none_after_the_deadline(link: tuple[Transport, Transport]) -> None:
+    _, b = link
+    start = time.monotonic()
+    assert b.recv(0.05) is None
+    assert time.monotonic() - start >= 0.05  # an absolute deadline is never cut short
+    assert b.counters.received == 0
+
+
+# Garbage sent ahead of one valid message, each with the reason it must be counted under.
+GARBAGE = [
+    (b"\xc1", DropReason.NOT_MSGPACK),
+    (encode(STATE)[:-2], DropReason.TRUNCATED),
+    (encode(dataclasses.replace(STATE, session=OTHER_SESSION)), DropReason.WRONG_SESSION),
+    (msgpack.packb({**msgpack.unpackb(encode(STATE)), "thrust": float("nan")}), DropReason.NAN),
+    (msgpack.packb([1, 2, 3]), DropReason.NOT_A_MAP),
+    (bytes(2000), DropReason.OVERSIZE),
+    (encode(Bye(OTHER_SESSION, "not yours")), DropReason.WRONG_SESSION),
+]
+
+
+def run_garbage_then_valid(a: Transport, b: Transport) -> tuple[object, Counter[DropReason]]:
+    b.expect_session = SESSION
+    for data, _ in GARBAGE:
+        a.send_raw(data, b.address)
+    a.send(STATE, b.address)
+    got = b.recv(1.0)
+    return got[0] if got else None, b.counters.dropped
+
+
+def test_garbage_is_counted_per_reason_and_does_not_disturb_a_valid_message(
+    link: tuple[Transport, Transport],
+) -> None:
+    a, b = link
+    got, dropped = run_garbage_then_valid(a, b)
+    assert got == STATE
+    assert dropped == Counter(reason for _, reason in GARBAGE)
+    assert b.counters.received == 1
+    assert b.recv(0.0) is None  # nothing else was queued
+
+
+def test_in_process_transport_behaves_as_udp_for_the_same_sequence() -> None:
+    outcomes = []
+    for make in TRANSPORTS.values():
+        a, b = make()
+        with a, b:
+            got, dropped = run_garbage_then_valid(a, b)
+            outcomes.append((got, dict(dropped), a.counters.sent, b.counters.received))
+    assert outcomes[0] == outcomes[1]
+
+
+def test_datagrams_from_an_unexpected_peer_are_dropped(link: tuple[Transport, Transport]) -> None:
+    a, b = link
+    b.expect_peer = (a.address[0], a.address[1] + 1) if isinstance(a, UdpEndpoint) else ("inprocess", -1)
+    a.send(STATE, b.address)
+    assert b.recv(0.05) is None
+    assert b.counters.dropped == {DropReason.WRONG_PEER: 1}
+    b.expect_peer = a.address
+    a.send(STATE, b.address)
+    assert b.recv(1.0) == (STATE, a.address)
+
+
+def test_udp_third_party_is_dropped_while_the_peer_gets_through() -> None:
+    with UdpEndpoint() as peer, UdpEndpoint() as stranger, UdpEndpoint() as receiver:
+        receiver.expect_peer = peer.address
+        stranger.send(STATE, receiver.address)
+        peer.send(STATE, receiver.address)
+        assert receiver.recv(1.0) == (STATE, peer.address)
+        assert receiver.counters.dropped == {DropReason.WRONG_PEER: 1}
+
+
+def test_udp_expected_peer_is_resolved_to_the_form_senders_have() -> None:
+    with UdpEndpoint() as a, UdpEndpoint() as b:
+        b.expect_peer = ("localhost", a.address[1])
+        assert b.expect_peer == a.address
+        a.send(STATE, b.address)
+        assert b.recv(1.0) == (STATE, a.address)
+
+
+def test_datagram_to_another_address_is_lost_not_raised() -> None:
+    a, b = InProcessTransport.pair()
+    a.send(STATE, ("inprocess", -1))
+    assert a.counters.sent == 1
+    assert b.recv(0.0) is None
+
+
+def test_unencodable_message_is_not_sent(link: tuple[Transport, Transport]) -> None:
+    a, b = link
+    names = tuple(f"{i:02d}" + "v" * 62 for i in range(64))
+    with pytest.raises(EncodeError):
+        a.send(HelloAck(SESSION, "m", "g", "2.0", names, "lockstep", DT), b.address)
+    assert a.counters.sent == 0
+
+
+@pytest.mark.parametrize("kind", sorted(TRANSPORTS))
+def test_closed_endpoint_raises_transport_error_naming_the_call(kind: str) -> None:
+    a, b = TRANSPORTS[kind]()
+    with a:
+        pass
+    with pytest.raises(TransportError) as sending:
+        a.send(STATE, b.address)
+    assert sending.value.call == "sendto"
+    with pytest.raises(TransportError) as receiving:
+        a.recv(0.0)
+    assert receiving.value.call == "recvfrom_into"
+    b.close()
+
+
+def test_port_in_use_is_a_transport_error_from_bind() -> None:
+    with UdpEndpoint() as first, pytest.raises(TransportError) as info:
+        UdpEndpoint(port=first.address[1])
+    assert info.value.call == "bind"
+    assert info.value.errno == errno.EADDRINUSE
+
+
+@pytest.mark.parametrize(
+    ("host", "loopback"),
+    [
+        ("127.0.0.1", True),
+        ("127.10.20.30", True),
+        ("localhost", True),
+        ("::1", True),
+        ("0.0.0.0", False),
+        ("192.168.1.20", False),
+        ("::", False),
+        ("plant.example.org", False),
+        ("", False),
+    ],
+)
+def test_is_loopback(host: str, loopback: bool) -> None:
+    assert is_loopback(host) is loopback
+
+
+def test_non_loopback_bind_logs_a_warning(monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    # Binding a real non-loopback address would expose a port; treat 127.0.0.1 as non-loopback instead.
+    with caplog.at_level(logging.WARNING, logger="protocol.transport"), UdpEndpoint():
+        assert caplog.records == []
+    monkeypatch.setattr(transport_module, "is_loopback", lambda host: False)
+    with caplog.at_level(logging.WARNING, logger="protocol.transport"), UdpEndpoint() as exposed:
+        assert [record.levelno for record in caplog.records] == [logging.WARNING]
+        assert f":{exposed.address[1]}" in caplog.records[0].getMessage()
+
+
+def test_counters_summary_lists_drops_by_reason() -> None:
+    a, b = InProcessTransport.pair()
+    b.expect_session = SESSION
+    a.send_raw(b"\xc1", b.address)
+    a.send(Bye(OTHER_SESSION), b.address)
+    a.send(STATE, b.address)
+    assert b.recv(1.0) is not None
+    assert b.counters.summary() == "sent=0 resent=0 received=1 dropped=2 (not_msgpack=1, wrong_session=1)"
+
+
+# ---------------------------------------------------------------- client against in-test responders
+
+Answer = Callable[[Message, int], list[Message]]
+
+
+@contextmanager
+def responding(endpoint: Transport, answer: Answer) -> Iterator[Counter]:
+    """Serve `endpoint` in a thread: each message received for the n-th time (same type and seq) is
+    answered with `answer(msg, n)`. Yields the per-(type, seq) receive counts; stops the thread on exit."""
+    seen: Counter = Counter()
+    stop = threading.Event()
+    failures: list[BaseException] = []
+
+    def serve() -> None:
+        try:
+            while not stop.is_set():
+                got = endpoint.recv(0.01)
+                if got is None:
+                    continue
+                msg, sender = got
+                key = (type(msg).__name__, getattr(msg, "seq", None))
+                seen[key] += 1
+                for reply in answer(msg, seen[key]):
+                    endpoint.send(reply, sender)
+        except BaseException as exc:  # surfaced in the test thread below
+            failures.append(exc)
+
+    thread = threading.Thread(target=serve, name="responder", daemon=True)
+    thread.start()
+    try:
+        yield seen
+    finally:
+        stop.set()
+        thread.join(timeout=5.0)
+    assert not thread.is_alive()
+    if failures:
+        raise failures[0]
+
+
+def ack_for(hello: Hello) -> HelloAck:
+    return HelloAck(hello.session, "responder", "{guid}", "2.0", ("ax_cmd", "x"), hello.mode, hello.dt)
+
+
+def state_for(cmd: Command, session: int | None = None) -> State:
+    """A STATE that encodes its command, so a test can check which command it answers."""
+    zero = (0.0, 0.0, 0.0)
+    return State(SESSION if session is None else session, cmd.seq, cmd.t + DT, cmd.a, zero, zero, zero, 1.0)
+
+
+def answer_second_send(msg: Message, times: int) -> list[Message]:
+    """Answers a HELLO at once, but a COMMAND k only when it arrives the second time."""
+    if isinstance(msg, Hello):
+        return [ack_for(msg)]
+    if isinstance(msg, Command) and times == 2:
+        return [state_for(msg)]
+    return []
+
+
+HELLO = Hello(SESSION, Mode.LOCKSTEP, DT, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), 0.0, {"mass": 1.0})
+
+
+def commands(n: int) -> list[Command]:
+    return [Command(SESSION, k, k * DT, (0.1 * k, 0.0, -0.2 * k), 0.0) for k in range(n)]
+
+
+def test_step_resends_the_command_until_its_state_arrives(link: tuple[Transport, Transport]) -> None:
+    near, plant = link
+    client = PlantClient(near, plant.address)
+    with responding(plant, answer_second_send) as seen:
+        assert client.hello(HELLO) == ack_for(HELLO)
+        states = [client.step(cmd) for cmd in commands(8)]
+    assert [s.seq for s in states] == list(range(8))
+    assert [s.pos for s in states] == [cmd.a for cmd in commands(8)]
+    assert all(seen[("Command", k)] >= 2 for k in range(8))
+    assert near.counters.resent >= 8
+
+
+def test_hello_is_resent_until_acknowledged(link: tuple[Transport, Transport]) -> None:
+    near, plant = link
+    client = PlantClient(near, plant.address)
+
+    def answer_third_hello(msg: Message, times: int) -> list[Message]:
+        return [ack_for(msg)] if isinstance(msg, Hello) and times == 3 else []
+
+    with responding(plant, answer_third_hello) as seen:
+        ack = client.hello(HELLO)
+    assert ack.session == SESSION and ack.variables == ("ax_cmd", "x")
+    assert seen[("Hello", None)] >= 3
+    assert near.counters.resent >= 2
+
+
+def test_states_of_other_seqs_and_sessions_are_dropped_and_counted(link: tuple[Transport, Transport]) -> None:
+    near, plant = link
+    client = PlantClient(near, plant.address)
+
+    def answer_with_noise(msg: Message, times: int) -> list[Message]:
+        if times > 1:
+            return []  # a resend: the first answer is on its way, and the counts below stay exact
+        if isinstance(msg, Hello):
+            return [ack_for(msg)]
+        stale = Command(SESSION, msg.seq + 100, msg.t, msg.a, msg.yaw)
+        return [state_for(stale), state_for(msg, OTHER_SESSION), ack_for(HELLO), state_for(msg)]
+
+    with responding(plant, answer_with_noise):
+        client.hello(HELLO)
+        states = [client.step(cmd) for cmd in commands(5)]
+    assert [s.seq for s in states] == list(range(5))
+    dropped = near.counters.dropped
+    assert (dropped[DropReason.STALE], dropped[DropReason.WRONG_SESSION], dropped[DropReason.UNEXPECTED]) == (5, 5, 5)
+
+
+@pytest.mark.parametrize("kind", sorted(TRANSPORTS))
+def test_silent_plant_raises_plant_lost_within_1_5_s(kind: str) -> None:
+    near, plant = TRANSPORTS[kind]()  # nobody serves `plant`
+    with near, plant:
+        client = PlantClient(near, plant.address)
+        client.session = SESSION  # as if hello() had succeeded before the plant died
+        start = time.monotonic()
+        with pytest.raises(PlantLost) as info:
+            client.step(commands(1)[0])
+        elapsed = time.monotonic() - start
+    assert info.value.waited_s >= LOST_S
+    assert elapsed < 1.5
+    assert near.counters.resent >= 1
+
+
+def test_hello_without_answer_raises_plant_lost_after_its_timeout(link: tuple[Transport, Transport]) -> None:
+    near, plant = link
+    client = PlantClient(near, plant.address)
+    with pytest.raises(PlantLost) as info:
+        client.hello(HELLO, timeout=0.1)
+    assert info.value.waited_s >= 0.1
+    assert info.value.what == "HELLO"
+
+
+def test_bye_from_the_plant_raises_plant_closed(link: tuple[Transport, Transport]) -> None:
+    near, plant = link
+    client = PlantClient(near, plant.address)
+
+    def close_on_command(msg: Message, times: int) -> list[Message]:
+        return [ack_for(msg)] if isinstance(msg, Hello) else [Bye(SESSION, "fmu failed")]
+
+    with responding(plant, close_on_command):
+        client.hello(HELLO)
+        with pytest.raises(PlantClosed, match="fmu failed"):
+            client.step(commands(1)[0])
+    assert client.session is None
+
+
+def test_bye_reaches_the_plant(link: tuple[Transport, Transport]) -> None:
+    near, plant = link
+    client = PlantClient(near, plant.address)
+    with responding(plant, lambda msg, times: [ack_for(msg)] if isinstance(msg, Hello) else []):
+        client.hello(HELLO)
+    client.bye("run complete")
+    while (got := plant.recv(1.0)) is not None and not isinstance(got[0], Bye):
+        pass  # skip HELLO resends still queued from the handshake
+    assert got == (Bye(SESSION, "run complete"), near.address)
+    with pytest.raises(ProtocolError):
+        client.bye("twice")
+
+
+def test_ack_that_does_not_echo_mode_is_refused(link: tuple[Transport, Transport]) -> None:
+    near, plant = link
+    client = PlantClient(near, plant.address)
+
+    def wrong_mode(msg: Message, times: int) -> list[Message]:
+        return [HelloAck(msg.session, "m", "g", "2.0", (), Mode.REALTIME, msg.dt)]
+
+    with responding(plant, wrong_mode), pytest.raises(ProtocolError, match="mode=realtime"):
+        client.hello(HELLO)
+
+
+def test_command_of_another_session_is_refused_before_sending(link: tuple[Transport, Transport]) -> None:
+    near, plant = link
+    client = PlantClient(near, plant.address)
+    client.session = SESSION
+    with pytest.raises(ProtocolError, match="session"):
+        client.step(Command(OTHER_SESSION, 0, 0.0, (0.0, 0.0, 0.0), 0.0))
+    assert near.counters.sent == 0
+
+
+@pytest.mark.parametrize(("resend_s", "lost_s"), [(0.0, 1.0), (-0.02, 1.0), (0.5, 0.1)])
+def test_client_timing_must_be_ordered(resend_s: float, lost_s: float) -> None:
+    near, plant = InProcessTransport.pair()
+    with pytest.raises(ValueError, match="resend_s"):
+        PlantClient(near, plant.address, resend_s=resend_s, lost_s=lost_s)
+
+
+def test_default_timing_matches_the_issue() -> None:
+    assert (RESEND_S, LOST_S) == (0.020, 1.0)
