@@ -1,0 +1,253 @@
+"""The plant process's UDP loop: one FMU served to one controller session at a time (DESIGN.md "Wire protocol").
+
+Sessions. A HELLO opens a session: the FMU is reset, the parameter overrides and the initial state are
+applied, and HELLO_ACK answers. From then on only datagrams from that peer with that session id count; the
+rest are dropped and counted (WRONG_PEER, WRONG_SESSION). A resent HELLO of the current session is answered
+with the same HELLO_ACK and no reset. BYE ends the session. A session that has been silent for LEASE_S
+seconds (the client gives up after 1 s) may be taken over by a new HELLO, so a controller that died without
+BYE does not lock the plant.
+
+Lockstep: exactly one doStep per new COMMAND k, answered by STATE k; a duplicate COMMAND k is answered by
+resending the same STATE; an older k is dropped (STALE).
+
+Realtime: the plant steps on absolute deadlines t0 + n*dt of its wall clock, holding the last command, and
+sends STATE n after every step. With no COMMAND for FAILSAFE_S it commands hover (u_a = 0) and sets the
+FAILSAFE flag, until commands resume. Each step's lateness behind its deadline is recorded.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from plant_fmu.plant import InitialState, Plant, PlantError, PlantState
+from protocol.errors import DropReason, InvalidMessage
+from protocol.messages import Bye, Command, Hello, HelloAck, Message, Mode, State, StateFlags
+from protocol.transport import Address, Transport
+
+FAILSAFE_S = 0.25  # s without a COMMAND before a realtime plant hovers
+LEASE_S = 1.0  # s of silence after which another HELLO may take the session over
+IDLE_TIMEOUT_S = 30.0  # s without any valid datagram before the process exits
+POLL_S = 0.1  # s, longest wait between checks of the stop flag
+HOVER = (0.0, 0.0, 0.0)
+
+
+class StopReason(Enum):
+    SIGNAL = "signal"
+    IDLE = "idle timeout"
+
+
+@dataclass
+class Lateness:
+    """How late each realtime step ran behind its deadline (s)."""
+
+    samples: list[float] = field(default_factory=list)
+
+    def summary(self) -> str:
+        if not self.samples:
+            return "lateness: no realtime steps"
+        ms = np.array(self.samples) * 1000.0
+        return (f"lateness ms: p50={np.percentile(ms, 50):.3f} p99={np.percentile(ms, 99):.3f} "
+                f"max={ms.max():.3f} over {len(ms)} steps")
+
+
+@dataclass
+class Session:
+    id: int
+    peer: Address
+    hello: Hello
+    ack: HelloAck
+    dt: float  # s
+    steps: int = 0  # doSteps taken
+    last_seq: int = -1  # lockstep: seq of the last COMMAND stepped
+    last_state: State | None = None  # lockstep: its answer, resent for a duplicate
+    command: tuple[tuple[float, float, float], float] = (HOVER, 0.0)  # held (a, yaw)
+    last_heard: float = 0.0  # monotonic s of the last datagram of this session
+    t0: float = 0.0  # monotonic s at which the session opened; realtime deadlines are t0 + n*dt
+    failsafe: bool = False
+
+
+class PlantServer:
+    """Serves one Plant over one Transport in one clock mode."""
+
+    def __init__(self, plant: Plant, transport: Transport, mode: Mode = Mode.LOCKSTEP,
+                 idle_timeout: float = IDLE_TIMEOUT_S, log: Callable[[str], None] = print):
+        self.plant = plant
+        self.transport = transport
+        self.mode = Mode(mode)
+        self.idle_timeout = idle_timeout
+        self.log = log
+        self.session: Session | None = None
+        self.lateness = Lateness()
+        self.sessions_served = 0
+        self.failsafe_entries = 0
+        self._stop = False
+        self._last_valid = time.monotonic()
+
+    def stop(self) -> None:
+        """Ask the loop to end (safe from a signal handler)."""
+        self._stop = True
+
+    # ---- the loop ----
+
+    def serve(self) -> StopReason:
+        """Run until stopped or idle; ends any session with BYE."""
+        self._last_valid = time.monotonic()
+        try:
+            while not self._stop:
+                now = time.monotonic()
+                if now - self._last_valid >= self.idle_timeout:
+                    return StopReason.IDLE
+                session = self.session
+                if self.mode is Mode.REALTIME and session is not None:
+                    self._realtime_tick(session)
+                else:
+                    got = self.transport.recv_until(min(now + POLL_S, self._last_valid + self.idle_timeout))
+                    if got is not None:
+                        self._handle(*got)
+            return StopReason.SIGNAL
+        finally:
+            if self.session is not None:
+                self._send(Bye(self.session.id, "plant shutting down"), self.session.peer)
+                self.session = None
+
+    def _realtime_tick(self, session: Session) -> None:
+        """Wait for the next deadline while taking datagrams, then step with the held command."""
+        deadline = session.t0 + (session.steps + 1) * session.dt
+        while not self._stop and self.session is session:
+            got = self.transport.recv_until(deadline)
+            if got is not None:
+                self._handle(*got)
+                continue
+            now = time.monotonic()
+            if now >= deadline:
+                break
+        if self._stop or self.session is not session:
+            return
+        now = time.monotonic()
+        self.lateness.samples.append(now - deadline)
+        silent = now - session.last_heard >= FAILSAFE_S
+        if silent and not session.failsafe:
+            self.failsafe_entries += 1
+        session.failsafe = silent
+        accel, yaw = (HOVER, session.command[1]) if silent else session.command
+        try:
+            state = self._step(session, accel, yaw)
+        except PlantError as exc:
+            self._fail(session, exc)
+            return
+        flags = StateFlags.FAILSAFE if silent else StateFlags(0)
+        self._reply(session, session.steps - 1, state, flags)
+
+    # ---- datagrams ----
+
+    def _handle(self, msg: Message, sender: Address) -> None:
+        now = time.monotonic()
+        session = self.session
+        if isinstance(msg, Hello):
+            self._hello(msg, sender, now)
+            return
+        dropped = self.transport.counters.dropped
+        if session is None:
+            dropped[DropReason.UNEXPECTED] += 1
+            return
+        if sender != session.peer:
+            dropped[DropReason.WRONG_PEER] += 1
+            return
+        if msg.session != session.id:
+            dropped[DropReason.WRONG_SESSION] += 1
+            return
+        session.last_heard = now
+        self._last_valid = now
+        if isinstance(msg, Command):
+            try:
+                self._command(session, msg)
+            except PlantError as exc:
+                self._fail(session, exc)
+        elif isinstance(msg, Bye):
+            self.log(f"plant_fmu: session {session.id:#018x} ended by the controller: {msg.reason or 'bye'}")
+            self.session = None
+        else:
+            dropped[DropReason.UNEXPECTED] += 1
+
+    def _hello(self, hello: Hello, sender: Address, now: float) -> None:
+        session = self.session
+        dropped = self.transport.counters.dropped
+        if session is not None:
+            if hello.session == session.id and sender == session.peer:
+                session.last_heard = now
+                self._last_valid = now
+                self._send(session.ack, sender)  # a resent HELLO: same answer, no reset
+                return
+            if now - session.last_heard < LEASE_S:
+                dropped[DropReason.WRONG_PEER if sender != session.peer else DropReason.WRONG_SESSION] += 1
+                return
+            self.log(f"plant_fmu: session {session.id:#018x} silent for {now - session.last_heard:.1f} s, replaced")
+            self.session = None
+        self._last_valid = now
+        if hello.mode is not self.mode:
+            self._send(Bye(hello.session, f"mode mismatch: this plant serves {self.mode.value}"), sender)
+            return
+        try:
+            self.plant.reset(start_time=0.0, parameters=dict(hello.params),
+                             initial=InitialState(pos=hello.pos0, vel=hello.vel0, yaw=hello.yaw0))
+        except PlantError as exc:
+            self._send(Bye(hello.session, str(exc)[:200]), sender)
+            return
+        ack = HelloAck(session=hello.session, model_name=self.plant.model_name, guid=self.plant.guid,
+                       fmi_version=self.plant.fmi_version, variables=self.plant.binding.variables,
+                       mode=self.mode, dt=hello.dt)
+        session = Session(id=hello.session, peer=sender, hello=hello, ack=ack, dt=hello.dt, last_heard=now, t0=now)
+        self.session = session
+        self.sessions_served += 1
+        self._send(ack, sender)
+
+    def _command(self, session: Session, cmd: Command) -> None:
+        if self.mode is Mode.REALTIME:
+            if cmd.seq > session.last_seq:
+                session.last_seq = cmd.seq
+                session.command = (cmd.a, cmd.yaw)
+            else:
+                self.transport.counters.dropped[DropReason.STALE] += 1
+            return
+        if cmd.seq == session.last_seq and session.last_state is not None:
+            self.transport.counters.dropped[DropReason.DUPLICATE] += 1
+            self._send(session.last_state, session.peer)
+            return
+        if cmd.seq < session.last_seq:
+            self.transport.counters.dropped[DropReason.STALE] += 1
+            return
+        state = self._step(session, cmd.a, cmd.yaw)
+        session.last_seq = cmd.seq
+        session.last_state = self._reply(session, cmd.seq, state, StateFlags(0))
+
+    # ---- helpers ----
+
+    def _step(self, session: Session, accel, yaw: float) -> PlantState:
+        t = session.steps * session.dt  # communication points t0 + n*dt, never accumulated
+        state = self.plant.step(t, session.dt, accel, yaw)
+        session.steps += 1
+        return state
+
+    def _fail(self, session: Session, exc: Exception) -> None:
+        """The FMU failed: tell the controller and end the session; the process keeps serving."""
+        self.log(f"plant_fmu: session {session.id:#018x} ended: {exc}")
+        self._send(Bye(session.id, f"plant failed: {exc}"[:200]), session.peer)
+        self.session = None
+
+    def _reply(self, session: Session, seq: int, s: PlantState, flags: StateFlags) -> State | None:
+        """Send STATE seq; a diverged plant (non-finite or beyond the protocol's caps) ends the session."""
+        try:
+            state = State(session.id, seq, s.t, s.pos, s.vel, s.att, s.rates, s.thrust, int(flags))
+        except InvalidMessage as exc:
+            self._fail(session, PlantError(f"state out of range at t = {s.t:.3f} s ({exc})"))
+            return None
+        self._send(state, session.peer)
+        return state
+
+    def _send(self, msg: Message, addr: Address) -> None:
+        self.transport.send(msg, addr)
