@@ -1,0 +1,418 @@
+"""The decomposed environment: a 3D grid of cubic cells, obstacles, requests and fine-resolution regions.
+
+Sources: thesis section 3.2 (the environment E = (C, S, L_s, D, L_d(t))), section 5.3 (fine resolution);
+`shared/MATH.md`, "Conventions" and "Planning".
+
+Conventions: a cell is an integer triple (i, j, k) of a grid of shape (nx, ny, nz); cell (i, j, k) of size h
+spans [i*h, (i+1)*h) x [j*h, (j+1)*h) x [k*h, (k+1)*h). Two cells are adjacent when they share a face
+(6 neighbours). A coarse cell is *free* when it is neither an obstacle nor a fine-resolution region: a fine
+region holds obstacles smaller than a cell, so at coarse resolution it is occupied (thesis figure 13), and
+only the fine-resolution resolver plans through it. For the offline distances of the global transition
+system a fine region counts as *passable* when its free fine cells connect two different faces of it.
+
+Global requests (S, L_s) are static: a name carried by one or more cells. Local requests (D, L_d(t)) appear
+at a time, may disappear, and have a priority (lower number = more urgent). No two requests share a cell.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections import deque
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+Cell = tuple[int, int, int]
+
+FACE_STEPS: tuple[Cell, ...] = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
+FINE_REFINEMENTS = (2, 3)
+_NAME = re.compile(r"[a-z][a-z0-9_]*")
+_RESERVED_NAMES = frozenset({"true", "false"})
+
+
+class WorldError(ValueError):
+    """Base of the errors a bad environment description raises; each message is one line."""
+
+
+class OutOfBoundsError(WorldError):
+    """A cell outside the grid."""
+
+
+class BlockedCellError(WorldError):
+    """A request (or the start) on an obstacle or inside a fine-resolution region."""
+
+
+class OverlappingRequestsError(WorldError):
+    """Two requests on the same cell."""
+
+
+class UnreachableRequestError(WorldError):
+    """A request cell that no free path connects to the other request cells (or to the start)."""
+
+
+class RequestNameError(WorldError):
+    """A request name that is not a valid proposition, or used both as a global and a local request."""
+
+
+class FineRegionError(WorldError):
+    """A malformed fine-resolution region."""
+
+
+def add(cell: Cell, step: Cell) -> Cell:
+    """The cell `cell + step`."""
+    return (cell[0] + step[0], cell[1] + step[1], cell[2] + step[2])
+
+
+def manhattan(a: Cell, b: Cell) -> int:
+    """|a - b|_1 in cells (the heuristic of Ulusoy & Belta 2014)."""
+    return abs(a[0] - b[0]) + abs(a[1] - b[1]) + abs(a[2] - b[2])
+
+
+def _as_cell(value: Iterable[int], what: str) -> Cell:
+    cell = tuple(value)
+    if len(cell) != 3 or not all(isinstance(c, int | np.integer) and not isinstance(c, bool) for c in cell):
+        raise WorldError(f"{what}: expected a cell of three integers, found {value!r}")
+    return (int(cell[0]), int(cell[1]), int(cell[2]))
+
+
+def _check_name(name: str, what: str) -> None:
+    if not isinstance(name, str) or not _NAME.fullmatch(name) or name in _RESERVED_NAMES:
+        raise RequestNameError(f"{what}: request name {name!r} must match [a-z][a-z0-9_]* and not be 'true' or 'false'")
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned block of obstacle cells, from `lo` to `hi` inclusive."""
+
+    lo: Cell  # cell indices
+    hi: Cell  # cell indices, inclusive
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "lo", _as_cell(self.lo, "box lo"))
+        object.__setattr__(self, "hi", _as_cell(self.hi, "box hi"))
+        if any(a > b for a, b in zip(self.lo, self.hi, strict=True)):
+            raise WorldError(f"obstacle box: lo {self.lo} must not exceed hi {self.hi} on any axis")
+
+
+@dataclass(frozen=True)
+class LocalRequest:
+    """A local dynamic request (thesis section 3.2): active on [appear_t, disappear_t)."""
+
+    name: str
+    cell: Cell  # cell indices
+    appear_t: float  # s, simulated time at which it appears
+    disappear_t: float | None = None  # s; None: it stays until served
+    priority: int = 0  # lower number = more urgent (thesis: prio(extinguish) = 0 < prio(assist) = 1)
+
+    def __post_init__(self) -> None:
+        _check_name(self.name, "local request")
+        object.__setattr__(self, "cell", _as_cell(self.cell, f"local request {self.name!r}"))
+        if not math.isfinite(self.appear_t) or self.appear_t < 0:
+            raise WorldError(f"local request {self.name!r}: appear_t must be >= 0 s, found {self.appear_t}")
+        if self.disappear_t is not None and not self.disappear_t > self.appear_t:
+            raise WorldError(
+                f"local request {self.name!r}: disappear_t ({self.disappear_t} s) must exceed "
+                f"appear_t ({self.appear_t} s)"
+            )
+        if isinstance(self.priority, bool) or not isinstance(self.priority, int) or self.priority < 0:
+            raise WorldError(f"local request {self.name!r}: priority must be an integer >= 0")
+
+    def active_at(self, t: float) -> bool:
+        """Whether the request exists at time t (s)."""
+        return self.appear_t <= t and (self.disappear_t is None or t < self.disappear_t)
+
+
+@dataclass(frozen=True)
+class FineRegion:
+    """A coarse cell decomposed at `refinement` (2 or 3) per axis, with some fine cells occupied.
+
+    Fine obstacles are given by their index inside the coarse cell, each component in [0, refinement).
+    """
+
+    cell: Cell  # coarse cell indices
+    refinement: int  # fine cells per coarse cell edge (2 or 3)
+    obstacles: frozenset[Cell]  # fine indices local to the coarse cell
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "cell", _as_cell(self.cell, "fine region"))
+        if self.refinement not in FINE_REFINEMENTS:
+            raise FineRegionError(f"fine region {self.cell}: refinement must be 2 or 3, found {self.refinement}")
+        obstacles = frozenset(_as_cell(c, f"fine region {self.cell} obstacle") for c in self.obstacles)
+        r = self.refinement
+        for c in obstacles:
+            if not all(0 <= x < r for x in c):
+                raise FineRegionError(f"fine region {self.cell}: fine obstacle {c} is outside [0, {r}) per axis")
+        if not obstacles:
+            raise FineRegionError(f"fine region {self.cell}: no fine obstacle (use a free cell instead)")
+        object.__setattr__(self, "obstacles", obstacles)
+
+    def is_traversable(self) -> bool:
+        """Whether some connected set of free fine cells touches two different faces of the coarse cell."""
+        r = self.refinement
+        free = np.ones((r, r, r), dtype=bool)
+        for c in self.obstacles:
+            free[c] = False
+        labels, count = ndimage.label(free)
+        for component in range(1, count + 1):
+            idx = np.argwhere(labels == component)
+            faces = sum(int((idx[:, a] == 0).any()) + int((idx[:, a] == r - 1).any()) for a in range(3))
+            if faces >= 2:
+                return True
+        return False
+
+
+@dataclass(frozen=True, eq=False)
+class Environment:
+    """The grid world: shape, cell size, obstacles, requests and fine regions; validated on construction.
+
+    `global_requests` maps a proposition name to the cells carrying it. Raises a `WorldError` subclass
+    with a one-line message for an out-of-bounds cell, a request on an obstacle, two requests on one cell,
+    a request cell that free space does not connect to the others, or a malformed name or fine region.
+    """
+
+    shape: tuple[int, int, int]  # (nx, ny, nz) cells
+    cell_size: float = 1.0  # m, the edge h of a coarse cell
+    obstacles: frozenset[Cell] = frozenset()  # cell indices
+    obstacle_boxes: tuple[Box, ...] = ()
+    global_requests: Mapping[str, frozenset[Cell]] = field(default_factory=dict)
+    local_requests: tuple[LocalRequest, ...] = ()
+    fine_regions: tuple[FineRegion, ...] = ()
+    _blocked: NDArray[np.bool_] = field(init=False, repr=False)  # occupied at coarse resolution
+    _impassable: NDArray[np.bool_] = field(init=False, repr=False)  # occupied for offline distances
+    _labels: Mapping[Cell, frozenset[str]] = field(init=False, repr=False)
+    _fine: Mapping[Cell, FineRegion] = field(init=False, repr=False)
+    _graphs: dict[frozenset[Cell], csr_matrix] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        shape = tuple(self.shape)
+        if len(shape) != 3 or not all(isinstance(n, int) and n >= 1 for n in shape):
+            raise WorldError(f"grid shape must be three integers >= 1, found {self.shape!r}")
+        set_ = object.__setattr__
+        set_(self, "shape", shape)
+        if not (math.isfinite(self.cell_size) and self.cell_size > 0):
+            raise WorldError(f"cell size must be a finite length > 0 m, found {self.cell_size}")
+        set_(self, "obstacles", frozenset(self._in_bounds(c, "obstacle") for c in self.obstacles))
+        boxes = tuple(b if isinstance(b, Box) else Box(*b) for b in self.obstacle_boxes)
+        for b in boxes:
+            self._in_bounds(b.lo, "obstacle box lo")
+            self._in_bounds(b.hi, "obstacle box hi")
+        set_(self, "obstacle_boxes", boxes)
+        blocked = np.zeros(shape, dtype=bool)
+        for c in self.obstacles:
+            blocked[c] = True
+        for b in boxes:
+            blocked[b.lo[0] : b.hi[0] + 1, b.lo[1] : b.hi[1] + 1, b.lo[2] : b.hi[2] + 1] = True
+        impassable = blocked.copy()
+        fine: dict[Cell, FineRegion] = {}
+        for region in self.fine_regions:
+            c = self._in_bounds(region.cell, "fine region")
+            if c in fine:
+                raise FineRegionError(f"fine region {c} is given twice")
+            if blocked[c]:
+                raise FineRegionError(f"fine region {c} is also an obstacle cell")
+            fine[c] = region
+            blocked[c] = True
+            impassable[c] = not region.is_traversable()
+        set_(self, "fine_regions", tuple(fine.values()))
+        set_(self, "_blocked", blocked)
+        set_(self, "_impassable", impassable)
+        set_(self, "_fine", MappingProxyType(fine))
+        set_(self, "_graphs", {})
+        self._set_requests()
+        self._check_connected()
+
+    # ---- validation -------------------------------------------------------------------------------------
+
+    def _in_bounds(self, value: Iterable[int], what: str) -> Cell:
+        cell = _as_cell(value, what)
+        if not self.in_bounds(cell):
+            raise OutOfBoundsError(f"{what} cell {cell} is outside the grid of shape {self.shape}")
+        return cell
+
+    def _set_requests(self) -> None:
+        owner: dict[Cell, str] = {}
+        labels: dict[Cell, frozenset[str]] = {}
+        requests: dict[str, frozenset[Cell]] = {}
+
+        def claim(cell: Cell, what: str) -> None:
+            if self._blocked[cell]:
+                raise BlockedCellError(f"{what} is on cell {cell}, which is an obstacle or a fine region")
+            if cell in owner:
+                raise OverlappingRequestsError(f"{what} and {owner[cell]} are both on cell {cell}")
+            owner[cell] = what
+
+        for name, cells in self.global_requests.items():
+            _check_name(name, "global request")
+            cell_set = frozenset(self._in_bounds(c, f"global request {name!r}") for c in cells)
+            if not cell_set:
+                raise WorldError(f"global request {name!r} has no cell")
+            for cell in sorted(cell_set):
+                claim(cell, f"global request {name!r}")
+                labels[cell] = frozenset({name})
+            requests[name] = cell_set
+        local = tuple(self.local_requests)
+        for req in local:
+            if req.name in requests:
+                raise RequestNameError(f"request name {req.name!r} is used by both a global and a local request")
+            self._in_bounds(req.cell, f"local request {req.name!r}")
+            claim(req.cell, f"local request {req.name!r}")
+        object.__setattr__(self, "global_requests", MappingProxyType(requests))
+        object.__setattr__(self, "local_requests", local)
+        object.__setattr__(self, "_labels", MappingProxyType(labels))
+
+    def _check_connected(self) -> None:
+        cells = sorted(self.request_cells())
+        if len(cells) < 2:
+            return
+        components, _ = ndimage.label(~self._impassable)
+        home = components[cells[0]]
+        for cell in cells[1:]:
+            if components[cell] != home:
+                raise UnreachableRequestError(
+                    f"{self.describe(cell)} at cell {cell} cannot be reached from "
+                    f"{self.describe(cells[0])} at cell {cells[0]}: obstacles separate them"
+                )
+
+    def check_start(self, start: Iterable[int]) -> Cell:
+        """Validate a start cell: in the grid, free, and connected to every request cell. Returns it."""
+        cell = self._in_bounds(start, "start")
+        if self._blocked[cell]:
+            raise BlockedCellError(f"start cell {cell} is an obstacle or a fine region")
+        requests = sorted(self.request_cells())
+        if requests:
+            components, _ = ndimage.label(~self._impassable)
+            for req in requests:
+                if components[req] != components[cell]:
+                    raise UnreachableRequestError(
+                        f"{self.describe(req)} at cell {req} cannot be reached from the start cell {cell}"
+                    )
+        return cell
+
+    def describe(self, cell: Cell) -> str:
+        """A short name for what is on a request cell (for messages)."""
+        for name in sorted(self.labels(cell)):
+            return f"global request {name!r}"
+        for req in self.local_requests:
+            if req.cell == cell:
+                return f"local request {req.name!r}"
+        return "cell"
+
+    # ---- queries ----------------------------------------------------------------------------------------
+
+    def in_bounds(self, cell: Cell) -> bool:
+        """Whether the cell lies in the grid."""
+        return all(0 <= c < n for c, n in zip(cell, self.shape, strict=True))
+
+    def is_free(self, cell: Cell) -> bool:
+        """Whether a coarse route may use the cell: inside the grid, not an obstacle, not a fine region."""
+        return self.in_bounds(cell) and not self._blocked[cell]
+
+    def is_obstacle(self, cell: Cell) -> bool:
+        """Whether the cell is a (coarse) obstacle cell; a fine region is not one."""
+        return self.in_bounds(cell) and bool(self._blocked[cell]) and cell not in self._fine
+
+    def fine_region(self, cell: Cell) -> FineRegion | None:
+        """The fine-resolution region at a coarse cell, if any."""
+        return self._fine.get(cell)
+
+    def neighbours(self, cell: Cell) -> list[Cell]:
+        """The free face-adjacent cells, in the fixed order of FACE_STEPS."""
+        return [n for n in (add(cell, s) for s in FACE_STEPS) if self.is_free(n)]
+
+    def labels(self, cell: Cell) -> frozenset[str]:
+        """L_s(cell): the names of the global requests on the cell (empty for other cells)."""
+        return self._labels.get(cell, frozenset())
+
+    def global_request_cells(self) -> frozenset[Cell]:
+        """The cells that carry a global request."""
+        return frozenset(self._labels)
+
+    def request_cells(self) -> frozenset[Cell]:
+        """The cells that carry a global or a local request."""
+        return self.global_request_cells() | {r.cell for r in self.local_requests}
+
+    def active_local_requests(self, t: float) -> tuple[LocalRequest, ...]:
+        """The local requests that exist at time t (s), before removing the served ones."""
+        return tuple(r for r in self.local_requests if r.active_at(t))
+
+    @property
+    def blocked(self) -> NDArray[np.bool_]:
+        """Read-only occupancy at coarse resolution (obstacles and fine regions), shape `shape`."""
+        view = self._blocked.view()
+        view.flags.writeable = False
+        return view
+
+    # ---- distances --------------------------------------------------------------------------------------
+
+    def shortest_path(self, start: Cell, goal: Cell) -> list[Cell] | None:
+        """A shortest route of free cells from start to goal (breadth-first search), or None."""
+        if not (self.is_free(start) and self.is_free(goal)):
+            return None
+        parent: dict[Cell, Cell | None] = {start: None}
+        queue = deque([start])
+        while queue:
+            cell = queue.popleft()
+            if cell == goal:
+                path = [cell]
+                while (prev := parent[path[-1]]) is not None:
+                    path.append(prev)
+                return path[::-1]
+            for n in self.neighbours(cell):
+                if n not in parent:
+                    parent[n] = cell
+                    queue.append(n)
+        return None
+
+    def shortest_path_length(self, start: Cell, goal: Cell) -> int | None:
+        """Length in cell steps of a shortest free route from start to goal, or None if there is none."""
+        path = self.shortest_path(start, goal)
+        return None if path is None else len(path) - 1
+
+    def distance_field(self, source: Cell, sinks: frozenset[Cell] = frozenset()) -> NDArray[np.float64]:
+        """Obstacle-aware path lengths (cell steps) from `source` to every cell, inf where unreachable.
+
+        Paths run through passable cells (free cells and traversable fine regions) and may end in, but not
+        pass through, a cell of `sinks` (the other request cells, for the global transition system).
+        Computed with scipy's breadth-first Dijkstra on a sparse face-adjacency graph, which is built once
+        per sink set and kept.
+        """
+        graph = self._graphs.get(sinks)
+        if graph is None:
+            graph = self._graphs[sinks] = self._adjacency(sinks)
+        flat = np.full(graph.shape[0], np.inf)
+        starts = [n for n in (add(source, s) for s in FACE_STEPS) if self.in_bounds(n) and not self._impassable[n]]
+        if starts:
+            idx = [int(np.ravel_multi_index(n, self.shape)) for n in starts]
+            flat = dijkstra(graph, directed=True, indices=idx, unweighted=True, min_only=True) + 1.0
+        flat[np.ravel_multi_index(source, self.shape)] = 0.0
+        return flat.reshape(self.shape)
+
+    def _adjacency(self, sinks: frozenset[Cell]) -> csr_matrix:
+        """Directed face adjacency over passable cells; sink cells have no outgoing edge."""
+        n = int(np.prod(self.shape))
+        index = np.arange(n).reshape(self.shape)
+        open_ = ~self._impassable
+        leaves = open_.copy()
+        for c in sinks:
+            leaves[c] = False
+        rows, cols = [], []
+        for axis in range(3):
+            lo = [slice(None)] * 3
+            hi = [slice(None)] * 3
+            lo[axis] = slice(0, -1)
+            hi[axis] = slice(1, None)
+            a, b = tuple(lo), tuple(hi)
+            forward = leaves[a] & open_[b]
+            backward = leaves[b] & open_[a]
+            rows += [index[a][forward], index[b][backward]]
+            cols += [index[b][forward], index[a][backward]]
+        r = np.concatenate(rows)
+        c = np.concatenate(cols)
+        return csr_matrix((np.ones(r.size), (r, c)), shape=(n, n))

@@ -1,0 +1,157 @@
+"""The local plan resolver: plan on a refined grid when the coarse window has no route (thesis section 5.3).
+
+Sources: thesis section 5.3 (figures 13 and 14) and section 5.4 (Algorithm 2: slow flight mode while a
+route cell is high resolution).
+
+When the coarse local step finds no reachable target and a fine-resolution region lies in the sensing
+window, every coarse cell of the window is split into R^3 fine cells, R the least common multiple of the
+refinements of the regions there (2, 3 or 6). A fine cell is free when its coarse cell is free, or when its
+coarse cell is a fine region and the fine cell is not one of that region's fine obstacles. The same goals
+as the coarse step (receding_horizon.goals) are then scored with fine distances, counted in coarse cells
+(fine steps / R), and the route runs to the first fine cell of the chosen coarse target.
+
+Speed contract: a FineRoute is flown with the same vector fields on cells of size h/R, at the vehicle's
+slow speed (the scenario's `slow_speed`): the tracking-error bound 2*v_max/k scales with the speed and must
+fit the finer cells (thesis sections 2.5 and 5.3). Switching back: the target is a free coarse cell and the
+fine route ends inside it, so once the vehicle's coarse cell is the target, it is out of the fine region and
+the receding horizon resumes at normal speed (`FineResolutionSupervisor.on_cell`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from itertools import product as cartesian
+
+from planner_controller.environment import Cell, Environment, LocalRequest
+from planner_controller.product import PlanningError, Product, ProductState
+from planner_controller.receding_horizon import (
+    Choice,
+    ModeSwitch,
+    PlannerMode,
+    TargetKind,
+    Window,
+    choose,
+    goals,
+    trace,
+    window_search,
+)
+
+
+@dataclass(frozen=True)
+class FineRoute:
+    """A route of fine cells out of a fine region; fly it at the slow speed (module docstring)."""
+
+    cells: tuple[Cell, ...]  # face-adjacent fine cells on the grid refined by `refinement`
+    refinement: int  # R: fine cells per coarse cell edge
+    cell_size: float  # m, h / R
+    target: Cell  # the coarse target cell; the route ends in its first fine cell
+    choice: Choice  # the goal chosen, as the coarse step would report it
+
+    def coarse_cells(self) -> tuple[Cell, ...]:
+        """The coarse cells the route passes, in order, without repeats."""
+        out: list[Cell] = []
+        for f in self.cells:
+            c = coarse_of(f, self.refinement)
+            if not out or out[-1] != c:
+                out.append(c)
+        return tuple(out)
+
+
+def coarse_of(fine: Cell, refinement: int) -> Cell:
+    """The coarse cell that contains a fine cell."""
+    return (fine[0] // refinement, fine[1] // refinement, fine[2] // refinement)
+
+
+def fine_cells_of(cell: Cell, refinement: int) -> list[Cell]:
+    """The R^3 fine cells of a coarse cell."""
+    r = refinement
+    return [(cell[0] * r + a, cell[1] * r + b, cell[2] * r + c) for a, b, c in cartesian(range(r), repeat=3)]
+
+
+def refinement_near(env: Environment, window: Window) -> int | None:
+    """R for a window: the lcm of the refinements of the fine regions in it, or None if it has none."""
+    rs = {region.refinement for region in env.fine_regions if window.contains(region.cell)}
+    return math.lcm(*rs) if rs else None
+
+
+def _fine_free(env: Environment, window: Window, refinement: int) -> frozenset[Cell]:
+    """The free fine cells of the window refined by R."""
+    free: set[Cell] = set()
+    ranges = (range(a, b + 1) for a, b in zip(window.lo, window.hi, strict=True))
+    for cell in cartesian(*ranges):
+        if env.is_free(cell):
+            free.update(fine_cells_of(cell, refinement))
+            continue
+        region = env.fine_region(cell)
+        if region is None:
+            continue
+        scale = refinement // region.refinement
+        for f in fine_cells_of(cell, refinement):
+            local = tuple((x - c * refinement) // scale for x, c in zip(f, cell, strict=True))
+            if local not in region.obstacles:
+                free.add(f)
+    return frozenset(free)
+
+
+def resolve(
+    env: Environment,
+    product: Product,
+    p: ProductState,
+    cell: Cell,
+    position: Sequence[float],
+    sensor_range: int,
+    local_requests: Sequence[LocalRequest] = (),
+    enabled: frozenset[str] = frozenset(),
+) -> FineRoute | None:
+    """A fine route toward the receding horizon's goals from the vehicle at `position` (m) in coarse cell
+    `cell`, or None when no fine region lies in the window or the refined grid has no route either."""
+    window = Window.around(env, cell, sensor_range)
+    r = refinement_near(env, window)
+    if r is None:
+        return None
+    g = goals(env, product, p, window, window.free_cells(env), local_requests, enabled)
+    fine_size = env.cell_size / r
+    # The fine cell of the vehicle, kept inside its coarse cell against rounding at a facet.
+    i, j, k = (min(max(math.floor(x / fine_size), c * r), c * r + r - 1) for x, c in zip(position, cell, strict=True))
+    start: Cell = (i, j, k)
+    free = _fine_free(env, window, r)
+    sinks = frozenset(f for c in g.sinks if c != cell for f in fine_cells_of(c, r))
+    dist, parent = window_search(free, start, sinks)
+    entry: dict[Cell, Cell] = {}
+    for f in sorted(dist, key=lambda f: (dist[f], f)):
+        entry.setdefault(coarse_of(f, r), f)
+    choice = choose(g, cell, {c: dist[f] / r for c, f in entry.items()})
+    if choice.kind is TargetKind.NONE or choice.target is None:
+        return None
+    route = trace(parent, start, entry[choice.target])
+    return FineRoute(route, r, fine_size, choice.target, choice)
+
+
+class FineResolutionSupervisor:
+    """The mode switch in and out of fine resolution (thesis section 5.4, Algorithm 2).
+
+    `engage` is called with a route from `resolve`; `on_cell` with every coarse cell the vehicle enters,
+    and it switches back to the receding horizon once the vehicle is in the route's coarse target cell.
+    """
+
+    def __init__(self) -> None:
+        self.mode = PlannerMode.RECEDING_HORIZON
+        self.route: FineRoute | None = None
+
+    def engage(self, route: FineRoute, cell: Cell) -> ModeSwitch:
+        """Start flying a fine route (at the slow speed)."""
+        if self.route is not None:
+            raise PlanningError("a fine route is already being flown")
+        self.route = route
+        self.mode = PlannerMode.FINE_RESOLUTION
+        return ModeSwitch(PlannerMode.RECEDING_HORIZON, PlannerMode.FINE_RESOLUTION, "no_coarse_route", cell)
+
+    def on_cell(self, cell: Cell) -> ModeSwitch | None:
+        """Switch back once the vehicle's coarse cell is the fine route's target."""
+        if self.route is None or cell != self.route.target:
+            return None
+        self.route = None
+        self.mode = PlannerMode.RECEDING_HORIZON
+        return ModeSwitch(PlannerMode.FINE_RESOLUTION, PlannerMode.RECEDING_HORIZON, "left_fine_region", cell)

@@ -1,0 +1,265 @@
+"""The receding-horizon local step of Ulusoy & Belta (IJRR 2014), in 3D.
+
+Sources: thesis section 3.2 and figure 6; Ulusoy & Belta 2014 (algorithm "local planning"); `shared/MATH.md`,
+"Planning", "Local step".
+
+At every replan, with the vehicle in cell c and the product automaton in state p:
+
+1. Sensing window: the free cells of the cube of side 2*range + 1 centred on c (clipped to the grid). Its
+   *boundary* is the part of the window on the faces of that cube.
+2. Serviceable local requests: the sensed ones (cell in the window) whose name the local specification
+   enables. If some are reachable, the target is the nearest cell among those of the highest priority
+   (lowest number).
+3. Otherwise, for each successor p' of p allowed by the progress rule (V(p') < V(p), unless V(p) = 0):
+   if cell(p') is in the window it is the target, scored local distance + V(p'); else every boundary cell
+   b is, scored local distance + |b - cell(p')|_1 + V(p'). The least score wins.
+4. Routes avoid every request cell but their own target: request cells are entered only as a target, so
+   one breadth-first search per replan, with the request cells as sinks, gives every distance needed.
+
+Ties are broken by (score, kind, cell, Büchi state) so that a replan is deterministic. The result is a
+route for the controller: face-adjacent free cells from c to the target (just [c] when the target is c,
+a product self-loop that re-reads c's label).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from planner_controller.environment import FACE_STEPS, Cell, Environment, LocalRequest, add, manhattan
+from planner_controller.product import Product, ProductState
+
+
+class PlannerMode(Enum):
+    """What produces the routes the controller flies."""
+
+    RECEDING_HORIZON = "receding_horizon"  # the local step of this module
+    GLOBAL_FALLBACK = "global_fallback"  # an A* route out of a live-lock (livelock.py)
+    FINE_RESOLUTION = "fine_resolution"  # a route of fine cells through a fine region (fine_resolution.py)
+
+
+@dataclass(frozen=True)
+class ModeSwitch:
+    """A change of planner mode, for the caller to log as an event."""
+
+    previous: PlannerMode
+    mode: PlannerMode
+    reason: str  # a short reason code, e.g. "no_progress", "left_trap", "route_done"
+    cell: Cell  # the vehicle's coarse cell when it switched
+
+
+class TargetKind(Enum):
+    """What a local plan heads for."""
+
+    LOCAL_REQUEST = "local_request"  # a serviceable local request
+    GLOBAL_REQUEST = "global_request"  # cell(p') of a product successor, inside the window
+    BOUNDARY = "boundary"  # a boundary cell toward cell(p') outside the window
+    NONE = "none"  # no target is reachable inside the window
+
+
+@dataclass(frozen=True)
+class Window:
+    """The sensing cube of side 2*sensor_range + 1 centred on a cell, clipped to the grid."""
+
+    center: Cell
+    sensor_range: int  # cells
+    lo: Cell  # lowest corner inside the grid
+    hi: Cell  # highest corner inside the grid, inclusive
+
+    @classmethod
+    def around(cls, env: Environment, center: Cell, sensor_range: int) -> Window:
+        if isinstance(sensor_range, bool) or not isinstance(sensor_range, int) or sensor_range < 1:
+            raise ValueError(f"sensor range must be an integer >= 1 cell, found {sensor_range!r}")
+        (i, j, k), (nx, ny, nz), r = center, env.shape, sensor_range
+        lo = (max(0, i - r), max(0, j - r), max(0, k - r))
+        hi = (min(nx - 1, i + r), min(ny - 1, j + r), min(nz - 1, k + r))
+        return cls(center, sensor_range, lo, hi)
+
+    def contains(self, cell: Cell) -> bool:
+        return all(a <= c <= b for a, c, b in zip(self.lo, cell, self.hi, strict=True))
+
+    def is_boundary(self, cell: Cell) -> bool:
+        """Whether the cell lies on a face of the (unclipped) sensing cube."""
+        return any(abs(c - m) == self.sensor_range for c, m in zip(cell, self.center, strict=True))
+
+    def free_cells(self, env: Environment) -> frozenset[Cell]:
+        """The free coarse cells of the window."""
+        lo, hi = self.lo, self.hi
+        sub = env.blocked[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1, lo[2] : hi[2] + 1]
+        return frozenset((int(i) + lo[0], int(j) + lo[1], int(k) + lo[2]) for i, j, k in np.argwhere(~sub))
+
+
+@dataclass(frozen=True)
+class Goals:
+    """What the local step may aim at in one replan, before any distance is known.
+
+    Shared by the coarse local step and the fine-resolution resolver, which score them with their own
+    distances.
+    """
+
+    local: tuple[tuple[LocalRequest, ...], ...]  # serviceable local requests, by priority level (urgent first)
+    inside: tuple[tuple[ProductState, float], ...]  # allowed successors p' with cell(p') in the window, V(p')
+    outside: tuple[tuple[ProductState, float], ...]  # allowed successors outside the window, V(p')
+    boundary: tuple[Cell, ...]  # free boundary cells that carry no request, sorted
+    sinks: frozenset[Cell]  # request cells in the window: entered only as a target
+
+
+@dataclass(frozen=True)
+class Choice:
+    """The selected target of a replan."""
+
+    kind: TargetKind
+    target: Cell | None  # the coarse cell to reach (None for NONE)
+    product_target: ProductState | None  # p' the plan heads for (for NONE: the best one by |.|_1 + V)
+    local_request: LocalRequest | None
+    cost: float  # cells: the score of the target (local distance for a local request), inf for NONE
+
+
+@dataclass(frozen=True)
+class LocalPlan:
+    """A route from the vehicle's cell to the chosen target, and what that target is."""
+
+    route: tuple[Cell, ...]  # face-adjacent free cells, route[0] = the current cell; () for NONE
+    choice: Choice
+
+    @property
+    def kind(self) -> TargetKind:
+        return self.choice.kind
+
+    @property
+    def target(self) -> Cell | None:
+        return self.choice.target
+
+    @property
+    def product_target(self) -> ProductState | None:
+        return self.choice.product_target
+
+
+def progress_allowed(product: Product, p: ProductState, q: ProductState) -> bool:
+    """The progress rule of Ulusoy & Belta: V(q) < V(p), unless V(p) = 0 (p accepting)."""
+    vp, vq = product.energy(p), product.energy(q)
+    return math.isfinite(vq) and (vp == 0 or vq < vp)
+
+
+def goals(
+    env: Environment,
+    product: Product,
+    p: ProductState,
+    window: Window,
+    free: frozenset[Cell],
+    local_requests: Sequence[LocalRequest],
+    enabled: frozenset[str],
+) -> Goals:
+    """The candidate targets of one replan (steps 1-3 of the module docstring, without distances).
+
+    `free` are the window's free cells; `local_requests` are the requests active and not yet served;
+    `enabled` is the local specification's enabled set.
+    """
+    sensed = [r for r in local_requests if window.contains(r.cell)]
+    serviceable = sorted((r for r in sensed if r.name in enabled), key=lambda r: (r.priority, r.cell))
+    levels: dict[int, list[LocalRequest]] = {}
+    for r in serviceable:
+        levels.setdefault(r.priority, []).append(r)
+    inside: list[tuple[ProductState, float]] = []
+    outside: list[tuple[ProductState, float]] = []
+    for q in product.successors(p):
+        if progress_allowed(product, p, q):
+            (inside if window.contains(q[0]) else outside).append((q, product.energy(q)))
+    sinks = frozenset(c for c in env.global_request_cells() if window.contains(c)) | {r.cell for r in sensed}
+    boundary = tuple(sorted(c for c in free if window.is_boundary(c) and c not in sinks))
+    return Goals(tuple(tuple(v) for _, v in sorted(levels.items())), tuple(inside), tuple(outside), boundary, sinks)
+
+
+def choose(goals: Goals, center: Cell, distance: Mapping[Cell, float]) -> Choice:
+    """Select the target from the goals, given local distances (cells; a missing cell is unreachable)."""
+    for level in goals.local:
+        reachable = [(distance[r.cell], r.cell, r) for r in level if r.cell in distance]
+        if reachable:
+            d, cell, req = min(reachable, key=lambda x: (x[0], x[1]))
+            return Choice(TargetKind.LOCAL_REQUEST, cell, None, req, d)
+    best: tuple[tuple[float, int, Cell, int], Choice] | None = None
+
+    def offer(score: float, kind: TargetKind, cell: Cell, q: ProductState) -> None:
+        nonlocal best
+        key = (score, 0 if kind is TargetKind.GLOBAL_REQUEST else 1, cell, q[1])
+        if best is None or key < best[0]:
+            best = (key, Choice(kind, cell, q, None, score))
+
+    for q, v in goals.inside:
+        if q[0] in distance:
+            offer(distance[q[0]] + v, TargetKind.GLOBAL_REQUEST, q[0], q)
+    if goals.outside and goals.boundary:
+        cells = np.array(goals.boundary)
+        reach = np.array([distance.get(b, math.inf) for b in goals.boundary])
+        if np.isfinite(reach).any():
+            for q, v in goals.outside:
+                scores = reach + np.abs(cells - np.array(q[0])).sum(axis=1) + v
+                i = int(np.argmin(scores))
+                offer(float(scores[i]), TargetKind.BOUNDARY, goals.boundary[i], q)
+    if best is not None:
+        return best[1]
+    allowed = goals.inside + goals.outside
+    heading = min(allowed, key=lambda qv: (manhattan(center, qv[0][0]) + qv[1], qv[0])) if allowed else None
+    return Choice(TargetKind.NONE, None, None if heading is None else heading[0], None, math.inf)
+
+
+def window_search(
+    free: frozenset[Cell], source: Cell, sinks: frozenset[Cell]
+) -> tuple[dict[Cell, float], dict[Cell, Cell]]:
+    """Breadth-first search over `free` cells from `source`; a sink cell is entered but not left.
+
+    Returns the distance (cell steps) of every reached cell and each one's predecessor.
+    """
+    dist: dict[Cell, float] = {source: 0}
+    parent: dict[Cell, Cell] = {}
+    queue = deque([source])
+    while queue:
+        cell = queue.popleft()
+        if cell in sinks and cell != source:
+            continue
+        d = dist[cell] + 1
+        for step in FACE_STEPS:
+            n = add(cell, step)
+            if n in free and n not in dist:
+                dist[n] = d
+                parent[n] = cell
+                queue.append(n)
+    return dist, parent
+
+
+def trace(parent: Mapping[Cell, Cell], source: Cell, target: Cell) -> tuple[Cell, ...]:
+    """The route source .. target from a search's predecessor map."""
+    route = [target]
+    while route[-1] != source:
+        route.append(parent[route[-1]])
+    return tuple(reversed(route))
+
+
+def local_step(
+    env: Environment,
+    product: Product,
+    p: ProductState,
+    cell: Cell,
+    sensor_range: int,
+    local_requests: Sequence[LocalRequest] = (),
+    enabled: frozenset[str] = frozenset(),
+) -> LocalPlan:
+    """One receding-horizon replan from `cell` in product state `p` (see the module docstring).
+
+    `sensor_range` is in cells; `local_requests` are the active, unserved local requests; `enabled` is the
+    local specification's enabled set. Never routes through an obstacle or another request's cell.
+    """
+    if not env.is_free(cell):
+        raise ValueError(f"the vehicle's cell {cell} is not a free cell")
+    window = Window.around(env, cell, sensor_range)
+    free = window.free_cells(env)
+    g = goals(env, product, p, window, free, local_requests, enabled)
+    dist, parent = window_search(free, cell, g.sinks)
+    choice = choose(g, cell, dist)
+    route = () if choice.target is None else trace(parent, cell, choice.target)
+    return LocalPlan(route, choice)
