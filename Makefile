@@ -10,8 +10,13 @@ FMUS := $(FMU_DIR)/quadrotor.fmu $(FMU_DIR)/double_integrator.fmu
 FMU ?= $(FMU_DIR)/quadrotor.fmu
 PORT ?= 47800
 MODE ?= lockstep
+HOST ?= 127.0.0.1
+SCENARIO ?= scenarios/routes/comparison.toml
+OUT ?= runs
+FMU_ARG = $(if $(filter command line environment,$(origin FMU)),--fmu $(FMU))
+MODE_ARG = $(if $(filter command line environment,$(origin MODE)),--mode $(MODE))
 
-.PHONY: install fmu plant test lint bench clean
+.PHONY: install fmu plant controller run replay test lint bench clean
 
 install: $(STAMP) $(FMUS)
 
@@ -26,6 +31,22 @@ $(FMUS) &: $(STAMP) $(FMU_SOURCES)
 
 fmu: $(STAMP)
 	$(PY) -m plant_fmu.build
+
+# the plant process alone, serving FMU on PORT (for `make controller`)
+plant: install
+	$(PY) -m plant_fmu --fmu $(FMU) --port $(PORT) --mode $(MODE) --bind $(HOST)
+
+# the controller alone, against a plant started by `make plant`
+controller: install
+	$(PY) -m planner_controller run $(SCENARIO) --plant $(HOST):$(PORT) --out $(OUT) $(MODE_ARG)
+
+# both processes: the controller starts its own plant and stops it afterwards
+run: install
+	$(PY) -m planner_controller run $(SCENARIO) --out $(OUT) $(FMU_ARG) $(MODE_ARG)
+
+replay: install
+	@test -n "$(RUN)" || { echo "make replay: set RUN=runs/<run folder>"; exit 2; }
+	$(PY) -m planner_controller replay $(RUN) $(FMU_ARG)
 
 test: install
 	$(PY) -m pytest -q

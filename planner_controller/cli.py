@@ -1,0 +1,90 @@
+"""Command line: `python -m planner_controller run|replay ...`.
+
+Exit codes: 0 the run completed; 1 it ended without completing (time limit, collision); 2 bad input (a
+scenario, an FMU, an argument); 3 a fault (the plant was lost or failed). Every error a user can cause is one
+line on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from planner_controller.controller import ExitStatus
+from planner_controller.scenario import ScenarioError, load
+
+EXIT_OK, EXIT_INCOMPLETE, EXIT_BAD_INPUT, EXIT_FAULT = 0, 1, 2, 3
+FAULTS = (ExitStatus.PLANT_LOST, ExitStatus.PLANT_ERROR, ExitStatus.INTERRUPTED)
+
+
+def plant_address(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, found {text!r}")
+    return host, int(port)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m planner_controller", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="fly a scenario")
+    run.add_argument("scenario", type=Path)
+    run.add_argument("--fmu", type=Path, help="plant FMU (default: the scenario's)")
+    run.add_argument("--mode", choices=["lockstep", "realtime"], help="clock mode (default: the scenario's)")
+    run.add_argument("--plant", type=plant_address, metavar="HOST:PORT",
+                     help="use a running plant (`make plant`) instead of starting one")
+    run.add_argument("--out", type=Path, default=Path("runs"), help="where run folders go (default: runs/)")
+    replay = sub.add_parser("replay", help="re-send a run's recorded commands to a plant, open loop")
+    replay.add_argument("run_dir", type=Path)
+    replay.add_argument("--fmu", type=Path, help="plant FMU (default: the one the run used)")
+    return p
+
+
+def summary(result, metrics: dict) -> str:
+    def fmt(key: str, unit: str = "", digits: int = 3) -> str:
+        value = metrics.get(key)
+        if value is None:
+            return "n/a"
+        return f"{value:.{digits}f}{unit}" if isinstance(value, float) else f"{value}{unit}"
+
+    lines = [
+        f"run folder: {result.folder}",
+        f"  status      {result.status.value}   completed: {metrics['completed']}",
+        f"  controller  {metrics['controller']}   v_max {metrics['v_max']} m/s   mode {metrics['mode']}",
+        f"  plant       {(metrics.get('fmu') or {}).get('model_name', 'n/a')}",
+        f"  sim time    {fmt('sim_time_s', ' s', 2)}   wall time {fmt('wall_time_s', ' s', 2)}",
+        f"  error       max {fmt('max_tracking_error_m', ' m')}   mean {fmt('mean_tracking_error_m', ' m')}"
+        f"   bound {fmt('bound_m', ' m')}   violated {metrics.get('bound_violated')}",
+        f"  safety      left cells {metrics['left_assigned_cells']}   max excursion "
+        f"{fmt('max_excursion_m', ' m')}   collided {metrics['collided']}",
+    ]
+    if metrics.get("lateness_p99_ms") is not None:
+        lines.append(f"  lateness    p50 {fmt('lateness_p50_ms', ' ms')}   p99 {fmt('lateness_p99_ms', ' ms')}")
+    if result.fault:
+        lines.append(f"  fault       {result.fault}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    from planner_controller import runtime
+
+    try:
+        if args.command == "run":
+            if args.fmu is not None and not args.fmu.is_file():
+                print(f"{args.fmu}: --fmu: expected an existing FMU file, found no such file", file=sys.stderr)
+                return EXIT_BAD_INPUT
+            scenario = load(args.scenario)
+            result = runtime.run_route(scenario, args.out, args.mode, args.fmu, args.plant)
+            print(summary(result, result.metrics))
+            if result.fault:
+                print(f"planner_controller: {result.fault}", file=sys.stderr)
+                return EXIT_FAULT
+            return EXIT_OK if result.status.completed else EXIT_INCOMPLETE
+        from planner_controller import replay
+
+        return replay.main(args.run_dir, args.fmu)
+    except ScenarioError as exc:
+        print(str(exc), file=sys.stderr)
+        return EXIT_BAD_INPUT

@@ -1,0 +1,91 @@
+"""The 200 Hz control step (DESIGN.md "One control tick"), free of I/O.
+
+Each tick: the route's progress index follows the cell of z; v = field(route, z); u_a = law(v, z, r, r');
+then z <- z + v dt (the kinematic model Sigma_k). u_a is held by the plant over [t, t + dt], during which
+z moves with v, so z, r, v and u_a of one tick all belong to the same instant t.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner_controller.interface import AccelerationLaw
+from planner_controller.kinematic import KinematicModel
+from planner_controller.vector_field import Cell, Route, cell_center, cell_of
+
+FloatArray = NDArray[np.float64]
+
+
+class ExitStatus(Enum):
+    """Why a run stopped; checked first in every iteration of the loop."""
+
+    RUNNING = "running"
+    GOAL = "goal"  # the route's last cell reached and held
+    TIMEOUT = "timeout"  # the scenario's duration elapsed first
+    COLLISION = "collision"  # the vehicle entered an obstacle cell or left the grid
+    NAN_VALUE = "nan_value"  # the plant returned a non-finite state
+    PLANT_LOST = "plant_lost"  # the plant stopped answering
+    PLANT_ERROR = "plant_error"  # the plant ended the session or failed
+    INTERRUPTED = "interrupted"  # the user stopped the run
+
+    @property
+    def completed(self) -> bool:
+        return self is ExitStatus.GOAL
+
+
+@dataclass(frozen=True)
+class Tick:
+    """Everything the controller knew and decided at time t."""
+
+    t: float  # s
+    z: FloatArray  # m, kinematic model position
+    v: FloatArray  # m/s, kinematic model velocity (the field at z)
+    r: FloatArray  # m, vehicle position
+    r_dot: FloatArray  # m/s, vehicle velocity
+    u_a: FloatArray  # m/s^2, acceleration command (clamped)
+    cell: Cell  # the cell of z
+    index: int  # route progress index
+
+    @property
+    def error(self) -> float:
+        """Tracking error |r - z| (m)."""
+        return float(np.linalg.norm(self.r - self.z))
+
+
+class RouteFollower:
+    """Flies Sigma_k along a route and turns it into acceleration commands for the plant."""
+
+    def __init__(self, route: Route, law: AccelerationLaw, dt: float, z0: FloatArray | None = None):
+        if not dt > 0.0:
+            raise ValueError(f"dt must be > 0 s, found {dt}")
+        self.law = law
+        self.dt = dt
+        self.route = route
+        self.model = KinematicModel(route.v_max)
+        self.index = 0
+        self.z = np.array(cell_center(route.cells[0], route.h) if z0 is None else z0, dtype=float)
+
+    def set_route(self, route: Route) -> None:
+        """Follow a new route (from the planner) from where z is now."""
+        self.route = route
+        self.model = KinematicModel(route.v_max)
+        self.index = route.advance(self.z, 0)
+
+    @property
+    def at_goal_cell(self) -> bool:
+        """Whether z is in the route's last cell."""
+        return self.index == len(self.route) - 1
+
+    def tick(self, t: float, r: FloatArray, r_dot: FloatArray) -> Tick:
+        route = self.route
+        self.index = route.advance(self.z, self.index)
+        z = self.z
+        v = route.field(z, self.index)
+        u_a = self.law.command(v, z, r, r_dot)
+        tick = Tick(t=t, z=z, v=v, r=r, r_dot=r_dot, u_a=u_a, cell=cell_of(z, route.h), index=self.index)
+        self.z = self.model.step(z, v, self.dt)
+        return tick

@@ -1,0 +1,131 @@
+"""Replay a run: re-send its recorded COMMANDs, open loop, to a plant (the same FMU or another).
+
+`python -m planner_controller replay RUN_DIR [--fmu PATH]` writes RUN_DIR/replay-<model>-<UTC stamp>/ with
+the replayed states (trace.csv), comparison.json (max and RMS position difference against the recorded
+states; `identical` is true when every recorded STATE is reproduced bit for bit) and plots of both.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner_controller import plots
+from planner_controller.runlog import MESSAGE_LOG, SESSION_FILE, dump_json, new_run_dir, read_messages
+from planner_controller.runtime import PlantProcess, RunError
+from protocol.client import PlantClient
+from protocol.codec import decode
+from protocol.errors import DecodeError, PlantClosed, PlantLost
+from protocol.messages import Command, Hello, State, new_session_id
+from protocol.transport import UdpEndpoint
+
+STATE_COLUMNS = ("t", "r_x", "r_y", "r_z", "rdot_x", "rdot_y", "rdot_z", "phi", "theta", "psi", "thrust")
+
+
+class ReplayError(RuntimeError):
+    """A run folder that cannot be replayed (one-line message)."""
+
+
+def recorded(run_dir: Path) -> tuple[dict[str, Any], list[Command], dict[int, State]]:
+    """The session description, the COMMANDs in order, and the STATEs by seq of a run folder."""
+    session_file = run_dir / SESSION_FILE
+    log_file = run_dir / MESSAGE_LOG
+    for f in (session_file, log_file):
+        if not f.is_file():
+            raise ReplayError(f"{run_dir}: not a run folder: {f.name} is missing")
+    session = json.loads(session_file.read_text())
+    commands: list[Command] = []
+    states: dict[int, State] = {}
+    for i, datagram in enumerate(read_messages(log_file)):
+        try:
+            msg = decode(datagram)
+        except DecodeError as exc:
+            raise ReplayError(f"{log_file}: message {i}: {exc}") from None
+        if isinstance(msg, Command):
+            commands.append(msg)
+        elif isinstance(msg, State):
+            states[msg.seq] = msg
+    if not commands:
+        raise ReplayError(f"{log_file}: no COMMAND recorded")
+    return session, commands, states
+
+
+def _physics(s: State) -> tuple:
+    """What a STATE says of the vehicle (not which session carried it)."""
+    return (s.seq, s.t, s.pos, s.vel, s.att, s.rates, s.thrust, s.flags)
+
+
+def replay(run_dir: Path, fmu: Path | None = None) -> tuple[Path, dict[str, Any]]:
+    """Replay a run against `fmu` (default: the FMU the run used). Returns the folder and the comparison."""
+    session, commands, states = recorded(run_dir)
+    fmu = fmu or Path(session["fmu"])
+    if not fmu.is_file():
+        raise ReplayError(f"{fmu}: FMU file not found")
+    same_fmu = fmu.resolve() == Path(session["fmu"]).resolve()
+    variables = session.get("variables", {}) if same_fmu else {}
+    process = PlantProcess(fmu, "lockstep", variables)
+    address = process.start()
+    replayed: list[State] = []
+    try:
+        with UdpEndpoint() as transport:
+            client = PlantClient(transport, address)
+            sid = new_session_id()
+            ack = client.hello(Hello(sid, "lockstep", session["dt"], session["pos0"], session["vel0"],
+                                     session["yaw0"], session.get("params", {}) if same_fmu else {}))
+            for cmd in commands:
+                replayed.append(client.step(Command(sid, cmd.seq, cmd.t, cmd.a, cmd.yaw)))
+            client.bye("replay finished")
+    except (PlantLost, PlantClosed) as exc:
+        raise ReplayError(f"replay against {fmu}: {exc}") from None
+    finally:
+        process.stop()
+
+    folder = new_run_dir(run_dir, f"replay-{ack.model_name}")
+    with open(folder / "trace.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(STATE_COLUMNS)
+        for s in replayed:
+            writer.writerow([repr(x) for x in (s.t, *s.pos, *s.vel, *s.att, s.thrust)])
+    both = [(states[s.seq], s) for s in replayed if s.seq in states]
+    original = np.array([o.pos for o, _ in both]).reshape(-1, 3)
+    again = np.array([s.pos for _, s in both]).reshape(-1, 3)
+    difference = np.linalg.norm(original - again, axis=1)
+    comparison = {
+        "run": str(run_dir),
+        "fmu": str(fmu),
+        "model_name": ack.model_name,
+        "guid": ack.guid,
+        "commands": len(commands),
+        "compared_states": len(both),
+        "identical": len(both) == len(commands) and all(_physics(o) == _physics(s) for o, s in both),
+        "max_position_difference_m": float(difference.max()) if len(difference) else None,
+        "rms_position_difference_m": float(np.sqrt(np.mean(difference**2))) if len(difference) else None,
+    }
+    dump_json(folder / "comparison.json", comparison)
+    if len(both) >= 2:
+        t = np.array([o.t for o, _ in both])
+        label = f"replay on {ack.model_name}"
+        plots.trajectory_xy(folder / "trajectory_xy.png", original, again, 1.0, title=f"recorded vs {label}",
+                            labels=("recorded r", f"replayed r ({ack.model_name})"))
+        plots.tracking_error(folder / "position_difference.png", {"|r_recorded - r_replayed|": (t, difference)},
+                             None, title=f"position difference, {label}")
+    return folder, comparison
+
+
+def main(run_dir: Path, fmu: Path | None) -> int:
+    try:
+        folder, comparison = replay(run_dir, fmu)
+    except (ReplayError, RunError) as exc:
+        print(f"planner_controller replay: {exc}", file=sys.stderr)
+        return 2
+    print(f"replay folder: {folder}")
+    print(f"  plant {comparison['model_name']}   commands {comparison['commands']}   "
+          f"identical {comparison['identical']}")
+    print(f"  position difference: max {comparison['max_position_difference_m']:.6g} m   "
+          f"rms {comparison['rms_position_difference_m']:.6g} m")
+    return 0

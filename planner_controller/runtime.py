@@ -1,0 +1,366 @@
+"""Wiring of a run: the plant process, the session, the control loop, and the run folder.
+
+The pure parts (fields, interface, follower, metrics) know nothing of this module; here they meet the
+socket, the clock and the files. A run always leaves its folder behind: whatever stops it (the goal, the
+time limit, a collision, a lost plant, Ctrl-C), the trace and events written so far are flushed and
+metrics.json says how it ended.
+"""
+
+from __future__ import annotations
+
+import re
+import select
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner_controller import metrics, plots
+from planner_controller.controller import ExitStatus, RouteFollower, Tick
+from planner_controller.interface import AsrInterface
+from planner_controller.runlog import SESSION_FILE, RunLog, dump_json, new_run_dir, read_trace
+from planner_controller.scenario import Scenario
+from planner_controller.vector_field import Route, cell_center, cell_of
+from protocol.client import LOST_S, PlantClient
+from protocol.errors import PlantClosed, PlantLost, ProtocolError
+from protocol.messages import Command, Hello, HelloAck, Mode, State, StateFlags, new_session_id
+from protocol.transport import Address, UdpEndpoint
+
+PLANT_START_TIMEOUT_S = 20.0  # s for the plant process to load its FMU and bind
+PLANT_STOP_TIMEOUT_S = 5.0  # s for the plant process to exit after SIGTERM
+READY = re.compile(r"^plant_fmu: serving .* on udp://([0-9.]+):(\d+)$")
+
+
+class RunError(RuntimeError):
+    """A run could not start or went wrong in a way the user can act on (one-line message)."""
+
+
+@dataclass
+class PlantProcess:
+    """A `python -m plant_fmu` child process on a free port."""
+
+    fmu: Path
+    mode: str
+    variables: Mapping[str, str] = field(default_factory=dict)
+    idle_timeout: float = 10.0  # s; the child exits by itself if this process dies
+    proc: subprocess.Popen | None = None
+    address: Address | None = None
+
+    def start(self) -> Address:
+        command = [sys.executable, "-m", "plant_fmu", "--fmu", str(self.fmu), "--port", "0", "--mode", self.mode,
+                   "--idle-timeout", str(self.idle_timeout)]
+        for contract, name in self.variables.items():
+            command += ["--map", f"{contract}={name}"]
+        self.proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        ready, _, _ = select.select([self.proc.stdout], [], [], PLANT_START_TIMEOUT_S)
+        line = self.proc.stdout.readline().strip() if ready else ""
+        match = READY.match(line)
+        if match is None:
+            self.stop()
+            err = self.stderr.strip().splitlines()
+            raise RunError(err[-1] if err else f"plant process did not start: {line or 'no output'}")
+        self.address = (match.group(1), int(match.group(2)))
+        return self.address
+
+    @property
+    def stderr(self) -> str:
+        if self.proc is None or self.proc.poll() is None:
+            return ""
+        return self.proc.stderr.read() if self.proc.stderr else ""
+
+    def stop(self) -> int | None:
+        """SIGTERM, then SIGKILL if it does not exit in time; returns the exit code."""
+        proc = self.proc
+        if proc is None:
+            return None
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(PLANT_STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        for stream in (proc.stdout, proc.stderr):
+            if stream:
+                stream.close()
+        return proc.returncode
+
+
+@contextmanager
+def plant_session(scenario: Scenario, mode: str, fmu: Path | None = None,
+                  plant: Address | None = None) -> Iterator[tuple[PlantClient, HelloAck, Hello]]:
+    """A plant (started here unless `plant` is given), a client and an open session; closed on exit."""
+    process = None
+    if plant is None:
+        fmu_path = fmu or scenario.plant.fmu
+        if not fmu_path.is_file():
+            raise RunError(f"{fmu_path}: FMU file not found (run `make fmu` to build this repo's FMUs)")
+        process = PlantProcess(fmu_path, mode, scenario.plant.variables)
+        plant = process.start()
+    transport = UdpEndpoint()
+    client = PlantClient(transport, plant)
+    session = new_session_id()
+    start = cell_center(scenario.vehicle.start, scenario.environment.cell_size)
+    hello = Hello(session, mode, scenario.run.dt, tuple(start), (0.0, 0.0, 0.0), scenario.vehicle.yaw,
+                  dict(scenario.plant.parameters))
+    try:
+        try:
+            ack = client.hello(hello)
+        except PlantClosed as exc:
+            raise RunError(f"plant refused the session: {exc.reason}") from None
+        except PlantLost:
+            raise RunError(f"no plant answered at udp://{plant[0]}:{plant[1]}") from None
+        try:
+            yield client, ack, hello
+        finally:
+            if client.session is not None:
+                with suppress(ProtocolError):
+                    client.bye("run finished")
+    finally:
+        transport.close()
+        if process is not None:
+            process.stop()
+
+
+def trace_row(tick: Tick, att: tuple[float, float, float], bound: float) -> tuple[float, ...]:
+    return (tick.t, *tick.z, *tick.r, *tick.r_dot, *tick.v, *tick.u_a, *att, *tick.cell, tick.error, bound)
+
+
+@dataclass
+class RunResult:
+    folder: Path
+    status: ExitStatus
+    metrics: dict[str, Any]
+    fault: str | None = None  # one-line message when the run ended by a fault
+
+
+class RouteRun:
+    """Flies a scenario's fixed route against a plant session and records it."""
+
+    def __init__(self, scenario: Scenario, log: RunLog, session: int, ack: HelloAck):
+        self.scenario = scenario
+        self.log = log
+        self.session = session
+        self.ack = ack
+        env = scenario.environment
+        self.route = Route(scenario.route, scenario.vehicle.v_max, env.cell_size)
+        self.law = scenario.controller.law()
+        self.bound = (self.law.tracking_bound(scenario.vehicle.v_max) if isinstance(self.law, AsrInterface)
+                      else float("nan"))
+        self.follower = RouteFollower(self.route, self.law, scenario.run.dt)
+        self.status = ExitStatus.RUNNING
+        self.fault: str | None = None
+        self.goal_since: float | None = None
+        self.last_cell = None
+        self.lateness: list[float] = []  # s, realtime ticks behind their deadline
+        self.failsafe_ticks = 0
+        self.sim_time = 0.0  # s, time of the last state received
+        self.compute: list[float] = []  # s, wall time of each tick's control step (field, interface, Sigma_k)
+
+    def check(self, t: float, tick: Tick, state: State) -> ExitStatus:
+        """Why the run must stop after this tick, if it must (checked before anything else each tick)."""
+        env = self.scenario.environment
+        r_cell = cell_of(state.pos, env.cell_size)
+        if not env.in_bounds(r_cell) or env.is_obstacle(r_cell):
+            return ExitStatus.COLLISION
+        if self.follower.at_goal_cell and r_cell == self.route.cells[-1]:
+            if self.goal_since is None:
+                self.goal_since = t
+            if t - self.goal_since >= self.scenario.run.hold:
+                return ExitStatus.GOAL
+        else:
+            self.goal_since = None
+        if t >= self.scenario.run.duration - 1e-9:
+            return ExitStatus.TIMEOUT
+        return ExitStatus.RUNNING
+
+    def record(self, tick: Tick, att: tuple[float, float, float]) -> None:
+        self.log.trace(trace_row(tick, att, self.bound))
+        if tick.cell != self.last_cell:
+            self.log.event(tick.t, "enter_cell", cell=tick.cell, index=tick.index)
+            self.last_cell = tick.cell
+
+    def lockstep(self, client: PlantClient) -> None:
+        dt = self.scenario.run.dt
+        yaw = self.scenario.vehicle.yaw
+        r = np.array(cell_center(self.scenario.vehicle.start, self.scenario.environment.cell_size))
+        r_dot = np.zeros(3)
+        att = (0.0, 0.0, yaw)
+        k = 0
+        clock = time.perf_counter
+        while self.status is ExitStatus.RUNNING:
+            t = k * dt
+            started = clock()
+            tick = self.follower.tick(t, r, r_dot)
+            self.compute.append(clock() - started)
+            self.record(tick, att)
+            command = Command(self.session, k, t, (float(tick.u_a[0]), float(tick.u_a[1]), float(tick.u_a[2])), yaw)
+            self.log.message(command)
+            state = client.step(command)
+            self.log.message(state)
+            r, r_dot, att = np.array(state.pos), np.array(state.vel), state.att
+            k += 1
+            self.sim_time = k * dt
+            self.status = self.check(self.sim_time, tick, state)
+
+    def realtime(self, client: PlantClient) -> None:
+        """200 Hz on absolute deadlines; the plant streams STATE at its own 200 Hz."""
+        transport = client.transport
+        dt = self.scenario.run.dt
+        yaw = self.scenario.vehicle.yaw
+        r = np.array(cell_center(self.scenario.vehicle.start, self.scenario.environment.cell_size))
+        r_dot = np.zeros(3)
+        att = (0.0, 0.0, yaw)
+        state: State | None = None
+        heard = time.monotonic()
+        t0 = heard
+        k = 0
+        while self.status is ExitStatus.RUNNING:
+            deadline = t0 + k * dt
+            while True:  # take every STATE until this tick's deadline; keep the newest
+                got = transport.recv_until(deadline)
+                if got is None:
+                    break
+                msg = got[0]
+                if isinstance(msg, State) and (state is None or msg.seq > state.seq):
+                    state, heard = msg, time.monotonic()
+                    self.log.message(msg)
+            now = time.monotonic()
+            self.lateness.append(now - deadline)
+            if now - heard > LOST_S:
+                raise PlantLost("realtime STATE stream", now - heard)
+            if state is not None:
+                r, r_dot, att = np.array(state.pos), np.array(state.vel), state.att
+                if state.flags & StateFlags.FAILSAFE:
+                    self.failsafe_ticks += 1
+            t = k * dt
+            started = time.perf_counter()
+            tick = self.follower.tick(t, r, r_dot)
+            self.compute.append(time.perf_counter() - started)
+            self.record(tick, att)
+            command = Command(self.session, k, t, (float(tick.u_a[0]), float(tick.u_a[1]), float(tick.u_a[2])), yaw)
+            transport.send(command, client.plant_addr)
+            self.log.message(command)
+            k += 1
+            self.sim_time = k * dt
+            if state is not None:
+                self.status = self.check(self.sim_time, tick, state)
+            elif k * dt >= self.scenario.run.duration:
+                self.status = ExitStatus.TIMEOUT
+
+
+def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path | None = None,
+              plant: Address | None = None, figures: bool = True) -> RunResult:
+    """Fly the scenario's route; returns how it ended. The run folder is written whatever happens.
+
+    plant: a running plant to use (otherwise one is started and stopped here); figures: write the PNGs
+    (sweeps skip them).
+    """
+    mode = mode or scenario.run.mode
+    folder = new_run_dir(out, scenario.name)
+    log = RunLog(folder, scenario.text)
+    wall_start = time.monotonic()
+    run: RouteRun | None = None
+    ack: HelloAck | None = None
+    status, fault = ExitStatus.RUNNING, None
+    log.event(0.0, "start", scenario=scenario.name, mode=mode, controller=scenario.controller.kind,
+              v_max=scenario.vehicle.v_max, route=list(scenario.route))
+    try:
+        with plant_session(scenario, mode, fmu, plant) as (client, ack, hello):
+            dump_json(folder / SESSION_FILE, {
+                "fmu": (fmu or scenario.plant.fmu).resolve(), "model_name": ack.model_name, "guid": ack.guid,
+                "mode": mode, "dt": hello.dt, "pos0": hello.pos0, "vel0": hello.vel0, "yaw0": hello.yaw0,
+                "params": dict(hello.params), "variables": dict(scenario.plant.variables)})
+            run = RouteRun(scenario, log, hello.session, ack)
+            try:
+                if mode == Mode.REALTIME.value:
+                    run.realtime(client)
+                else:
+                    run.lockstep(client)
+                status = run.status
+            except PlantLost as exc:
+                status, fault = ExitStatus.PLANT_LOST, str(exc)
+            except PlantClosed as exc:
+                status, fault = ExitStatus.PLANT_ERROR, str(exc)
+    except RunError as exc:
+        status, fault = ExitStatus.PLANT_ERROR, str(exc)
+    except KeyboardInterrupt:
+        status, fault = ExitStatus.INTERRUPTED, "interrupted by the user"
+    finally:
+        sim_time = run.sim_time if run is not None else 0.0
+        if fault is not None:
+            log.event(sim_time, "fault", status=status.value, message=fault)
+        log.event(sim_time, "stop", status=status.value)
+        log.close()
+        summary = write_metrics(scenario, folder, status, mode, ack, run, time.monotonic() - wall_start)
+    if figures:
+        write_plots(scenario, folder)
+    return RunResult(folder, status, summary, fault)
+
+
+def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: str, ack: HelloAck | None,
+                  run: RouteRun | None, wall_time: float) -> dict[str, Any]:
+    """metrics.json from the trace on disk, so it describes exactly what was recorded."""
+    trace = read_trace(folder / "trace.csv")
+    z = np.column_stack([trace["z_x"], trace["z_y"], trace["z_z"]])
+    r = np.column_stack([trace["r_x"], trace["r_y"], trace["r_z"]])
+    law = scenario.controller.law()
+    asr = isinstance(law, AsrInterface)
+    bound = law.tracking_bound(scenario.vehicle.v_max) if asr else None
+    found = metrics.route_metrics(trace["t"], z, r, bound if asr else np.inf, scenario.environment,
+                                  scenario.route)
+    if not asr:
+        found["bound_m"], found["bound_violated"] = None, None
+    data: dict[str, Any] = {
+        "scenario": scenario.name,
+        "completed": status.completed,
+        "status": status.value,
+        "mode": mode,
+        "sim_time_s": run.sim_time if run else 0.0,
+        "wall_time_s": wall_time,
+        "controller": law.name,
+        "v_max": scenario.vehicle.v_max,
+        "dt_s": scenario.run.dt,
+        "fmu": {"model_name": ack.model_name, "guid": ack.guid} if ack else None,
+        "ticks": len(trace["t"]),
+        **found,
+        "lateness_p50_ms": metrics.percentile_ms(run.lateness, 50) if run and mode == "realtime" else None,
+        "lateness_p99_ms": metrics.percentile_ms(run.lateness, 99) if run and mode == "realtime" else None,
+        "failsafe_ticks": run.failsafe_ticks if run else 0,
+        "control_compute_p50_ms": metrics.percentile_ms(run.compute, 50) if run else None,
+        "control_compute_p99_ms": metrics.percentile_ms(run.compute, 99) if run else None,
+    }
+    if asr:
+        data["interface"] = {"alpha": law.alpha, "k": law.k, "u_max": law.u_max,
+                             **law.check(scenario.vehicle.v_max).as_dict()}
+    else:
+        data["interface"] = {"kp_xy": law.kp_xy, "kd_xy": law.kd_xy, "kp_z": law.kp_z, "kd_z": law.kd_z,
+                             "u_max": law.u_max}
+    dump_json(folder / "metrics.json", data)
+    return data
+
+
+def write_plots(scenario: Scenario, folder: Path) -> None:
+    """The thesis-style figures of a run folder: 3D trajectory, its XY projection, tracking error."""
+    trace = read_trace(folder / "trace.csv")
+    if len(trace["t"]) < 2:
+        return
+    z = np.column_stack([trace["z_x"], trace["z_y"], trace["z_z"]])
+    r = np.column_stack([trace["r_x"], trace["r_y"], trace["r_z"]])
+    env = scenario.environment
+    obstacles = sorted(set(env.obstacles) | {(i, j, k) for b in env.obstacle_boxes
+                                             for i in range(b.lo[0], b.hi[0] + 1)
+                                             for j in range(b.lo[1], b.hi[1] + 1)
+                                             for k in range(b.lo[2], b.hi[2] + 1)})
+    title = f"{scenario.name}: {scenario.controller.kind}, v_max = {scenario.vehicle.v_max} m/s"
+    plots.trajectory_3d(folder / "trajectory_3d.png", z, r, env.cell_size, scenario.route, obstacles, title)
+    plots.trajectory_xy(folder / "trajectory_xy.png", z, r, env.cell_size, scenario.route, obstacles, title)
+    bound = trace["bound"][0]
+    plots.tracking_error(folder / "tracking_error.png", {"|r - z|": (trace["t"], trace["error"])},
+                         None if np.isnan(bound) else float(bound), title)

@@ -1,0 +1,469 @@
+"""Scenario files (TOML): load, validate, and turn into typed parameters of one run.
+
+Every error a user can make is a :class:`ScenarioError` whose message is one line naming the file, the field
+path, what was expected and what was found. Sections (all but ``[environment]`` optional):
+
+``[environment]`` grid ``shape`` (cells), ``cell_size`` (m), ``obstacles`` (cells), ``obstacle_boxes``
+(``{lo, hi}``, inclusive); ``[route]`` ``cells``, a fixed route of face-adjacent free cells; ``[vehicle]``
+``start`` cell, ``v_max`` and ``v_slow`` (m/s, speeds of the kinematic model), ``yaw`` (rad);
+``[controller]`` ``kind`` (``asr`` or ``pd``), ``u_max`` (m/s^2), ``alpha``, ``k`` (1/s), PD gains,
+``gains`` (a TOML file of these keys, relative to the scenario; the scenario's own keys override it);
+``[plant]`` ``fmu`` (relative to the scenario; default: this repo's quadrotor), ``parameters`` (FMU
+parameter overrides), ``[plant.variables]`` (a name map for a foreign FMU); ``[run]`` ``duration`` (s),
+``mode``, ``dt`` (s), ``hold`` (s).
+
+A route may visit a cell twice only by ending where it started (a closed loop): a cell visited twice in the
+middle would make "the route position of z" ambiguous to the controller's progress index and to the
+``enter_cell`` events. Limits that the wire protocol imposes (positions, accelerations, the FMU parameter
+overrides of a HELLO) are checked here, so that a scenario that loads can be sent.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from planner_controller.environment import Box, Cell, Environment, WorldError
+from planner_controller.interface import (
+    DEFAULT_ALPHA,
+    DEFAULT_K,
+    DEFAULT_U_MAX,
+    AccelerationLaw,
+    AsrInterface,
+    PdController,
+)
+from planner_controller.vector_field import RouteError, exit_facet
+from protocol.messages import ACC_CAP, MAX_NAME_LEN, MAX_PARAMS, PARAM_CAP, POS_CAP, TIME_MAX, VEL_CAP
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_FMU = REPO_ROOT / "build" / "fmu" / "quadrotor.fmu"
+MODES = ("lockstep", "realtime")
+CONTROLLERS = ("asr", "pd")
+PD_TABLE_1 = {"kp_xy": 1.061, "kd_xy": 0.911, "kp_z": 0.966, "kd_z": 1.061}  # thesis Table 1
+MAX_GRID_CELLS = 1_000_000  # cells of a grid; the thesis's is 14 x 16 x 8 = 1,792
+CONTRACT_VARIABLES = ("ax_cmd", "ay_cmd", "az_cmd", "yaw_cmd", "x", "y", "z", "vx", "vy", "vz",
+                      "phi", "theta", "psi", "p", "q", "r", "thrust")  # DESIGN.md "FMU contract"
+
+
+def _one_line(text: str) -> str:
+    return text.replace("\r", "\\r").replace("\n", "\\n")
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be run; the message is one line (line breaks in values are escaped)."""
+
+    def __init__(self, file: Path | str, field_path: str, expected: str, found: str):
+        self.file = str(file)
+        self.field_path = field_path
+        self.expected = expected
+        self.found = found
+        super().__init__(_one_line(f"{file}: {field_path}: expected {expected}, found {found}"))
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    start: Cell  # cell indices
+    v_max: float  # m/s, normal speed bound of the kinematic model
+    v_slow: float  # m/s, speed in fine-resolution regions
+    yaw: float  # rad, held yaw command
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    kind: str  # "asr" (approximate simulation relation interface) or "pd" (Table 1 baseline)
+    u_max: float  # m/s^2, acceleration limit
+    alpha: float  # 1, ASR interface parameter
+    k: float  # 1/s, ASR time scale
+    kp_xy: float  # 1/s^2
+    kd_xy: float  # 1/s
+    kp_z: float  # 1/s^2
+    kd_z: float  # 1/s
+    gains_file: Path | None = None  # the included gains file, if any
+
+    def __post_init__(self) -> None:
+        if self.kind not in CONTROLLERS:
+            raise ValueError(f"controller kind must be one of {', '.join(CONTROLLERS)}, got {self.kind!r}")
+
+    def law(self) -> AccelerationLaw:
+        """The acceleration law this section describes (thesis section 5.2 for asr, Table 1 for pd)."""
+        if self.kind == "asr":
+            return AsrInterface(alpha=self.alpha, k=self.k, u_max=self.u_max)
+        return PdController(kp_xy=self.kp_xy, kd_xy=self.kd_xy, kp_z=self.kp_z, kd_z=self.kd_z,
+                            u_max=self.u_max)
+
+
+@dataclass(frozen=True)
+class PlantSpec:
+    fmu: Path
+    parameters: Mapping[str, float] = field(default_factory=dict)  # FMU parameter overrides
+    variables: Mapping[str, str] = field(default_factory=dict)  # contract name -> FMU variable name
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    duration: float  # s, simulated time limit
+    mode: str  # "lockstep" or "realtime"
+    dt: float  # s, control tick
+    hold: float  # s, how long the goal must hold before a route run completes
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"run mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    path: Path
+    text: str  # the file as read, copied into the run folder
+    environment: Environment
+    route: tuple[Cell, ...] | None
+    vehicle: VehicleSpec
+    controller: ControllerSpec
+    plant: PlantSpec
+    run: RunSpec
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, bool):
+        return f"boolean {str(value).lower()}"
+    if isinstance(value, str):
+        return f"string {value!r}"
+    if isinstance(value, int | float):
+        return f"number {value}"
+    if isinstance(value, list):
+        return f"array of {len(value)}"
+    if isinstance(value, dict):
+        return "table"
+    return type(value).__name__
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+class _Reader:
+    """Reads values out of the parsed TOML of one file, raising ScenarioError with the field path."""
+
+    def __init__(self, file: Path):
+        self.file = file
+
+    def error(self, path: str, expected: str, found: str) -> ScenarioError:
+        return ScenarioError(self.file, path, expected, found)
+
+    def table(self, data: Any, path: str, allowed: tuple[str, ...] | None) -> dict[str, Any]:
+        """A table (absent: empty) whose keys are all in `allowed` (None: any key)."""
+        if data is None:
+            return {}
+        if not isinstance(data, dict):
+            raise self.error(path, "a table", _describe(data))
+        for key in data:
+            if allowed is not None and key not in allowed:
+                raise self.error(_join(path, key), f"one of the keys {', '.join(allowed)}", "an unknown key")
+        return data
+
+    def number(self, data: dict, key: str, path: str, default: float | None = None, *, lo: float = -math.inf,
+               hi: float = math.inf, lo_open: bool = False, what: str = "a number") -> float:
+        where = _join(path, key)
+        if key not in data:
+            if default is None:
+                raise self.error(where, what, "nothing (the key is required)")
+            return default
+        value = data[key]
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise self.error(where, what, _describe(value))
+        if value < lo or value > hi or (lo_open and value == lo):
+            raise self.error(where, what, _describe(value))
+        return float(value)
+
+    def integer(self, value: Any, path: str, lo: int = 1) -> int:
+        if isinstance(value, bool) or not isinstance(value, int) or value < lo:
+            raise self.error(path, f"an integer >= {lo}", _describe(value))
+        return value
+
+    def string(self, data: dict, key: str, path: str, default: str | None,
+               choices: tuple[str, ...] = ()) -> str:
+        where = _join(path, key)
+        if key not in data:
+            if default is None:
+                raise self.error(where, "a string", "nothing (the key is required)")
+            return default
+        value = data[key]
+        expected = f"one of {', '.join(repr(c) for c in choices)}" if choices else "a string"
+        if not isinstance(value, str) or (choices and value not in choices):
+            raise self.error(where, expected, _describe(value))
+        return value
+
+    def name(self, value: Any, path: str, what: str) -> str:
+        """A printable, non-empty name of at most MAX_NAME_LEN characters (the wire protocol's limit)."""
+        if not isinstance(value, str) or not value or not value.isprintable() or len(value) > MAX_NAME_LEN:
+            raise self.error(path, f"{what}: a printable string of 1 to {MAX_NAME_LEN} characters",
+                             _describe(value))
+        return value
+
+    def cell(self, value: Any, path: str) -> Cell:
+        if (not isinstance(value, list) or len(value) != 3
+                or any(isinstance(v, bool) or not isinstance(v, int) for v in value)):
+            raise self.error(path, "a cell [i, j, k] of three integers", _describe(value))
+        return (value[0], value[1], value[2])
+
+    def cells(self, data: dict, key: str, path: str) -> list[Cell]:
+        value = data.get(key, [])
+        if not isinstance(value, list):
+            raise self.error(_join(path, key), "an array of cells", _describe(value))
+        return [self.cell(v, f"{_join(path, key)}[{i}]") for i, v in enumerate(value)]
+
+    def path(self, data: dict, key: str, path: str, default: Path | None) -> Path | None:
+        """A file path, relative to this file's folder unless absolute; not checked for existence."""
+        if key not in data:
+            return default
+        value = data[key]
+        if not isinstance(value, str) or not value or "\0" in value:
+            raise self.error(_join(path, key), "a file path", _describe(value))
+        resolved = Path(value) if Path(value).is_absolute() else (self.file.parent / value)
+        try:
+            return resolved.resolve()
+        except (OSError, RuntimeError) as exc:  # RuntimeError: a symlink loop on Python 3.11
+            raise self.error(_join(path, key), "a file path", f"{value!r} ({exc})") from None
+
+    def existing_file(self, file: Path, path: str, what: str) -> None:
+        try:
+            found = file.is_file()
+        except OSError as exc:  # e.g. a name too long for the file system
+            raise self.error(path, what, f"{file} ({exc.strerror or exc})") from None
+        if not found:
+            reason = "not a regular file" if file.exists() else "no such file"
+            raise self.error(path, what, f"{file} ({reason})")
+
+
+def _in_grid(r: _Reader, cell: Cell, shape: tuple[int, ...], path: str) -> None:
+    if not all(0 <= cell[a] < shape[a] for a in range(3)):
+        raise r.error(path, f"a cell inside the grid {list(shape)}", str(list(cell)))
+
+
+def _environment(r: _Reader, data: Any) -> Environment:
+    env = r.table(data, "environment", ("shape", "cell_size", "obstacles", "obstacle_boxes"))
+    if "shape" not in env:
+        raise r.error("environment.shape", "a grid shape [nx, ny, nz]", "nothing (the key is required)")
+    shape = env["shape"]
+    if not isinstance(shape, list) or len(shape) != 3:
+        raise r.error("environment.shape", "a grid shape [nx, ny, nz]", _describe(shape))
+    shape = tuple(r.integer(n, f"environment.shape[{i}]") for i, n in enumerate(shape))
+    if math.prod(shape) > MAX_GRID_CELLS:
+        raise r.error("environment.shape", f"a grid of at most {MAX_GRID_CELLS} cells",
+                      f"{list(shape)}, {math.prod(shape)} cells")
+    cell_size = r.number(env, "cell_size", "environment", 1.0, lo=0.0, lo_open=True, what="a length > 0 m")
+    if max(shape) * cell_size > POS_CAP:
+        raise r.error("environment.cell_size", f"a grid at most {POS_CAP:g} m across (the protocol's cap)",
+                      f"{max(shape) * cell_size:g} m")
+    obstacles = r.cells(env, "obstacles", "environment")
+    for i, c in enumerate(obstacles):
+        _in_grid(r, c, shape, f"environment.obstacles[{i}]")
+    boxes_raw = env.get("obstacle_boxes", [])
+    if not isinstance(boxes_raw, list):
+        raise r.error("environment.obstacle_boxes", "an array of {lo, hi} tables", _describe(boxes_raw))
+    boxes = []
+    for i, b in enumerate(boxes_raw):
+        where = f"environment.obstacle_boxes[{i}]"
+        b = r.table(b, where, ("lo", "hi"))
+        if "lo" not in b or "hi" not in b:
+            missing = "lo" if "lo" not in b else "hi"
+            raise r.error(where, "a table with lo and hi cells", f"a table without {missing}")
+        lo, hi = r.cell(b["lo"], f"{where}.lo"), r.cell(b["hi"], f"{where}.hi")
+        _in_grid(r, lo, shape, f"{where}.lo")
+        _in_grid(r, hi, shape, f"{where}.hi")
+        if any(lo[a] > hi[a] for a in range(3)):
+            raise r.error(where, "lo <= hi on every axis", f"lo {list(lo)}, hi {list(hi)}")
+        boxes.append(Box(lo, hi))
+    try:
+        return Environment(shape=shape, cell_size=cell_size, obstacles=frozenset(obstacles),
+                           obstacle_boxes=tuple(boxes))
+    except WorldError as exc:
+        raise r.error("environment", "a valid environment", str(exc)) from None
+
+
+def _blocker(env: Environment, cell: Cell) -> str:
+    """Which entry of [environment] blocks a cell, for messages."""
+    if cell in env.obstacles:
+        return "an obstacle of environment.obstacles"
+    for i, box in enumerate(env.obstacle_boxes):
+        if all(box.lo[a] <= cell[a] <= box.hi[a] for a in range(3)):
+            return f"inside environment.obstacle_boxes[{i}]"
+    return "a blocked cell"
+
+
+def _route(r: _Reader, data: Any, env: Environment) -> tuple[Cell, ...] | None:
+    if data is None:
+        return None
+    route = r.table(data, "route", ("cells",))
+    if "cells" not in route:
+        raise r.error("route.cells", "an array of cells", "nothing (the key is required)")
+    cells = r.cells(route, "cells", "route")
+    if not cells:
+        raise r.error("route.cells", "at least one cell", "an empty array")
+    first_visit: dict[Cell, int] = {}
+    for i, c in enumerate(cells):
+        where = f"route.cells[{i}]"
+        _in_grid(r, c, env.shape, where)
+        if not env.is_free(c):
+            raise r.error(where, "a free cell", f"{list(c)}, {_blocker(env, c)}")
+        if i:
+            try:
+                exit_facet(cells[i - 1], c)
+            except RouteError:
+                raise r.error(where, f"a cell sharing a face with route.cells[{i - 1}] {list(cells[i - 1])}",
+                              str(list(c))) from None
+        if c in first_visit and not (i == len(cells) - 1 and first_visit[c] == 0):
+            raise r.error(where, "a cell not visited before (only the last cell may return to the first)",
+                          f"{list(c)}, already route.cells[{first_visit[c]}]")
+        first_visit.setdefault(c, i)
+    return tuple(cells)
+
+
+def _vehicle(r: _Reader, data: Any, env: Environment, route: tuple[Cell, ...] | None) -> VehicleSpec:
+    v = r.table(data, "vehicle", ("start", "v_max", "v_slow", "yaw"))
+    if "start" in v:
+        start = r.cell(v["start"], "vehicle.start")
+    elif route:
+        start = route[0]
+    else:
+        raise r.error("vehicle.start", "a start cell (or a [route])", "nothing")
+    _in_grid(r, start, env.shape, "vehicle.start")
+    if not env.is_free(start):
+        raise r.error("vehicle.start", "a free cell", f"{list(start)}, {_blocker(env, start)}")
+    if route and start != route[0]:
+        raise r.error("vehicle.start", f"the first route cell {list(route[0])}", str(list(start)))
+    speed = {"lo": 0.0, "lo_open": True, "hi": VEL_CAP, "what": f"a speed in (0, {VEL_CAP:g}] m/s"}
+    v_max = r.number(v, "v_max", "vehicle", 0.6, **speed)
+    v_slow = r.number(v, "v_slow", "vehicle", min(0.3, v_max), **speed)
+    if v_slow > v_max:
+        raise r.error("vehicle.v_slow", f"a speed <= vehicle.v_max ({v_max} m/s)", _describe(v_slow))
+    yaw = r.number(v, "yaw", "vehicle", 0.0, lo=-math.pi, hi=math.pi, what="an angle in [-pi, pi] rad")
+    return VehicleSpec(start=start, v_max=v_max, v_slow=v_slow, yaw=yaw)
+
+
+CONTROLLER_KEYS = ("kind", "u_max", "alpha", "k", "kp_xy", "kd_xy", "kp_z", "kd_z", "gains")
+_POSITIVE = {"lo": 0.0, "lo_open": True}
+_NUMBERS = {  # key: (default, bounds and what is expected)
+    "u_max": (DEFAULT_U_MAX, {**_POSITIVE, "hi": ACC_CAP,
+                              "what": f"an acceleration in (0, {ACC_CAP:g}] m/s^2"}),
+    "alpha": (DEFAULT_ALPHA, {**_POSITIVE, "what": "a number > 0"}),
+    "k": (DEFAULT_K, {**_POSITIVE, "what": "a time scale > 0 1/s"}),
+    **{key: (gain, {**_POSITIVE, "what": "a gain > 0"}) for key, gain in PD_TABLE_1.items()},
+}
+
+
+def _controller_values(r: _Reader, c: dict[str, Any], path: str) -> dict[str, Any]:
+    """The validated values of the controller keys present in `c` (of one file)."""
+    values: dict[str, Any] = {}
+    if "kind" in c:
+        values["kind"] = r.string(c, "kind", path, None, CONTROLLERS)
+    for key, (_, bounds) in _NUMBERS.items():
+        if key in c:
+            values[key] = r.number(c, key, path, **bounds)
+    return values
+
+
+def _controller(r: _Reader, data: Any) -> ControllerSpec:
+    c = r.table(data, "controller", CONTROLLER_KEYS)
+    gains_file = r.path(c, "gains", "controller", None)
+    values = {"kind": "asr", **{key: default for key, (default, _) in _NUMBERS.items()}}
+    if gains_file is not None:
+        r.existing_file(gains_file, "controller.gains", "an existing gains file")
+        values.update(_load_gains(gains_file))
+    values.update(_controller_values(r, c, "controller"))  # the scenario's own keys win
+    return ControllerSpec(**values, gains_file=gains_file)
+
+
+def _load_gains(path: Path) -> dict[str, Any]:
+    """A gains file (as written by `tune`): a [controller] table, or bare keys, of the controller keys."""
+    data = _parse(path)[1]
+    g = _Reader(path)
+    prefix = "controller" if "controller" in data else ""
+    if prefix:
+        g.table(data, "", ("controller",))
+    table = g.table(data.get("controller", data), prefix, tuple(k for k in CONTROLLER_KEYS if k != "gains"))
+    return _controller_values(g, table, prefix)
+
+
+def _plant(r: _Reader, data: Any) -> PlantSpec:
+    p = r.table(data, "plant", ("fmu", "parameters", "variables"))
+    fmu = r.path(p, "fmu", "plant", DEFAULT_FMU)
+    if fmu != DEFAULT_FMU:  # the default FMU is built on demand by the runtime
+        r.existing_file(fmu, "plant.fmu", "an existing FMU file")
+    params = r.table(p.get("parameters"), "plant.parameters", None)
+    if len(params) > MAX_PARAMS:
+        raise r.error("plant.parameters", f"at most {MAX_PARAMS} parameter overrides", f"{len(params)}")
+    parameters = {}
+    for name in params:
+        r.name(name, f"plant.parameters.{name}", "a parameter name")
+        parameters[name] = r.number(params, name, "plant.parameters", lo=-PARAM_CAP, hi=PARAM_CAP,
+                                    what=f"a number in [-{PARAM_CAP:g}, {PARAM_CAP:g}]")
+    names = r.table(p.get("variables"), "plant.variables", CONTRACT_VARIABLES)
+    variables = {key: r.name(value, f"plant.variables.{key}", "an FMU variable name")
+                 for key, value in names.items()}
+    return PlantSpec(fmu=fmu, parameters=parameters, variables=variables)
+
+
+def _run(r: _Reader, data: Any) -> RunSpec:
+    run = r.table(data, "run", ("duration", "mode", "dt", "hold"))
+    return RunSpec(
+        duration=r.number(run, "duration", "run", 60.0, lo=0.0, lo_open=True, hi=TIME_MAX,
+                          what=f"a duration in (0, {TIME_MAX:g}] s"),
+        mode=r.string(run, "mode", "run", "lockstep", MODES),
+        dt=r.number(run, "dt", "run", 0.005, lo=1e-4, hi=0.1, what="a tick in [0.0001, 0.1] s"),
+        hold=r.number(run, "hold", "run", 1.0, lo=0.0, hi=TIME_MAX,
+                      what=f"a duration in [0, {TIME_MAX:g}] s"),
+    )
+
+
+def _parse(path: Path) -> tuple[str, dict[str, Any]]:
+    """The text of a TOML file and its parsed content."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(path, "(file)", "a readable TOML file", exc.strerror or str(exc)) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        found = f"byte {raw[exc.start]:#04x} at offset {exc.start}"
+        raise ScenarioError(path, "(file)", "UTF-8 text", found) from None
+    try:
+        return text, tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(path, "(syntax)", "valid TOML", str(exc)) from None
+
+
+TOP_LEVEL = ("name", "description", "environment", "route", "vehicle", "controller", "plant", "run")
+
+
+def load(path: str | Path) -> Scenario:
+    """Read and validate a scenario file; raises ScenarioError (one line) for anything wrong in it."""
+    path = Path(path)
+    text, data = _parse(path)
+    r = _Reader(path)
+    r.table(data, "", TOP_LEVEL)
+    name = r.name(data.get("name", path.stem), "name", "the scenario's name (it names the run folder)")
+    r.string(data, "description", "", "")
+    if "environment" not in data:
+        raise r.error("environment", "an [environment] section", "nothing (the section is required)")
+    environment = _environment(r, data["environment"])
+    route = _route(r, data.get("route"), environment)
+    if route is None:
+        raise r.error("route", "a [route] section (missions come with the planner)", "nothing")
+    vehicle = _vehicle(r, data.get("vehicle"), environment, route)
+    return Scenario(
+        name=name,
+        path=path.resolve(),
+        text=text,
+        environment=environment,
+        route=route,
+        vehicle=vehicle,
+        controller=_controller(r, data.get("controller")),
+        plant=_plant(r, data.get("plant")),
+        run=_run(r, data.get("run")),
+    )

@@ -1,0 +1,393 @@
+"""Scenario files: the shipped scenarios, the loader's one-line errors, gains files, the laws they build."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner_controller.interface import DEFAULT_ALPHA, DEFAULT_K, DEFAULT_U_MAX, AsrInterface, PdController
+from planner_controller.kinematic import fly
+from planner_controller.scenario import (
+    DEFAULT_FMU,
+    PD_TABLE_1,
+    ControllerSpec,
+    RunSpec,
+    ScenarioError,
+    load,
+)
+from planner_controller.vector_field import Route, cell_center
+
+SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
+ALL_FILES = sorted(SCENARIOS.rglob("*.toml"))
+ROUTE_FILES = sorted((SCENARIOS / "routes").glob("*.toml"))
+APPENDIX_A = [f for f in ROUTE_FILES if f.name[:2].isdigit()]
+SWEEP_SLOWEST = 0.3  # m/s, the slowest v_max of the tracking-error sweeps; durations must suffice at it
+
+
+def _ids(files: list[Path]) -> list[str]:
+    return [str(f.relative_to(SCENARIOS)) for f in files]
+
+
+# ---- the shipped scenarios -------------------------------------------------------------------------------
+
+
+def test_the_scenario_folder_holds_the_routes_of_this_issue():
+    assert len(APPENDIX_A) == 10
+    assert {f.name for f in ROUTE_FILES} - {f.name for f in APPENDIX_A} == {"comparison.toml"}
+    assert (SCENARIOS / "narrow_passage_route.toml") in ALL_FILES
+
+
+@pytest.mark.parametrize("path", ALL_FILES, ids=_ids(ALL_FILES))
+def test_every_shipped_scenario_loads(path):
+    scenario = load(path)
+    assert scenario.route is not None and scenario.vehicle.start == scenario.route[0]
+    assert scenario.text == path.read_text()
+    assert scenario.controller.kind == "asr" and scenario.plant.fmu == DEFAULT_FMU
+    # The duration covers the route at the slowest sweep speed: 0.8 v_max along each cell, plus 10 s.
+    assert scenario.run.duration >= len(scenario.route) / (0.8 * SWEEP_SLOWEST) + 10.0
+
+
+@pytest.mark.parametrize("path", APPENDIX_A, ids=_ids(APPENDIX_A))
+def test_appendix_a_routes_start_at_3_1_2_with_unit_cells(path):
+    scenario = load(path)
+    assert scenario.route[0] == (3, 1, 2)
+    assert scenario.environment.cell_size == 1.0
+    assert scenario.vehicle.v_max == 0.6
+
+
+def _steps(route: tuple[tuple[int, int, int], ...]) -> list[tuple[int, ...]]:
+    return [tuple(b - a for a, b in zip(p, q, strict=True)) for p, q in zip(route, route[1:], strict=False)]
+
+
+def _turns(route: tuple[tuple[int, int, int], ...]) -> int:
+    steps = _steps(route)
+    return sum(a != b for a, b in zip(steps, steps[1:], strict=False))
+
+
+def _route(name: str) -> tuple[tuple[int, int, int], ...]:
+    (path,) = [f for f in ROUTE_FILES if name in f.stem]
+    return load(path).route
+
+
+def test_the_routes_are_the_shapes_their_names_promise():
+    assert _turns(_route("straight")) == 0
+    assert _turns(_route("l_turn")) == 1
+    u_turn = _steps(_route("u_turn"))
+    assert u_turn[0] == tuple(-s for s in u_turn[-1])  # leaves along +y, comes back along -y
+    zigzag = _route("zigzag")
+    assert _turns(zigzag) == len(zigzag) - 2  # a turn in every cell between the ends
+    spiral = _route("spiral")
+    heights = [c[2] for c in spiral]
+    assert heights == sorted(heights) and heights[-1] - heights[0] >= 4
+    footprint = [c[:2] for c in spiral]
+    assert len(set(footprint)) < len(footprint)  # it winds over its own footprint
+    stairs = [c[2] for c in _route("staircase")]
+    top = stairs.index(max(stairs))
+    assert stairs[: top + 1] == sorted(stairs[: top + 1])
+    assert stairs[top:] == sorted(stairs[top:], reverse=True)
+    assert stairs[0] == stairs[-1] < max(stairs)
+    loop = _route("square_loop")
+    assert loop[0] == loop[-1] and len(set(loop)) == len(loop) - 1 and _turns(loop) == 3
+    assert Route(loop, v_max=0.6).cells == loop  # a closed loop is a valid route
+    corners = _steps(_route("corners_3d"))
+    assert {tuple(abs(s) for s in step) for step in corners} == {(1, 0, 0), (0, 1, 0), (0, 0, 1)}
+    comparison = _route("comparison")
+    assert 12 <= len(comparison) <= 20 and _turns(comparison) >= 5
+    assert comparison[-1][2] > comparison[0][2]  # it rises
+
+
+ROUTED = [f for f in ALL_FILES if load(f).route is not None]
+
+
+@pytest.mark.parametrize("path", ROUTED, ids=_ids(ROUTED))
+def test_the_kinematic_model_flies_every_route_through_exactly_its_cells(path):
+    scenario = load(path)
+    h, dt = scenario.environment.cell_size, scenario.run.dt
+    n_steps = round(scenario.run.duration / dt)
+    # At the scenario's speed the hover field brings z onto the last centre.
+    route = Route(scenario.route, v_max=scenario.vehicle.v_max, h=h)
+    flown = fly(route, cell_center(scenario.route[0], h), dt, n_steps)
+    assert flown.cells(h) == list(scenario.route)
+    np.testing.assert_allclose(flown.z[-1], cell_center(scenario.route[-1], h), atol=1e-9)
+    # At the slowest sweep speed the same cells are flown and the last cell is reached with 10 s to spare.
+    slow = Route(scenario.route, v_max=SWEEP_SLOWEST, h=h)
+    flown = fly(slow, cell_center(scenario.route[0], h), dt, n_steps)
+    assert flown.cells(h) == list(scenario.route)
+    arrival = int(np.argmax(flown.index == len(slow) - 1)) * dt
+    assert flown.index[-1] == len(slow) - 1 and arrival <= scenario.run.duration - 10.0
+    assert np.linalg.norm(flown.z[-1] - slow.goal) < 0.01 * h
+
+
+def test_the_narrow_passage_walls_stand_beside_every_route_cell():
+    scenario = load(SCENARIOS / "narrow_passage_route.toml")
+    env, route = scenario.environment, scenario.route
+    assert env.obstacles and env.obstacle_boxes  # both ways of placing obstacles are used
+    assert _turns(route) == 2
+    on_route = set(route)
+    # Every in-plane neighbour (diagonals included) of a route cell is an obstacle, but for the corridor's
+    # entrance behind the start and its exit past the goal: cutting a corner means entering an obstacle.
+    around = {(c[0] + dx, c[1] + dy, c[2]) for c in route for dx in (-1, 0, 1) for dy in (-1, 0, 1)}
+    beside = around - on_route
+    open_cells = {c for c in beside if env.is_free(c)}
+    assert open_cells == {(3, 0, 2), (8, 12, 2)}
+    for corner in ((4, 5, 2), (7, 7, 2)):  # the inner corners of the two turns
+        assert corner in env.obstacles
+
+
+# ---- bad files ------------------------------------------------------------------------------------------
+
+ENVIRONMENT = """shape = [14, 16, 8]
+obstacles = [[5, 1, 2]]
+obstacle_boxes = [{lo = [6, 3, 0], hi = [7, 4, 3]}]"""
+
+
+def scenario_text(top: str = "", environment: str = ENVIRONMENT, route: str = "[[3, 1, 2], [4, 1, 2]]",
+                  rest: str = "") -> str:
+    return f'name = "bad"\n{top}\n[environment]\n{environment}\n\n[route]\ncells = {route}\n\n{rest}\n'
+
+
+def bad(case_id: str, text: str | bytes, field_path: str, expected: str, found: str,
+        gains: str | None = None) -> pytest.param:
+    """A bad-file case: scenario.toml (and gains.toml, which is the file named when given)."""
+    files = {"scenario.toml": text} | ({"gains.toml": gains} if gains is not None else {})
+    named = "gains.toml" if gains is not None else "scenario.toml"
+    return pytest.param(files, named, field_path, expected, found, id=case_id)
+
+
+WITH_GAINS = scenario_text(rest='[controller]\ngains = "gains.toml"')
+BAD_FILES = [
+    bad("unknown top-level key", scenario_text(top='colour = "red"'),
+        "colour", "one of the keys name, description", "an unknown key"),
+    bad("unknown key in a section", scenario_text(rest="[vehicle]\nv_max = 0.6\nspeed = 1.0"),
+        "vehicle.speed", "one of the keys start, v_max", "an unknown key"),
+    bad("wrong type", scenario_text(rest='[vehicle]\nv_max = "fast"'),
+        "vehicle.v_max", "a speed in (0,", "string 'fast'"),
+    bad("negative speed", scenario_text(rest="[vehicle]\nv_max = -0.6"),
+        "vehicle.v_max", "a speed in (0,", "number -0.6"),
+    bad("route cell out of bounds", scenario_text(route="[[3, 1, 2], [3, 0, 2], [3, -1, 2]]"),
+        "route.cells[2]", "a cell inside the grid [14, 16, 8]", "[3, -1, 2]"),
+    bad("route through an obstacle cell", scenario_text(route="[[3, 1, 2], [4, 1, 2], [5, 1, 2]]"),
+        "route.cells[2]", "a free cell", "[5, 1, 2], an obstacle of environment.obstacles"),
+    bad("route through an obstacle box", scenario_text(route="[[6, 2, 2], [6, 3, 2]]"),
+        "route.cells[1]", "a free cell", "[6, 3, 2], inside environment.obstacle_boxes[0]"),
+    bad("non-adjacent route cells", scenario_text(route="[[3, 1, 2], [4, 2, 2]]"),
+        "route.cells[1]", "a cell sharing a face with route.cells[0] [3, 1, 2]", "[4, 2, 2]"),
+    bad("route revisiting a cell mid-way",
+        scenario_text(route="[[3, 1, 2], [4, 1, 2], [3, 1, 2], [3, 2, 2]]"),
+        "route.cells[2]", "a cell not visited before", "[3, 1, 2], already route.cells[0]"),
+    bad("FMU file missing", scenario_text(rest='[plant]\nfmu = "missing.fmu"'),
+        "plant.fmu", "an existing FMU file", "missing.fmu (no such file)"),
+    bad("bad TOML syntax", 'name = "bad\n[environment]\nshape = [14, 16, 8]\n',
+        "(syntax)", "valid TOML", "line 1"),
+    bad("not UTF-8", b'name = "caf\xe9"\n', "(file)", "UTF-8 text", "byte 0xe9"),
+    bad("bad controller kind", scenario_text(rest='[controller]\nkind = "lqr"'),
+        "controller.kind", "one of 'asr', 'pd'", "string 'lqr'"),
+    bad("v_slow above v_max", scenario_text(rest="[vehicle]\nv_max = 0.6\nv_slow = 0.9"),
+        "vehicle.v_slow", "a speed <= vehicle.v_max (0.6 m/s)", "number 0.9"),
+    bad("missing [environment]", 'name = "bad"\n[route]\ncells = [[3, 1, 2]]\n',
+        "environment", "an [environment] section", "nothing"),
+    bad("missing [route]", f'name = "bad"\n[environment]\n{ENVIRONMENT}\n',
+        "route", "a [route] section", "nothing"),
+    bad("bad mode", scenario_text(rest='[run]\nmode = "fast"'),
+        "run.mode", "one of 'lockstep', 'realtime'", "string 'fast'"),
+    bad("missing gains file", scenario_text(rest='[controller]\ngains = "nope.toml"'),
+        "controller.gains", "an existing gains file", "nope.toml (no such file)"),
+    bad("gains file with an unknown key", WITH_GAINS,
+        "controller.ki_xy", "one of the keys kind, u_max", "an unknown key",
+        gains="[controller]\nkp_xy = 1.0\nki_xy = 0.1\n"),
+    bad("gains file with a bad value", WITH_GAINS,
+        "alpha", "a number > 0", "number -1.0", gains="alpha = -1.0\n"),
+    bad("gains file with a stray table", WITH_GAINS,
+        "vehicle", "one of the keys controller", "an unknown key",
+        gains="[controller]\nk = 2.0\n[vehicle]\nv_max = 1.0\n"),
+    bad("obstacle box lo above hi",
+        scenario_text(environment="shape = [14, 16, 8]\nobstacle_boxes = [{lo = [6, 3, 3], hi = [7, 4, 0]}]"),
+        "environment.obstacle_boxes[0]", "lo <= hi on every axis", "lo [6, 3, 3], hi [7, 4, 0]"),
+    bad("grid too large", scenario_text(environment="shape = [100000, 100000, 100000]"),
+        "environment.shape", "a grid of at most 1000000 cells", "[100000, 100000, 100000]"),
+    bad("name too long for a run folder", scenario_text().replace('"bad"', '"' + "n" * 300 + '"'),
+        "name", "a printable string of 1 to 64 characters", "string 'nnn"),
+    bad("start off the route", scenario_text(rest="[vehicle]\nstart = [4, 1, 2]"),
+        "vehicle.start", "the first route cell [3, 1, 2]", "[4, 1, 2]"),
+    bad("parameters not a table", scenario_text(rest="[plant]\nparameters = 5"),
+        "plant.parameters", "a table", "number 5"),
+    bad("acceleration limit beyond the protocol's cap", scenario_text(rest="[controller]\nu_max = 5000.0"),
+        "controller.u_max", "an acceleration in (0, 1000] m/s^2", "number 5000.0"),
+]
+
+
+@pytest.mark.parametrize(("files", "named", "field_path", "expected", "found"), BAD_FILES)
+def test_a_bad_file_gets_a_one_line_error_naming_file_field_expected_and_found(
+        tmp_path, files, named, field_path, expected, found):
+    for name, content in files.items():
+        (tmp_path / name).write_bytes(content if isinstance(content, bytes) else content.encode())
+    with pytest.raises(ScenarioError) as caught:
+        load(tmp_path / "scenario.toml")
+    err, message = caught.value, str(caught.value)
+    assert "\n" not in message and "\r" not in message
+    assert err.file == str(tmp_path / named) and err.field_path == field_path
+    assert message.startswith(f"{tmp_path / named}: {field_path}: expected ")
+    assert expected in err.expected and found in err.found
+    assert f"expected {err.expected}, found {err.found}" in message
+
+
+def test_line_breaks_in_a_value_are_escaped_so_the_message_stays_one_line(tmp_path):
+    path = tmp_path / "scenario.toml"
+    path.write_text(scenario_text(rest='[plant]\nfmu = "two\\nlines.fmu"'))
+    with pytest.raises(ScenarioError, match=r"two\\nlines\.fmu \(no such file\)") as caught:
+        load(path)
+    assert "\n" not in str(caught.value)
+
+
+FUZZ_BASE = """name = "fuzz"
+description = "every value line of this file is replaced in turn"
+[environment]
+shape = [14, 16, 8]
+cell_size = 1.0
+obstacles = [[5, 1, 2]]
+obstacle_boxes = [{lo = [6, 3, 0], hi = [7, 4, 3]}]
+[route]
+cells = [[3, 1, 2], [4, 1, 2]]
+[vehicle]
+start = [3, 1, 2]
+v_max = 0.6
+v_slow = 0.3
+yaw = 0.0
+[controller]
+kind = "asr"
+u_max = 4.0
+alpha = 1.0
+k = 1.0
+kp_xy = 1.061
+gains = "gains.toml"
+[plant]
+fmu = "plant.fmu"
+parameters = {mass = 1.0}
+[plant.variables]
+x = "pos_x"
+[run]
+duration = 10.0
+mode = "lockstep"
+dt = 0.005
+hold = 1.0
+"""
+FUZZ_VALUES = [
+    "-1", "0", "1e400", "nan", "-inf", "true", '"x"', '""', '"a\\u0000b"', '"a\\nb"', "[]", "[1, 2]",
+    "[[1, 2, 3]]", "[1.5, 2, 3]", "[true, 1, 2]", "[-1, 0, 0]", "[3, 1, 2]", "[1000, 1000, 1000]", "{}",
+    "{a = 1}", "{lo = [0, 0, 0]}", "1979-05-27", "12:00:00", "99999999999999999", '"' + "a" * 5000 + '"',
+]
+
+
+def test_no_value_in_any_field_escapes_as_anything_but_a_one_line_scenario_error(tmp_path):
+    (tmp_path / "gains.toml").write_text("[controller]\nkd_xy = 0.9\n")
+    (tmp_path / "plant.fmu").write_bytes(b"")
+    path = tmp_path / "scenario.toml"
+    path.write_text(FUZZ_BASE)
+    load(path)  # the base file is valid
+    lines = FUZZ_BASE.splitlines()
+    rejected = 0
+    for i, line in enumerate(lines):
+        if " = " not in line:
+            continue
+        key = line.split(" = ")[0]
+        for value in FUZZ_VALUES:
+            path.write_text("\n".join([*lines[:i], f"{key} = {value}", *lines[i + 1:]]) + "\n")
+            try:
+                load(path)
+            except ScenarioError as exc:
+                assert "\n" not in str(exc) and str(exc).startswith(f"{tmp_path}"), (key, value, str(exc))
+                rejected += 1
+    assert rejected > 500  # nearly every replacement is an error; the few that load are valid values
+
+
+# ---- gains files and the laws -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("wrapped", [True, False], ids=["[controller] table", "bare keys"])
+def test_a_gains_file_is_included_and_the_scenarios_own_keys_override_it(tmp_path, wrapped):
+    gains = 'kind = "pd"\nkp_xy = 2.0\nkd_xy = 1.5\nkp_z = 3.0\nu_max = 6.0\n'
+    (tmp_path / "tuned").mkdir()
+    (tmp_path / "tuned" / "gains.toml").write_text(f"[controller]\n{gains}" if wrapped else gains)
+    path = tmp_path / "scenario.toml"
+    path.write_text(scenario_text(rest='[controller]\ngains = "tuned/gains.toml"\nkd_xy = 0.5\nu_max = 3.0'))
+    spec = load(path).controller
+    assert spec.gains_file == (tmp_path / "tuned" / "gains.toml").resolve()
+    assert spec.kind == "pd"  # from the gains file
+    assert (spec.kp_xy, spec.kp_z) == (2.0, 3.0)  # from the gains file
+    assert (spec.kd_xy, spec.u_max) == (0.5, 3.0)  # the scenario's own keys win
+    assert spec.kd_z == PD_TABLE_1["kd_z"]  # in neither file: Table 1
+
+
+def test_paths_are_relative_to_the_scenario_not_the_working_directory(tmp_path, monkeypatch):
+    (tmp_path / "fmus").mkdir()
+    (tmp_path / "fmus" / "other.fmu").write_bytes(b"")
+    path = tmp_path / "scenario.toml"
+    path.write_text(scenario_text(rest='[plant]\nfmu = "fmus/other.fmu"\nparameters = {mass = 1.2}\n'
+                                       '[plant.variables]\nx = "pos.x"'))
+    monkeypatch.chdir(tmp_path / "fmus")
+    plant = load(path).plant
+    assert plant.fmu == (tmp_path / "fmus" / "other.fmu").resolve()
+    assert dict(plant.parameters) == {"mass": 1.2} and dict(plant.variables) == {"x": "pos.x"}
+
+
+def test_defaults_are_the_thesis_asr_with_table_1_gains_in_lockstep(tmp_path):
+    path = tmp_path / "plain.toml"
+    path.write_text('[environment]\nshape = [4, 4, 4]\n[route]\ncells = [[0, 0, 0], [0, 0, 1]]\n')
+    scenario = load(path)
+    assert scenario.name == "plain"  # the file's stem when there is no name
+    spec = scenario.controller
+    assert (spec.kind, spec.alpha, spec.k, spec.u_max) == ("asr", DEFAULT_ALPHA, DEFAULT_K, DEFAULT_U_MAX)
+    assert {key: getattr(spec, key) for key in PD_TABLE_1} == PD_TABLE_1
+    assert spec.gains_file is None
+    assert scenario.plant.fmu == DEFAULT_FMU
+    assert (scenario.run.mode, scenario.run.dt) == ("lockstep", 0.005)
+    assert scenario.vehicle.v_slow <= scenario.vehicle.v_max
+
+
+def test_law_builds_the_asr_interface_with_the_sections_parameters():
+    spec = ControllerSpec(kind="asr", u_max=3.5, alpha=2.0, k=1.5, **PD_TABLE_1)
+    law = spec.law()
+    assert isinstance(law, AsrInterface)
+    assert (law.alpha, law.k, law.u_max) == (2.0, 1.5, 3.5)
+    assert law.position_gain == pytest.approx(1.5**2 * 3.0 / 8.0)
+    # u_a = (k/2) v - k^2 (1 + alpha)/(4 alpha) (r - z) - k r_dot, on a small input inside the clamp.
+    u = law.command(v=[0.2, 0.0, 0.0], z=[0.0, 0.0, 0.0], r=[0.1, 0.0, 0.0], r_dot=[0.0, 0.0, 0.1])
+    np.testing.assert_allclose(u, [0.75 * 0.2 - 1.5**2 * 3.0 / 8.0 * 0.1, 0.0, -0.15])
+
+
+def test_law_builds_the_pd_controller_with_the_sections_gains():
+    spec = ControllerSpec(kind="pd", u_max=2.0, alpha=1.0, k=1.0, kp_xy=1.0, kd_xy=0.5, kp_z=2.0, kd_z=0.25)
+    law = spec.law()
+    assert isinstance(law, PdController)
+    assert (law.kp_xy, law.kd_xy, law.kp_z, law.kd_z, law.u_max) == (1.0, 0.5, 2.0, 0.25, 2.0)
+    u = law.command(v=[0.0, 0.0, 0.0], z=[0.1, 0.0, 0.2], r=[0.0, 0.0, 0.0], r_dot=[0.0, 0.2, 0.0])
+    np.testing.assert_allclose(u, [0.1, -0.1, 0.4])
+    assert np.linalg.norm(law.command([0, 0, 0], [10.0, 0, 0], [0, 0, 0], [0, 0, 0])) == pytest.approx(2.0)
+
+
+def test_law_of_a_loaded_pd_scenario_uses_table_1(tmp_path):
+    path = tmp_path / "pd.toml"
+    path.write_text(scenario_text(rest='[controller]\nkind = "pd"'))
+    law = load(path).controller.law()
+    assert isinstance(law, PdController)
+    assert {key: getattr(law, key) for key in PD_TABLE_1} == PD_TABLE_1
+    assert law.u_max == DEFAULT_U_MAX
+
+
+@pytest.mark.parametrize("make", [
+    lambda: ControllerSpec(kind="lqr", u_max=4.0, alpha=1.0, k=1.0, **PD_TABLE_1),
+    lambda: RunSpec(duration=10.0, mode="fast", dt=0.005, hold=1.0),
+], ids=["controller kind", "run mode"])
+def test_specs_reject_a_choice_the_loader_would_reject(make):
+    with pytest.raises(ValueError, match="must be one of"):
+        make()
+
+
+def test_yaw_is_bounded_to_a_half_turn(tmp_path):
+    path = tmp_path / "yaw.toml"
+    path.write_text(scenario_text(rest=f"[vehicle]\nyaw = {math.pi + 0.1}"))
+    with pytest.raises(ScenarioError, match=r"vehicle\.yaw: expected an angle in \[-pi, pi\] rad"):
+        load(path)
