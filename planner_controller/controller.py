@@ -38,6 +38,52 @@ class ExitStatus(Enum):
 
 
 @dataclass(frozen=True)
+class PlanUpdate:
+    """A route handed from the planner to the control loop."""
+
+    cells: tuple[Cell, ...]  # face-adjacent cells of size h; the first is the cell z is in
+    h: float  # m, size of those cells (the grid's, or a refined size for a fine-resolution route)
+    v_max: float  # m/s, speed bound of Sigma_k on this route (normal, or slow in fine regions)
+    mode: str  # which planner mode produced it
+
+    def route(self) -> Route:
+        return Route(self.cells, self.v_max, self.h)
+
+
+class FixedRoute:
+    """The planner of a fixed-route scenario: one route, finished once z and the vehicle r have both been in
+    its last cell for `hold` seconds."""
+
+    def __init__(self, cells: tuple[Cell, ...], h: float, v_max: float, hold: float):
+        self.plan = PlanUpdate(tuple(cells), h, v_max, "fixed_route")
+        self.route = self.plan.route()
+        self.index = 0  # progress of z along the route (a closed loop starts in its goal cell)
+        self.goal = self.plan.cells[-1]
+        self.hold = hold
+        self.arrived: float | None = None  # s, since when z and r are both in the goal cell
+        self.finished = False
+
+    def start(self, t: float) -> PlanUpdate:
+        return self.plan
+
+    def update(self, t: float, z: FloatArray, r: FloatArray) -> PlanUpdate | None:
+        self.index = self.route.advance(z, self.index)
+        if self.index == len(self.route) - 1 and cell_of(r, self.plan.h) == self.goal:
+            if self.arrived is None:
+                self.arrived = t
+            self.finished = t - self.arrived >= self.hold - 1e-9
+        else:
+            self.arrived = None
+        return None
+
+    def events(self) -> list[dict]:
+        return []
+
+    def verification(self) -> dict:
+        return {}
+
+
+@dataclass(frozen=True)
 class Tick:
     """Everything the controller knew and decided at time t."""
 

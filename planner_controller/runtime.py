@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 
 from planner_controller import metrics, plots
-from planner_controller.controller import ExitStatus, RouteFollower, Tick
+from planner_controller.controller import ExitStatus, FixedRoute, PlanUpdate, RouteFollower, Tick
 from planner_controller.interface import AsrInterface
 from planner_controller.runlog import SESSION_FILE, RunLog, dump_json, new_run_dir, read_trace
 from planner_controller.scenario import Scenario
-from planner_controller.vector_field import Route, cell_center, cell_of
+from planner_controller.vector_field import cell_center, cell_of
 from protocol.client import LOST_S, PlantClient
 from protocol.errors import PlantClosed, PlantLost, ProtocolError
 from protocol.messages import Command, Hello, HelloAck, Mode, State, StateFlags, new_session_id
@@ -140,83 +140,112 @@ class RunResult:
     fault: str | None = None  # one-line message when the run ended by a fault
 
 
-class RouteRun:
-    """Flies a scenario's fixed route against a plant session and records it."""
+PLANNER_PERIOD_TICKS = 20  # the planner runs every 20th tick: 10 Hz at dt = 5 ms
 
-    def __init__(self, scenario: Scenario, log: RunLog, session: int, ack: HelloAck):
+
+def collides(env, pos) -> bool:
+    """Whether a position (m) is outside the grid, in an obstacle cell, or in a fine region's obstacle."""
+    cell = cell_of(pos, env.cell_size)
+    if not env.in_bounds(cell) or env.is_obstacle(cell):
+        return True
+    region = env.fine_region(cell)
+    if region is None:
+        return False
+    fine = env.cell_size / region.refinement
+    local = tuple(int(np.floor((p - c * env.cell_size) / fine)) for p, c in zip(pos, cell, strict=True))
+    return local in region.obstacles
+
+
+class FlightRun:
+    """Flies a scenario against a plant session and records it: the planner (a fixed route, or the mission
+    planner) hands routes to the 200 Hz loop every PLANNER_PERIOD_TICKS ticks of simulated time."""
+
+    def __init__(self, scenario: Scenario, log: RunLog, session: int, planner):
         self.scenario = scenario
         self.log = log
         self.session = session
-        self.ack = ack
-        env = scenario.environment
-        self.route = Route(scenario.route, scenario.vehicle.v_max, env.cell_size)
+        self.planner = planner
         self.law = scenario.controller.law()
-        self.bound = (self.law.tracking_bound(scenario.vehicle.v_max) if isinstance(self.law, AsrInterface)
-                      else float("nan"))
-        self.follower = RouteFollower(self.route, self.law, scenario.run.dt)
+        self.asr = isinstance(self.law, AsrInterface)
         self.status = ExitStatus.RUNNING
-        self.fault: str | None = None
-        self.goal_since: float | None = None
         self.last_cell = None
         self.lateness: list[float] = []  # s, realtime ticks behind their deadline
         self.failsafe_ticks = 0
         self.sim_time = 0.0  # s, time of the last state received
         self.compute: list[float] = []  # s, wall time of each tick's control step (field, interface, Sigma_k)
+        self.assigned: set = set()  # coarse cells of every route flown
+        plan = planner.start(0.0)
+        self.follower = RouteFollower(plan.route(), self.law, scenario.run.dt)
+        self._take(plan, 0.0)
 
-    def check(self, t: float, tick: Tick, state: State) -> ExitStatus:
+    def _take(self, plan: PlanUpdate, t: float) -> None:
+        """Start flying a new route: its cells become assigned, its speed sets the bound."""
+        h, grid = plan.h, self.scenario.environment.cell_size
+        for cell in plan.cells:
+            self.assigned.add(cell_of((np.array(cell) + 0.5) * h, grid))
+        self.bound = self.law.tracking_bound(plan.v_max) if self.asr else float("nan")
+        self._events(t)
+
+    def plan_tick(self, t: float, r: np.ndarray) -> None:
+        """The planner's turn (every PLANNER_PERIOD_TICKS ticks): maybe a new route, and its events."""
+        plan = self.planner.update(t, self.follower.z, r)
+        if plan is None:
+            self._events(t)
+            return
+        self.follower.set_route(plan.route())
+        self._take(plan, t)
+
+    def _events(self, t: float) -> None:
+        for event in self.planner.events():
+            self.log.event(event.pop("t", t), event.pop("event"), **event)
+
+    def check(self, state: State) -> ExitStatus:
         """Why the run must stop after this tick, if it must (checked before anything else each tick)."""
-        env = self.scenario.environment
-        r_cell = cell_of(state.pos, env.cell_size)
-        if not env.in_bounds(r_cell) or env.is_obstacle(r_cell):
+        if collides(self.scenario.environment, state.pos):
             return ExitStatus.COLLISION
-        if self.follower.at_goal_cell and r_cell == self.route.cells[-1]:
-            if self.goal_since is None:
-                self.goal_since = t
-            if t - self.goal_since >= self.scenario.run.hold:
-                return ExitStatus.GOAL
-        else:
-            self.goal_since = None
-        if t >= self.scenario.run.duration - 1e-9:
+        if self.planner.finished:
+            return ExitStatus.GOAL
+        if self.sim_time >= self.scenario.run.duration - 1e-9:
             return ExitStatus.TIMEOUT
         return ExitStatus.RUNNING
 
-    def record(self, tick: Tick, att: tuple[float, float, float]) -> None:
+    def control(self, k: int, t: float, r: np.ndarray, r_dot: np.ndarray, att) -> Command:
+        """One 200 Hz step: the planner's turn if due, the control step, its trace row, the COMMAND."""
+        if k % PLANNER_PERIOD_TICKS == 0 and k > 0:
+            self.plan_tick(t, r)
+        started = time.perf_counter()
+        tick = self.follower.tick(t, r, r_dot)
+        self.compute.append(time.perf_counter() - started)
         self.log.trace(trace_row(tick, att, self.bound))
         if tick.cell != self.last_cell:
-            self.log.event(tick.t, "enter_cell", cell=tick.cell, index=tick.index)
+            self.log.event(t, "enter_cell", cell=tick.cell, index=tick.index)
             self.last_cell = tick.cell
+        u = tick.u_a
+        return Command(self.session, k, t, (float(u[0]), float(u[1]), float(u[2])), self.scenario.vehicle.yaw)
+
+    def initial(self) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float]]:
+        r = np.array(cell_center(self.scenario.vehicle.start, self.scenario.environment.cell_size))
+        return r, np.zeros(3), (0.0, 0.0, self.scenario.vehicle.yaw)
 
     def lockstep(self, client: PlantClient) -> None:
         dt = self.scenario.run.dt
-        yaw = self.scenario.vehicle.yaw
-        r = np.array(cell_center(self.scenario.vehicle.start, self.scenario.environment.cell_size))
-        r_dot = np.zeros(3)
-        att = (0.0, 0.0, yaw)
+        r, r_dot, att = self.initial()
         k = 0
-        clock = time.perf_counter
         while self.status is ExitStatus.RUNNING:
-            t = k * dt
-            started = clock()
-            tick = self.follower.tick(t, r, r_dot)
-            self.compute.append(clock() - started)
-            self.record(tick, att)
-            command = Command(self.session, k, t, (float(tick.u_a[0]), float(tick.u_a[1]), float(tick.u_a[2])), yaw)
+            command = self.control(k, k * dt, r, r_dot, att)
             self.log.message(command)
             state = client.step(command)
             self.log.message(state)
             r, r_dot, att = np.array(state.pos), np.array(state.vel), state.att
             k += 1
             self.sim_time = k * dt
-            self.status = self.check(self.sim_time, tick, state)
+            self.status = self.check(state)
 
     def realtime(self, client: PlantClient) -> None:
         """200 Hz on absolute deadlines; the plant streams STATE at its own 200 Hz."""
         transport = client.transport
         dt = self.scenario.run.dt
-        yaw = self.scenario.vehicle.yaw
-        r = np.array(cell_center(self.scenario.vehicle.start, self.scenario.environment.cell_size))
-        r_dot = np.zeros(3)
-        att = (0.0, 0.0, yaw)
+        r, r_dot, att = self.initial()
         state: State | None = None
         heard = time.monotonic()
         t0 = heard
@@ -239,20 +268,20 @@ class RouteRun:
                 r, r_dot, att = np.array(state.pos), np.array(state.vel), state.att
                 if state.flags & StateFlags.FAILSAFE:
                     self.failsafe_ticks += 1
-            t = k * dt
-            started = time.perf_counter()
-            tick = self.follower.tick(t, r, r_dot)
-            self.compute.append(time.perf_counter() - started)
-            self.record(tick, att)
-            command = Command(self.session, k, t, (float(tick.u_a[0]), float(tick.u_a[1]), float(tick.u_a[2])), yaw)
+            command = self.control(k, k * dt, r, r_dot, att)
             transport.send(command, client.plant_addr)
             self.log.message(command)
             k += 1
             self.sim_time = k * dt
             if state is not None:
-                self.status = self.check(self.sim_time, tick, state)
-            elif k * dt >= self.scenario.run.duration:
+                self.status = self.check(state)
+            elif self.sim_time >= self.scenario.run.duration:
                 self.status = ExitStatus.TIMEOUT
+
+
+def make_planner(scenario: Scenario) -> FixedRoute:
+    """The planner of a scenario: its fixed route."""
+    return FixedRoute(scenario.route, scenario.environment.cell_size, scenario.vehicle.v_max, scenario.run.hold)
 
 
 def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path | None = None,
@@ -266,7 +295,7 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
     folder = new_run_dir(out, scenario.name)
     log = RunLog(folder, scenario.text)
     wall_start = time.monotonic()
-    run: RouteRun | None = None
+    run: FlightRun | None = None
     ack: HelloAck | None = None
     status, fault = ExitStatus.RUNNING, None
     log.event(0.0, "start", scenario=scenario.name, mode=mode, controller=scenario.controller.kind,
@@ -277,7 +306,7 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
                 "fmu": (fmu or scenario.plant.fmu).resolve(), "model_name": ack.model_name, "guid": ack.guid,
                 "mode": mode, "dt": hello.dt, "pos0": hello.pos0, "vel0": hello.vel0, "yaw0": hello.yaw0,
                 "params": dict(hello.params), "variables": dict(scenario.plant.variables)})
-            run = RouteRun(scenario, log, hello.session, ack)
+            run = FlightRun(scenario, log, hello.session, make_planner(scenario))
             try:
                 if mode == Mode.REALTIME.value:
                     run.realtime(client)
@@ -305,7 +334,7 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
 
 
 def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: str, ack: HelloAck | None,
-                  run: RouteRun | None, wall_time: float) -> dict[str, Any]:
+                  run: FlightRun | None, wall_time: float) -> dict[str, Any]:
     """metrics.json from the trace on disk, so it describes exactly what was recorded."""
     trace = read_trace(folder / "trace.csv")
     z = np.column_stack([trace["z_x"], trace["z_y"], trace["z_z"]])
@@ -313,8 +342,8 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
     law = scenario.controller.law()
     asr = isinstance(law, AsrInterface)
     bound = law.tracking_bound(scenario.vehicle.v_max) if asr else None
-    found = metrics.route_metrics(trace["t"], z, r, bound if asr else np.inf, scenario.environment,
-                                  scenario.route)
+    assigned = run.assigned if run else set(scenario.route or ())
+    found = metrics.route_metrics(trace["t"], z, r, bound if asr else np.inf, scenario.environment, assigned)
     if not asr:
         found["bound_m"], found["bound_violated"] = None, None
     data: dict[str, Any] = {
