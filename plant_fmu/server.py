@@ -11,12 +11,16 @@ Lockstep: exactly one doStep per new COMMAND k, answered by STATE k; a duplicate
 resending the same STATE; an older k is dropped (STALE).
 
 Realtime: the plant steps on absolute deadlines t0 + n*dt of its wall clock, holding the last command, and
-sends STATE n after every step. With no COMMAND for FAILSAFE_S it commands hover (u_a = 0) and sets the
-FAILSAFE flag, until commands resume. Each step's lateness behind its deadline is recorded.
+sends STATE n after every step. With no COMMAND for FAILSAFE_S it hovers and sets the FAILSAFE flag, until
+commands resume. Hover brakes the vehicle to rest where it is: u_a = -v / FAILSAFE_TAU_S, its norm capped at
+FAILSAFE_ACCEL_MAX (u_a = 0 alone would keep the velocity it had, so a climbing or cruising vehicle would fly
+on). Only a COMMAND keeps failsafe away; a resent HELLO does not. Each step's lateness behind its deadline is
+recorded.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -30,10 +34,26 @@ from protocol.messages import Bye, Command, Hello, HelloAck, Message, Mode, Stat
 from protocol.transport import Address, Transport
 
 FAILSAFE_S = 0.25  # s without a COMMAND before a realtime plant hovers
+FAILSAFE_TAU_S = 0.25  # s, time constant of the hover's velocity decay
+FAILSAFE_ACCEL_MAX = 3.0  # m/s^2, largest hover braking command (a tilt of about 17 degrees)
 LEASE_S = 1.0  # s of silence after which another HELLO may take the session over
 IDLE_TIMEOUT_S = 30.0  # s without any valid datagram before the process exits
 POLL_S = 0.1  # s, longest wait between checks of the stop flag
-HOVER = (0.0, 0.0, 0.0)
+_FAILSAFE = int(StateFlags.FAILSAFE)  # as a plain int: building an IntFlag for every STATE costs 0.4 us
+
+
+def hover_command(vel: tuple[float, float, float]) -> tuple[float, float, float]:
+    """Failsafe u_a (m/s^2, world frame) for a vehicle at velocity `vel` (m/s): first-order braking to rest,
+    u_a = -vel / tau with tau = FAILSAFE_TAU_S, scaled down to norm a = FAILSAFE_ACCEL_MAX where it is larger.
+
+    For r'' = u_a (the feedback-linearized plant, MATH.md) the velocity keeps its direction and shrinks: at a
+    while |v| > a * tau, then as exp(-t / tau). The way to rest is |v| * tau for |v| <= a * tau (0.75 m/s) and
+    (|v|^2 + (a * tau)^2) / (2 a) beyond; the altitude changes by its share |vz| / |v| of that."""
+    gain = 1.0 / FAILSAFE_TAU_S
+    norm = math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2) * gain
+    if norm > FAILSAFE_ACCEL_MAX:
+        gain *= FAILSAFE_ACCEL_MAX / norm
+    return (-gain * vel[0], -gain * vel[1], -gain * vel[2])
 
 
 class StopReason(Enum):
@@ -65,8 +85,10 @@ class Session:
     steps: int = 0  # doSteps taken
     last_seq: int = -1  # lockstep: seq of the last COMMAND stepped
     last_state: State | None = None  # lockstep: its answer, resent for a duplicate
-    command: tuple[tuple[float, float, float], float] = (HOVER, 0.0)  # held (a, yaw)
+    command: tuple[tuple[float, float, float], float] = ((0.0, 0.0, 0.0), 0.0)  # held (a m/s^2, yaw rad)
+    vel: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s, realtime: velocity after the last step
     last_heard: float = 0.0  # monotonic s of the last datagram of this session
+    last_command: float = 0.0  # monotonic s of the last COMMAND (realtime: FAILSAFE_S counts from here)
     t0: float = 0.0  # monotonic s at which the session opened; realtime deadlines are t0 + n*dt
     failsafe: bool = False
 
@@ -119,28 +141,28 @@ class PlantServer:
         """Wait for the next deadline while taking datagrams, then step with the held command."""
         deadline = session.t0 + (session.steps + 1) * session.dt
         while not self._stop and self.session is session:
-            got = self.transport.recv_until(deadline)
-            if got is not None:
-                self._handle(*got)
-                continue
-            now = time.monotonic()
-            if now >= deadline:
+            got = self.transport.recv_until(deadline)  # None only once the deadline has passed
+            if got is None:
+                break
+            self._handle(*got)
+            if time.monotonic() >= deadline:  # datagrams still waiting are taken at the next tick
                 break
         if self._stop or self.session is not session:
             return
         now = time.monotonic()
         self.lateness.samples.append(now - deadline)
-        silent = now - session.last_heard >= FAILSAFE_S
+        silent = now - session.last_command >= FAILSAFE_S
         if silent and not session.failsafe:
             self.failsafe_entries += 1
         session.failsafe = silent
-        accel, yaw = (HOVER, session.command[1]) if silent else session.command
+        accel, yaw = (hover_command(session.vel), session.command[1]) if silent else session.command
         try:
             state = self._step(session, accel, yaw)
         except PlantError as exc:
             self._fail(session, exc)
             return
-        flags = StateFlags.FAILSAFE if silent else StateFlags(0)
+        session.vel = state.vel
+        flags = _FAILSAFE if silent else 0
         self._reply(session, session.steps - 1, state, flags)
 
     # ---- datagrams ----
@@ -165,7 +187,7 @@ class PlantServer:
         self._last_valid = now
         if isinstance(msg, Command):
             try:
-                self._command(session, msg)
+                self._command(session, msg, now)
             except PlantError as exc:
                 self._fail(session, exc)
         elif isinstance(msg, Bye):
@@ -201,14 +223,16 @@ class PlantServer:
         ack = HelloAck(session=hello.session, model_name=self.plant.model_name, guid=self.plant.guid,
                        fmi_version=self.plant.fmi_version, variables=self.plant.binding.variables,
                        mode=self.mode, dt=hello.dt)
-        session = Session(id=hello.session, peer=sender, hello=hello, ack=ack, dt=hello.dt, last_heard=now, t0=now)
+        session = Session(id=hello.session, peer=sender, hello=hello, ack=ack, dt=hello.dt, vel=hello.vel0,
+                          last_heard=now, last_command=now, t0=now)
         self.session = session
         self.sessions_served += 1
         self._send(ack, sender)
 
-    def _command(self, session: Session, cmd: Command) -> None:
+    def _command(self, session: Session, cmd: Command, now: float) -> None:
         if self.mode is Mode.REALTIME:
             if cmd.seq > session.last_seq:
+                session.last_command = now
                 session.last_seq = cmd.seq
                 session.command = (cmd.a, cmd.yaw)
             else:
@@ -223,7 +247,7 @@ class PlantServer:
             return
         state = self._step(session, cmd.a, cmd.yaw)
         session.last_seq = cmd.seq
-        session.last_state = self._reply(session, cmd.seq, state, StateFlags(0))
+        session.last_state = self._reply(session, cmd.seq, state, 0)
 
     # ---- helpers ----
 
@@ -239,10 +263,10 @@ class PlantServer:
         self._send(Bye(session.id, f"plant failed: {exc}"[:200]), session.peer)
         self.session = None
 
-    def _reply(self, session: Session, seq: int, s: PlantState, flags: StateFlags) -> State | None:
+    def _reply(self, session: Session, seq: int, s: PlantState, flags: int) -> State | None:
         """Send STATE seq; a diverged plant (non-finite or beyond the protocol's caps) ends the session."""
         try:
-            state = State(session.id, seq, s.t, s.pos, s.vel, s.att, s.rates, s.thrust, int(flags))
+            state = State(session.id, seq, s.t, s.pos, s.vel, s.att, s.rates, s.thrust, flags)
         except InvalidMessage as exc:
             self._fail(session, PlantError(f"state out of range at t = {s.t:.3f} s ({exc})"))
             return None

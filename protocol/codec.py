@@ -86,13 +86,17 @@ _UNPACK_OPTIONS = {
     "strict_map_key": True,
     "use_list": False,  # arrays come back as tuples, the messages' vector type
     "ext_hook": _reject_ext,
-    "object_pairs_hook": _unique_map,
     "max_array_len": MAX_VARIABLES,
     "max_map_len": MAX_PARAMS,
     "max_str_len": 4 * MAX_TEXT_LEN,  # bytes: the longest text field in UTF-8
     "max_bin_len": MAX_DATAGRAM,  # no field is binary: a bin is a wrong type, reported by validation
     "max_ext_len": 0,  # ext values with data are rejected by this limit, empty ones by the hook
 }
+# Duplicate keys: a Python object_pairs_hook on every map costs as much as the rest of unpacking, so the
+# top-level map is checked against the entry count in its header instead, and only a HELLO (the one message
+# with a nested map, its params) is unpacked again with the hook.
+_CHECKED_UNPACK_OPTIONS = {**_UNPACK_OPTIONS, "object_pairs_hook": _unique_map}
+_FIXMAP, _FIXMAP_LAST, _MAP16, _MAP32 = 0x80, 0x8F, 0xDE, 0xDF  # msgpack map headers
 
 
 def _unpack_failure(text: str) -> DropReason:
@@ -108,9 +112,21 @@ def _unpack_failure(text: str) -> DropReason:
     return DropReason.NOT_MSGPACK
 
 
-def _unpack(data: bytes) -> object:
+def _declared_map_length(data: bytes) -> int:
+    """Entries the header of a datagram that unpacked to a map says it has."""
+    first = data[0]
+    if _FIXMAP <= first <= _FIXMAP_LAST:
+        return first - _FIXMAP
+    if first == _MAP16:
+        return int.from_bytes(data[1:3], "big")
+    if first == _MAP32:
+        return int.from_bytes(data[1:5], "big")
+    raise AssertionError(f"a map header cannot start with {first:#04x}")
+
+
+def _unpack(data: bytes, options: dict[str, object] = _UNPACK_OPTIONS) -> object:
     try:
-        return msgpack.unpackb(data, **_UNPACK_OPTIONS)
+        return msgpack.unpackb(data, **options)
     except _ExtRejected:
         raise DecodeError(DropReason.EXT_TYPE) from None
     except _DuplicateKey:
@@ -140,6 +156,8 @@ def decode(data: bytes, session: int | None = None) -> Message:
     body = _unpack(data)
     if type(body) is not dict:
         raise DecodeError(DropReason.NOT_A_MAP, type(body).__name__)
+    if len(body) != _declared_map_length(data):
+        raise DecodeError(DropReason.DUPLICATE_KEY)
     version = body.get(VERSION_KEY)
     if type(version) is not int or version != PROTOCOL_VERSION:
         raise DecodeError(DropReason.UNKNOWN_VERSION, repr(version))
@@ -154,9 +172,11 @@ def decode(data: bytes, session: int | None = None) -> Message:
     if len(body) != spec.n_keys:
         extra = set(body) - set(spec.names) - {VERSION_KEY, TYPE_KEY}
         raise DecodeError(DropReason.EXTRA_FIELD, f"{spec.code}: {sorted(map(repr, extra))}")
-    if spec.cls is Hello and type(body["params"]) is not dict:
-        # The constructor also takes (name, value) pairs; the wire form is a map only.
-        raise DecodeError(DropReason.WRONG_TYPE, "HELLO.params: expected a map")
+    if spec.cls is Hello:
+        if type(body["params"]) is not dict:
+            # The constructor also takes (name, value) pairs; the wire form is a map only.
+            raise DecodeError(DropReason.WRONG_TYPE, "HELLO.params: expected a map")
+        _unpack(data, _CHECKED_UNPACK_OPTIONS)  # a repeated parameter name
     try:
         msg = spec.cls(*values)
     except InvalidMessage as exc:

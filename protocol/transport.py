@@ -32,7 +32,8 @@ from protocol.messages import Message
 Address = tuple[str, int]  # (IPv4 address or in-process name, port)
 
 DEFAULT_RCVBUF = 1 << 20  # bytes asked for the socket receive buffer (the kernel may cap it)
-DEFAULT_SPIN_S = 0.0  # s a receive busy-polls before it sleeps in poll(); 0: never spin (see recv_until)
+DEFAULT_SPIN_S = 0.00005  # s a receive busy-polls before it sleeps in poll(), backing off after misses; 0: never
+SPIN_BACKOFF_MAX = 64  # receives, the longest run of receives that skip the spin after missed spins
 
 _log = logging.getLogger(__name__)
 _T = TypeVar("_T")
@@ -114,7 +115,8 @@ class Transport(ABC):
     @abstractmethod
     def recv_until(self, deadline: float) -> tuple[Message, Address] | None:
         """The next valid message and its sender before `deadline` (time.monotonic() seconds), or None.
-        A deadline already past still takes a datagram that is waiting."""
+        A deadline already past still takes a datagram that is waiting; past the deadline, a dropped
+        datagram ends the receive, so a flood of bad datagrams cannot hold the caller."""
 
     @abstractmethod
     def close(self) -> None:
@@ -168,7 +170,11 @@ class UdpEndpoint(Transport):
     def __init__(self, bind_host: str = "127.0.0.1", port: int = 0, *, rcvbuf: int = DEFAULT_RCVBUF,
                  spin_s: float = DEFAULT_SPIN_S) -> None:
         super().__init__()
+        if not spin_s >= 0.0:
+            raise ValueError(f"spin_s must be >= 0 s, got {spin_s}")
         self.spin_s = spin_s  # s, see recv_until
+        self._spin_skip = 0  # receives left that do not spin
+        self._spin_backoff = 0  # receives to skip after the next missed spin
         sock = _socket_call("socket", socket.socket, socket.AF_INET, socket.SOCK_DGRAM)
         try:
             _socket_call("setsockopt", sock.setsockopt, socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
@@ -209,20 +215,33 @@ class UdpEndpoint(Transport):
         poll = self._poller.poll
         receive = self._sock.recvfrom_into
         buffer = self._buffer
-        # Spin first: in lockstep the answer comes within tens of microseconds, and a timed wait in the
-        # kernel costs far more than that here (waking a thread blocked in poll(timeout) is what made
-        # lockstep 10x slower than a bare ping-pong). Past the spin window, or for a far-off deadline
-        # whose answer is not imminent, fall back to poll.
-        spin_until = min(monotonic() + self.spin_s, deadline)
+        # Spin first, when spin_s > 0: on an idle machine a lockstep answer comes within tens of microseconds,
+        # and waking a process that sleeps in poll() costs about as much again (bench/plant_roundtrip.py).
+        # A spin that ends without a datagram is a miss: the answer was not imminent, or the peer is waiting
+        # for the CPU this spin holds (a loaded machine). After a miss the next 1, 3, 7, ... up to
+        # SPIN_BACKOFF_MAX receives go straight to poll; a spin that finds its datagram resets the backoff.
+        spin_s = self.spin_s
+        if self._spin_skip:
+            self._spin_skip -= 1
+            spin_s = 0.0
+        spin_until = min(monotonic() + spin_s, deadline)
         while True:
             got = _socket_call("recvfrom_into", receive, buffer, 0, socket.MSG_DONTWAIT)
             if got is not None:
                 size, sender = got
                 msg = self._accept(self._view[:size], sender)
                 if msg is not None:
+                    if spin_s:
+                        self._spin_backoff = 0
                     return msg, sender
+                if monotonic() >= deadline:  # a stream of bad datagrams does not hold a receive past its deadline
+                    return None
                 continue
-            if monotonic() >= spin_until:
+            now = monotonic()
+            if now >= spin_until:
+                if spin_s and now < deadline:
+                    self._spin_backoff = min(2 * self._spin_backoff + 1, SPIN_BACKOFF_MAX)
+                    self._spin_skip = self._spin_backoff
                 break
         while True:
             remaining = deadline - monotonic()

@@ -264,6 +264,12 @@ def raw_map(msg: object, drop: str, *raw_pairs: bytes) -> bytes:
     return bytes([data[0] + len(raw_pairs)]) + data[1:] + b"".join(raw_pairs)
 
 
+def as_map16(data: bytes) -> bytes:
+    """The same fixmap datagram with its entry count in a (non-canonical but valid) map16 header."""
+    assert 0x80 <= data[0] <= 0x8F
+    return b"\xde" + (data[0] - 0x80).to_bytes(2, "big") + data[1:]
+
+
 def nested(msg: object, name: str, depth: int) -> bytes:
     """`msg` with field `name` replaced by `depth` nested arrays (msgpack itself stops at 1024 levels)."""
     return raw_map(msg, name, msgpack.packb(name) + b"\x91" * depth + b"\xc0")
@@ -332,6 +338,10 @@ MALFORMED = [
     ("deep nesting, 1300 levels", nested(Bye(SESSION), "reason", 1300), DropReason.TOO_DEEP),
     ("integer map key", msgpack.packb({**body_of(STATE), 1: 2}), DropReason.BAD_KEY),
     ("duplicate key", raw_map(STATE, "t", b"\xa1t\xcb" + bytes(8), b"\xa1t\xcb" + bytes(8)), DropReason.DUPLICATE_KEY),
+    ("duplicate key under a map16 header", as_map16(raw_map(STATE, "t", b"\xa1t\xcb" + bytes(8),
+                                                            b"\xa1t\xcb" + bytes(8))), DropReason.DUPLICATE_KEY),
+    ("duplicate parameter name", raw_map(HELLO, "params", msgpack.packb("params") + b"\x82"
+                                         + 2 * (msgpack.packb("mass") + msgpack.packb(1.5))), DropReason.DUPLICATE_KEY),
     ("invalid UTF-8", with_fields(Bye(SESSION), reason="ab")[:-2] + b"\xff\xfe", DropReason.BAD_UTF8),
 ]
 
@@ -353,6 +363,7 @@ def test_duplicate_key_case_really_repeats_a_key() -> None:
     data = MALFORMED[[case[0] for case in MALFORMED].index("duplicate key")][1]
     pairs = msgpack.unpackb(data, object_pairs_hook=list)
     assert [key for key, _ in pairs].count("t") == 2
+    assert msgpack.unpackb(as_map16(data), object_pairs_hook=list) == pairs
 
 
 @pytest.mark.parametrize("msg", [STATE, COMMAND, HELLO, Bye(SESSION)], ids=lambda msg: msg.TYPE_CODE)

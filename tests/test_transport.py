@@ -111,6 +111,31 @@ def test_garbage_is_counted_per_reason_and_does_not_disturb_a_valid_message(
     assert b.recv(0.0) is None  # nothing else was queued
 
 
+def test_a_flood_of_bad_datagrams_does_not_hold_a_spinning_receive_past_its_deadline() -> None:
+    with UdpEndpoint(spin_s=10.0) as receiver, UdpEndpoint() as sender:
+        for _ in range(200):
+            sender.send_raw(b"\xc1", receiver.address)
+        sender.send(STATE, receiver.address)
+        assert receiver.recv_until(time.monotonic() - 1.0) is None  # past its deadline: one drop ends it
+        assert receiver.counters.dropped[DropReason.NOT_MSGPACK] == 1
+
+
+def test_missed_spins_back_off_and_a_spin_that_finds_its_datagram_resets() -> None:
+    with UdpEndpoint(spin_s=0.001) as receiver, UdpEndpoint() as sender:
+        skips = []
+        for _ in range(5):
+            assert receiver.recv(0.05) is None  # nothing comes: a spin of 1 ms misses, then poll waits
+            skips.append(receiver._spin_skip)
+        # miss: skip the next 1 receive; it does not spin; miss: skip 3, and so on
+        assert skips == [1, 0, 3, 2, 1]
+        for _ in range(2):
+            sender.send(STATE, receiver.address)
+        assert receiver.recv(0.05) is not None and receiver._spin_skip == 0  # a skipped spin, not a hit
+        assert receiver._spin_backoff == 3
+        assert receiver.recv(0.05) is not None  # found by the spin
+        assert (receiver._spin_skip, receiver._spin_backoff) == (0, 0)
+
+
 def test_in_process_transport_behaves_as_udp_for_the_same_sequence() -> None:
     outcomes = []
     for make in TRANSPORTS.values():
