@@ -82,8 +82,13 @@ def _as_cell(value: Iterable[int], what: str) -> Cell:
     return (int(cell[0]), int(cell[1]), int(cell[2]))
 
 
+def is_request_name(name: object) -> bool:
+    """Whether a name can be a request, i.e. a proposition of a formula: [a-z][a-z0-9_]*, not true/false."""
+    return isinstance(name, str) and _NAME.fullmatch(name) is not None and name not in _RESERVED_NAMES
+
+
 def _check_name(name: str, what: str) -> None:
-    if not isinstance(name, str) or not _NAME.fullmatch(name) or name in _RESERVED_NAMES:
+    if not is_request_name(name):
         raise RequestNameError(f"{what}: request name {name!r} must match [a-z][a-z0-9_]* and not be 'true' or 'false'")
 
 

@@ -24,6 +24,7 @@ import numpy as np
 from planner_controller import metrics, plots
 from planner_controller.controller import ExitStatus, FixedRoute, PlanUpdate, RouteFollower, Tick
 from planner_controller.interface import AsrInterface
+from planner_controller.planner_thread import PlannerThread
 from planner_controller.runlog import SESSION_FILE, RunLog, dump_json, new_run_dir, read_trace
 from planner_controller.scenario import Scenario
 from planner_controller.vector_field import cell_center, cell_of
@@ -51,6 +52,7 @@ class PlantProcess:
     idle_timeout: float = 10.0  # s; the child exits by itself if this process dies
     proc: subprocess.Popen | None = None
     address: Address | None = None
+    output: str = ""  # what the plant printed after its ready line, read at stop()
 
     def start(self) -> Address:
         command = [sys.executable, "-m", "plant_fmu", "--fmu", str(self.fmu), "--port", "0", "--mode", self.mode,
@@ -86,6 +88,8 @@ class PlantProcess:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+        if proc.stdout:
+            self.output = proc.stdout.read()  # the plant's exit line: its counters and lateness
         for stream in (proc.stdout, proc.stderr):
             if stream:
                 stream.close()
@@ -173,7 +177,9 @@ class FlightRun:
         self.failsafe_ticks = 0
         self.sim_time = 0.0  # s, time of the last state received
         self.compute: list[float] = []  # s, wall time of each tick's control step (field, interface, Sigma_k)
+        self.planner_lateness: list[float] = []  # s, realtime planner wake-ups behind their deadline
         self.assigned: set = set()  # coarse cells of every route flown
+        self.source = planner  # where events and `finished` come from: the planner, or its realtime thread
         plan = planner.start(0.0)
         self.follower = RouteFollower(plan.route(), self.law, scenario.run.dt)
         self._take(plan, 0.0)
@@ -196,22 +202,22 @@ class FlightRun:
         self._take(plan, t)
 
     def _events(self, t: float) -> None:
-        for event in self.planner.events():
+        for event in self.source.events():
             self.log.event(event.pop("t", t), event.pop("event"), **event)
 
     def check(self, state: State) -> ExitStatus:
         """Why the run must stop after this tick, if it must (checked before anything else each tick)."""
         if collides(self.scenario.environment, state.pos):
             return ExitStatus.COLLISION
-        if self.planner.finished:
+        if self.source.finished:
             return ExitStatus.GOAL
         if self.sim_time >= self.scenario.run.duration - 1e-9:
             return ExitStatus.TIMEOUT
         return ExitStatus.RUNNING
 
     def control(self, k: int, t: float, r: np.ndarray, r_dot: np.ndarray, att) -> Command:
-        """One 200 Hz step: the planner's turn if due, the control step, its trace row, the COMMAND."""
-        if k % PLANNER_PERIOD_TICKS == 0 and k > 0:
+        """One 200 Hz step: the planner's turn if due (lockstep), the control step, its trace row, the COMMAND."""
+        if k % PLANNER_PERIOD_TICKS == 0 and k > 0 and self.source is self.planner:
             self.plan_tick(t, r)
         started = time.perf_counter()
         tick = self.follower.tick(t, r, r_dot)
@@ -242,8 +248,23 @@ class FlightRun:
             self.status = self.check(state)
 
     def realtime(self, client: PlantClient) -> None:
-        """200 Hz on absolute deadlines; the plant streams STATE at its own 200 Hz."""
+        """200 Hz on absolute deadlines; the plant streams STATE at its own 200 Hz; the planner runs in its
+        own 10 Hz thread on the latest (t, z, r), and a new route is taken at the next tick."""
+        thread = PlannerThread(self.planner)
+        self.source = thread
+        thread.start()
+        try:
+            self._realtime(client, thread)
+        finally:
+            thread.stop()
+            self.planner_lateness = list(thread.lateness)
+            self._events(self.sim_time)
+        if thread.error is not None:
+            raise thread.error
+
+    def _realtime(self, client: PlantClient, thread: PlannerThread) -> None:
         transport = client.transport
+        version = 0
         dt = self.scenario.run.dt
         r, r_dot, att = self.initial()
         state: State | None = None
@@ -268,6 +289,15 @@ class FlightRun:
                 r, r_dot, att = np.array(state.pos), np.array(state.vel), state.att
                 if state.flags & StateFlags.FAILSAFE:
                     self.failsafe_ticks += 1
+            thread.set_state(k * dt, self.follower.z, r)
+            latest, plan = thread.latest()
+            if latest != version:
+                version = latest
+                if plan is not None:
+                    self.follower.set_route(plan.route())
+                    self._take(plan, k * dt)
+            if k % PLANNER_PERIOD_TICKS == 0:
+                self._events(k * dt)
             command = self.control(k, k * dt, r, r_dot, att)
             transport.send(command, client.plant_addr)
             self.log.message(command)
@@ -279,9 +309,15 @@ class FlightRun:
                 self.status = ExitStatus.TIMEOUT
 
 
-def make_planner(scenario: Scenario) -> FixedRoute:
-    """The planner of a scenario: its fixed route."""
-    return FixedRoute(scenario.route, scenario.environment.cell_size, scenario.vehicle.v_max, scenario.run.hold)
+def make_planner(scenario: Scenario):
+    """The planner of a scenario: the mission planner (receding horizon on the product automaton), or the
+    scenario's fixed route."""
+    vehicle = scenario.vehicle
+    if scenario.mission is not None:
+        from planner_controller.planner import MissionPlanner
+
+        return MissionPlanner(scenario.environment, scenario.mission, vehicle.start, vehicle.v_max, vehicle.v_slow)
+    return FixedRoute(scenario.route, scenario.environment.cell_size, vehicle.v_max, scenario.run.hold)
 
 
 def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path | None = None,
@@ -299,7 +335,8 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
     ack: HelloAck | None = None
     status, fault = ExitStatus.RUNNING, None
     log.event(0.0, "start", scenario=scenario.name, mode=mode, controller=scenario.controller.kind,
-              v_max=scenario.vehicle.v_max, route=list(scenario.route))
+              v_max=scenario.vehicle.v_max, route=list(scenario.route) if scenario.route else None,
+              mission=scenario.mission.formula if scenario.mission else None)
     try:
         with plant_session(scenario, mode, fmu, plant) as (client, ack, hello):
             dump_json(folder / SESSION_FILE, {
@@ -329,7 +366,7 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
         log.close()
         summary = write_metrics(scenario, folder, status, mode, ack, run, time.monotonic() - wall_start)
     if figures:
-        write_plots(scenario, folder)
+        write_plots(scenario, folder, run.assigned if run else set(scenario.route or ()))
     return RunResult(folder, status, summary, fault)
 
 
@@ -361,10 +398,13 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
         **found,
         "lateness_p50_ms": metrics.percentile_ms(run.lateness, 50) if run and mode == "realtime" else None,
         "lateness_p99_ms": metrics.percentile_ms(run.lateness, 99) if run and mode == "realtime" else None,
+        "planner_lateness_p99_ms": metrics.percentile_ms(run.planner_lateness, 99) if run else None,
         "failsafe_ticks": run.failsafe_ticks if run else 0,
         "control_compute_p50_ms": metrics.percentile_ms(run.compute, 50) if run else None,
         "control_compute_p99_ms": metrics.percentile_ms(run.compute, 99) if run else None,
     }
+    if run is not None:
+        data.update(run.planner.verification())
     if asr:
         data["interface"] = {"alpha": law.alpha, "k": law.k, "u_max": law.u_max,
                              **law.check(scenario.vehicle.v_max).as_dict()}
@@ -375,7 +415,7 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
     return data
 
 
-def write_plots(scenario: Scenario, folder: Path) -> None:
+def write_plots(scenario: Scenario, folder: Path, assigned: set) -> None:
     """The thesis-style figures of a run folder: 3D trajectory, its XY projection, tracking error."""
     trace = read_trace(folder / "trace.csv")
     if len(trace["t"]) < 2:
@@ -388,8 +428,9 @@ def write_plots(scenario: Scenario, folder: Path) -> None:
                                              for j in range(b.lo[1], b.hi[1] + 1)
                                              for k in range(b.lo[2], b.hi[2] + 1)})
     title = f"{scenario.name}: {scenario.controller.kind}, v_max = {scenario.vehicle.v_max} m/s"
-    plots.trajectory_3d(folder / "trajectory_3d.png", z, r, env.cell_size, scenario.route, obstacles, title)
-    plots.trajectory_xy(folder / "trajectory_xy.png", z, r, env.cell_size, scenario.route, obstacles, title)
+    cells = sorted(assigned)
+    plots.trajectory_3d(folder / "trajectory_3d.png", z, r, env.cell_size, cells, obstacles, title)
+    plots.trajectory_xy(folder / "trajectory_xy.png", z, r, env.cell_size, cells, obstacles, title)
     bound = trace["bound"][0]
     plots.tracking_error(folder / "tracking_error.png", {"|r - z|": (trace["t"], trace["error"])},
                          None if np.isnan(bound) else float(bound), title)

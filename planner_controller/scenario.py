@@ -4,13 +4,23 @@ Every error a user can make is a :class:`ScenarioError` whose message is one lin
 path, what was expected and what was found. Sections (all but ``[environment]`` optional):
 
 ``[environment]`` grid ``shape`` (cells), ``cell_size`` (m), ``obstacles`` (cells), ``obstacle_boxes``
-(``{lo, hi}``, inclusive); ``[route]`` ``cells``, a fixed route of face-adjacent free cells; ``[vehicle]``
+(``{lo, hi}``, inclusive), ``[[environment.fine_regions]]`` (``cell``, ``refinement`` 2 or 3, ``obstacles``:
+fine cells local to the coarse cell); ``[route]`` ``cells``, a fixed route of face-adjacent free cells;
+``[mission]`` ``formula`` (LTL over the global request names), ``local`` (a regular expression over the local
+request names), ``sensor_range`` (cells), ``cycles``; ``[planner]`` ``fallback``, ``fine_resolution``
+(switches), ``patience`` (replans); ``[requests]`` ``global`` (name -> cells) and ``[[requests.local]]``
+(``name``, ``cell``, ``appear`` and ``disappear`` in s, ``priority``: lower is more urgent); ``[vehicle]``
 ``start`` cell, ``v_max`` and ``v_slow`` (m/s, speeds of the kinematic model), ``yaw`` (rad);
 ``[controller]`` ``kind`` (``asr`` or ``pd``), ``u_max`` (m/s^2), ``alpha``, ``k`` (1/s), PD gains,
 ``gains`` (a TOML file of these keys, relative to the scenario; the scenario's own keys override it);
 ``[plant]`` ``fmu`` (relative to the scenario; default: this repo's quadrotor), ``parameters`` (FMU
 parameter overrides), ``[plant.variables]`` (a name map for a foreign FMU); ``[run]`` ``duration`` (s),
 ``mode``, ``dt`` (s), ``hold`` (s).
+
+A scenario has exactly one of ``[route]`` and ``[mission]``; ``[requests]`` and ``[planner]`` go with a
+mission. A mission is checked at load time as the planner would check it at start-up (the formula parses,
+names only propositions some request carries, and some run of the environment satisfies it; the local
+specification parses), and every request cell is free, used by no other request, and reachable from the start.
 
 A route may visit a cell twice only by ending where it started (a closed loop): a cell visited twice in the
 middle would make "the route position of z" ambiguous to the controller's progress index and to the
@@ -23,11 +33,19 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from planner_controller.environment import Box, Cell, Environment, WorldError
+from planner_controller.environment import (
+    Box,
+    Cell,
+    Environment,
+    FineRegion,
+    LocalRequest,
+    WorldError,
+    is_request_name,
+)
 from planner_controller.interface import (
     DEFAULT_ALPHA,
     DEFAULT_K,
@@ -36,6 +54,14 @@ from planner_controller.interface import (
     AsrInterface,
     PdController,
 )
+from planner_controller.local_spec import LocalSpecError
+from planner_controller.ltl import (
+    EmptyLanguageError,
+    FormulaSyntaxError,
+    SpecificationError,
+    UnknownPropositionError,
+)
+from planner_controller.planner import DEFAULT_PATIENCE, MissionSpec, check_mission
 from planner_controller.vector_field import RouteError, exit_facet
 from protocol.messages import ACC_CAP, MAX_NAME_LEN, MAX_PARAMS, PARAM_CAP, POS_CAP, TIME_MAX, VEL_CAP
 
@@ -45,6 +71,9 @@ MODES = ("lockstep", "realtime")
 CONTROLLERS = ("asr", "pd")
 PD_TABLE_1 = {"kp_xy": 1.061, "kd_xy": 0.911, "kp_z": 0.966, "kd_z": 1.061}  # thesis Table 1
 MAX_GRID_CELLS = 1_000_000  # cells of a grid; the thesis's is 14 x 16 x 8 = 1,792
+REFINEMENTS = (2, 3)  # fine cells per coarse cell edge of a fine-resolution region (thesis section 5.3)
+DEFAULT_SENSOR_RANGE = 3  # cells, Ulusoy & Belta's example
+DEFAULT_CYCLES = 2  # accepting cycles a mission flies (surveillance: two photo -> upload rounds)
 CONTRACT_VARIABLES = ("ax_cmd", "ay_cmd", "az_cmd", "yaw_cmd", "x", "y", "z", "vx", "vy", "vz",
                       "phi", "theta", "psi", "p", "q", "r", "thrust")  # DESIGN.md "FMU contract"
 
@@ -121,11 +150,12 @@ class Scenario:
     path: Path
     text: str  # the file as read, copied into the run folder
     environment: Environment
-    route: tuple[Cell, ...] | None
+    route: tuple[Cell, ...] | None  # a fixed route, or None for a mission
     vehicle: VehicleSpec
     controller: ControllerSpec
     plant: PlantSpec
     run: RunSpec
+    mission: MissionSpec | None = None  # the mission, or None for a fixed route
 
 
 def _describe(value: Any) -> str:
@@ -198,6 +228,19 @@ class _Reader:
             raise self.error(where, expected, _describe(value))
         return value
 
+    def boolean(self, data: dict, key: str, path: str, default: bool) -> bool:
+        value = data.get(key, default)
+        if not isinstance(value, bool):
+            raise self.error(_join(path, key), "true or false", _describe(value))
+        return value
+
+    def proposition(self, value: Any, path: str) -> str:
+        """A request name usable in a formula: [a-z][a-z0-9_]*, not 'true' or 'false'."""
+        if not is_request_name(value) or len(value) > MAX_NAME_LEN:
+            raise self.error(path, f"a request name matching [a-z][a-z0-9_]* (at most {MAX_NAME_LEN} "
+                             "characters, not true or false)", _describe(value))
+        return value
+
     def name(self, value: Any, path: str, what: str) -> str:
         """A printable, non-empty name of at most MAX_NAME_LEN characters (the wire protocol's limit)."""
         if not isinstance(value, str) or not value or not value.isprintable() or len(value) > MAX_NAME_LEN:
@@ -246,7 +289,7 @@ def _in_grid(r: _Reader, cell: Cell, shape: tuple[int, ...], path: str) -> None:
 
 
 def _environment(r: _Reader, data: Any) -> Environment:
-    env = r.table(data, "environment", ("shape", "cell_size", "obstacles", "obstacle_boxes"))
+    env = r.table(data, "environment", ("shape", "cell_size", "obstacles", "obstacle_boxes", "fine_regions"))
     if "shape" not in env:
         raise r.error("environment.shape", "a grid shape [nx, ny, nz]", "nothing (the key is required)")
     shape = env["shape"]
@@ -280,10 +323,49 @@ def _environment(r: _Reader, data: Any) -> Environment:
             raise r.error(where, "lo <= hi on every axis", f"lo {list(lo)}, hi {list(hi)}")
         boxes.append(Box(lo, hi))
     try:
-        return Environment(shape=shape, cell_size=cell_size, obstacles=frozenset(obstacles),
+        base = Environment(shape=shape, cell_size=cell_size, obstacles=frozenset(obstacles),
                            obstacle_boxes=tuple(boxes))
+        regions = _fine_regions(r, env.get("fine_regions", []), base)
+        return replace(base, fine_regions=regions) if regions else base
     except WorldError as exc:
         raise r.error("environment", "a valid environment", str(exc)) from None
+
+
+def _fine_regions(r: _Reader, data: Any, env: Environment) -> tuple[FineRegion, ...]:
+    """The [[environment.fine_regions]]: cells free of coarse obstacles, with obstacles at a finer grid."""
+    if not isinstance(data, list):
+        raise r.error("environment.fine_regions", "an array of {cell, refinement, obstacles} tables",
+                      _describe(data))
+    regions: list[FineRegion] = []
+    seen: dict[Cell, int] = {}
+    for i, raw in enumerate(data):
+        where = f"environment.fine_regions[{i}]"
+        region = r.table(raw, where, ("cell", "refinement", "obstacles"))
+        for key in ("cell", "refinement", "obstacles"):
+            if key not in region:
+                raise r.error(f"{where}.{key}", "a value", "nothing (the key is required)")
+        cell = r.cell(region["cell"], f"{where}.cell")
+        _in_grid(r, cell, env.shape, f"{where}.cell")
+        if not env.is_free(cell):
+            raise r.error(f"{where}.cell", "a cell that is not an obstacle",
+                          f"{list(cell)}, {_blocker(env, cell)}")
+        if cell in seen:
+            raise r.error(f"{where}.cell", "a cell no other fine region uses",
+                          f"{list(cell)}, also environment.fine_regions[{seen[cell]}]")
+        seen[cell] = i
+        refinement = region["refinement"]
+        if isinstance(refinement, bool) or refinement not in REFINEMENTS:
+            raise r.error(f"{where}.refinement", "2 or 3", _describe(refinement))
+        fine = r.cells(region, "obstacles", where)
+        if not fine:
+            raise r.error(f"{where}.obstacles", "at least one fine obstacle cell (else the cell is free)",
+                          "an empty array")
+        for j, f in enumerate(fine):
+            if not all(0 <= x < refinement for x in f):
+                raise r.error(f"{where}.obstacles[{j}]", f"a fine cell with every index in [0, {refinement})",
+                              str(list(f)))
+        regions.append(FineRegion(cell, refinement, frozenset(fine)))
+    return tuple(regions)
 
 
 def _blocker(env: Environment, cell: Cell) -> str:
@@ -293,6 +375,9 @@ def _blocker(env: Environment, cell: Cell) -> str:
     for i, box in enumerate(env.obstacle_boxes):
         if all(box.lo[a] <= cell[a] <= box.hi[a] for a in range(3)):
             return f"inside environment.obstacle_boxes[{i}]"
+    for i, region in enumerate(env.fine_regions):
+        if region.cell == cell:
+            return f"the fine-resolution region environment.fine_regions[{i}]"
     return "a blocked cell"
 
 
@@ -322,6 +407,98 @@ def _route(r: _Reader, data: Any, env: Environment) -> tuple[Cell, ...] | None:
                           f"{list(c)}, already route.cells[{first_visit[c]}]")
         first_visit.setdefault(c, i)
     return tuple(cells)
+
+
+def _requests(r: _Reader, data: Any, env: Environment, start: Cell) -> Environment:
+    """The environment with a mission's [requests]: each on a free cell of its own, reachable from start."""
+    req = r.table(data, "requests", ("global", "local"))
+    owners: dict[Cell, str] = {}
+    reach = env.distance_field(start)
+
+    def claim(cell: Cell, where: str) -> None:
+        _in_grid(r, cell, env.shape, where)
+        if not env.is_free(cell):
+            raise r.error(where, "a free cell", f"{list(cell)}, {_blocker(env, cell)}")
+        if cell in owners:
+            raise r.error(where, "a cell no other request uses", f"{list(cell)}, also {owners[cell]}")
+        if not math.isfinite(reach[cell]):
+            raise r.error(where, f"a cell reachable from vehicle.start {list(start)}",
+                          f"{list(cell)}, which obstacles cut off")
+        owners[cell] = where
+
+    table = r.table(req.get("global"), "requests.global", None)
+    global_requests: dict[str, frozenset[Cell]] = {}
+    for name in table:
+        where = f"requests.global.{name}"
+        r.proposition(name, where)
+        cells = r.cells(table, name, "requests.global")
+        if not cells:
+            raise r.error(where, "at least one cell", "an empty array")
+        for i, cell in enumerate(cells):
+            claim(cell, f"{where}[{i}]")
+        global_requests[name] = frozenset(cells)
+    raw = req.get("local", [])
+    if not isinstance(raw, list):
+        raise r.error("requests.local", "an array of [[requests.local]] tables", _describe(raw))
+    local: list[LocalRequest] = []
+    for i, item in enumerate(raw):
+        where = f"requests.local[{i}]"
+        item = r.table(item, where, ("name", "cell", "appear", "disappear", "priority"))
+        for key in ("name", "cell"):
+            if key not in item:
+                raise r.error(f"{where}.{key}", "a value", "nothing (the key is required)")
+        name = r.proposition(item["name"], f"{where}.name")
+        if name in global_requests:
+            raise r.error(f"{where}.name", "a name no global request uses", _describe(name))
+        cell = r.cell(item["cell"], f"{where}.cell")
+        claim(cell, f"{where}.cell")
+        appear = r.number(item, "appear", where, 0.0, lo=0.0, hi=TIME_MAX,
+                          what=f"a time in [0, {TIME_MAX:g}] s")
+        disappear = None
+        if "disappear" in item:
+            disappear = r.number(item, "disappear", where, lo=appear, lo_open=True, hi=TIME_MAX,
+                                 what=f"a time after {where}.appear ({appear:g} s)")
+        priority = r.integer(item.get("priority", 0), f"{where}.priority", lo=0)
+        local.append(LocalRequest(name, cell, appear, disappear, priority))
+    try:
+        return replace(env, global_requests=global_requests, local_requests=tuple(local))
+    except WorldError as exc:
+        raise r.error("requests", "valid requests", str(exc)) from None
+
+
+def _mission(r: _Reader, data: Any, planner: Any, env: Environment, start: Cell) -> MissionSpec:
+    """[mission] and [planner], checked as the planner checks them at start-up (it builds the product)."""
+    m = r.table(data, "mission", ("formula", "local", "sensor_range", "cycles"))
+    formula = r.string(m, "formula", "mission", None)
+    if not formula.strip():
+        raise r.error("mission.formula", "an LTL formula", "an empty string")
+    local = r.string(m, "local", "mission", None) if "local" in m else None
+    p = r.table(planner, "planner", ("fallback", "fine_resolution", "patience"))
+    mission = MissionSpec(
+        formula=formula,
+        local=local,
+        sensor_range=r.integer(m.get("sensor_range", DEFAULT_SENSOR_RANGE), "mission.sensor_range"),
+        cycles=r.integer(m.get("cycles", DEFAULT_CYCLES), "mission.cycles"),
+        fallback=r.boolean(p, "fallback", "planner", True),
+        fine_resolution=r.boolean(p, "fine_resolution", "planner", True),
+        patience=r.integer(p.get("patience", DEFAULT_PATIENCE), "planner.patience"),
+    )
+    known = ", ".join(sorted(env.global_requests)) or "none"
+    try:
+        check_mission(env, mission, start)
+    except FormulaSyntaxError as exc:
+        raise r.error("mission.formula", "an LTL formula", str(exc)) from None
+    except UnknownPropositionError as exc:
+        raise r.error("mission.formula", f"propositions of requests.global ({known})", str(exc)) from None
+    except EmptyLanguageError as exc:
+        raise r.error("mission.formula", "a formula that some run of the environment satisfies",
+                      str(exc)) from None
+    except LocalSpecError as exc:
+        raise r.error("mission.local", "a regular expression over the local request names",
+                      str(exc)) from None
+    except SpecificationError as exc:
+        raise r.error("mission.formula", "an LTL formula", str(exc)) from None
+    return mission
 
 
 def _vehicle(r: _Reader, data: Any, env: Environment, route: tuple[Cell, ...] | None) -> VehicleSpec:
@@ -438,7 +615,8 @@ def _parse(path: Path) -> tuple[str, dict[str, Any]]:
         raise ScenarioError(path, "(syntax)", "valid TOML", str(exc)) from None
 
 
-TOP_LEVEL = ("name", "description", "environment", "route", "vehicle", "controller", "plant", "run")
+TOP_LEVEL = ("name", "description", "environment", "requests", "route", "mission", "planner", "vehicle",
+             "controller", "plant", "run")
 
 
 def load(path: str | Path) -> Scenario:
@@ -453,9 +631,19 @@ def load(path: str | Path) -> Scenario:
         raise r.error("environment", "an [environment] section", "nothing (the section is required)")
     environment = _environment(r, data["environment"])
     route = _route(r, data.get("route"), environment)
-    if route is None:
-        raise r.error("route", "a [route] section (missions come with the planner)", "nothing")
+    if route is None and "mission" not in data:
+        raise r.error("route", "a [route] section or a [mission] section", "nothing")
+    if route is not None:
+        if "mission" in data:
+            raise r.error("mission", "either a [route] or a [mission] section", "both")
+        for section in ("requests", "planner"):
+            if section in data:
+                raise r.error(section, "a [mission] section to go with it", "a fixed-route scenario")
     vehicle = _vehicle(r, data.get("vehicle"), environment, route)
+    mission = None
+    if route is None:
+        environment = _requests(r, data.get("requests"), environment, vehicle.start)
+        mission = _mission(r, data["mission"], data.get("planner"), environment, vehicle.start)
     return Scenario(
         name=name,
         path=path.resolve(),
@@ -466,4 +654,5 @@ def load(path: str | Path) -> Scenario:
         controller=_controller(r, data.get("controller")),
         plant=_plant(r, data.get("plant")),
         run=_run(r, data.get("run")),
+        mission=mission,
     )

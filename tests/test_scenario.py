@@ -24,7 +24,10 @@ SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 ALL_FILES = sorted(SCENARIOS.rglob("*.toml"))
 ROUTE_FILES = sorted((SCENARIOS / "routes").glob("*.toml"))
 APPENDIX_A = [f for f in ROUTE_FILES if f.name[:2].isdigit()]
+MISSIONS = ("surveillance", "narrow_passage", "fine_area", "trap")
+MISSION_FILES = [SCENARIOS / f"{name}.toml" for name in MISSIONS]
 SWEEP_SLOWEST = 0.3  # m/s, the slowest v_max of the tracking-error sweeps; durations must suffice at it
+F8 = "GF photo & G(photo -> X upload) & G(upload -> X photo)"
 
 
 def _ids(files: list[Path]) -> list[str]:
@@ -40,12 +43,20 @@ def test_the_scenario_folder_holds_the_routes_of_this_issue():
     assert (SCENARIOS / "narrow_passage_route.toml") in ALL_FILES
 
 
+def test_the_scenario_folder_holds_the_missions_of_issue_5():
+    assert set(MISSION_FILES) <= set(ALL_FILES)
+    assert {f for f in ALL_FILES if load(f).mission is not None} == set(MISSION_FILES)
+
+
 @pytest.mark.parametrize("path", ALL_FILES, ids=_ids(ALL_FILES))
 def test_every_shipped_scenario_loads(path):
     scenario = load(path)
-    assert scenario.route is not None and scenario.vehicle.start == scenario.route[0]
     assert scenario.text == path.read_text()
     assert scenario.controller.kind == "asr" and scenario.plant.fmu == DEFAULT_FMU
+    assert (scenario.route is None) == (scenario.mission is not None)  # exactly one of the two
+    if scenario.mission is not None:
+        return
+    assert scenario.vehicle.start == scenario.route[0]
     # The duration covers the route at the slowest sweep speed: 0.8 v_max along each cell, plus 10 s.
     assert scenario.run.duration >= len(scenario.route) / (0.8 * SWEEP_SLOWEST) + 10.0
 
@@ -56,6 +67,39 @@ def test_appendix_a_routes_start_at_3_1_2_with_unit_cells(path):
     assert scenario.route[0] == (3, 1, 2)
     assert scenario.environment.cell_size == 1.0
     assert scenario.vehicle.v_max == 0.6
+
+
+def test_the_surveillance_mission_is_the_thesiss():
+    scenario = load(SCENARIOS / "surveillance.toml")
+    env, mission = scenario.environment, scenario.mission
+    assert dict(env.global_requests) == {"photo": {(3, 1, 2)}, "upload": {(9, 13, 5)}}
+    local = {r.name: (r.cell, r.priority) for r in env.local_requests}
+    assert local == {"assist": ((5, 10, 1), 1), "extinguish": ((7, 8, 1), 0)}
+    assert mission.formula == F8 and mission.local == "(extinguish|assist)*"
+    assert (mission.cycles, mission.fallback, mission.fine_resolution) == (2, True, True)
+    assert scenario.vehicle.start == (3, 1, 2) and scenario.vehicle.v_max == 0.6
+    # Both local requests appear during the first leg, the less urgent one first.
+    appear = {r.name: r.appear_t for r in env.local_requests}
+    assert 0 < appear["assist"] < appear["extinguish"] < 30.0
+    assert env.shape == (14, 16, 8) and env.obstacle_boxes
+
+
+@pytest.mark.parametrize(("name", "v_max", "fine"), [
+    ("narrow_passage", 0.8, 0), ("fine_area", 0.6, 2), ("trap", 0.6, 0)])
+def test_the_other_missions(name, v_max, fine):
+    scenario = load(SCENARIOS / f"{name}.toml")
+    assert scenario.vehicle.v_max == v_max and len(scenario.environment.fine_regions) == fine
+    assert scenario.mission.fallback is True and scenario.mission.cycles == 1
+
+
+def test_the_fine_area_slot_is_the_only_way_through_the_wall():
+    env = load(SCENARIOS / "fine_area.toml").environment
+    wall = [(x, y, z) for x in (6, 7) for y in range(9) for z in range(5)]
+    assert [c for c in wall if env.is_free(c)] == []  # closed at coarse resolution
+    slots = {r.cell: {(a, b, c) for a in range(3) for b in range(3) for c in range(3)} - r.obstacles
+             for r in env.fine_regions}
+    assert slots == {(6, 4, 2): {(0, 1, 1), (1, 1, 1), (2, 1, 1)},
+                     (7, 4, 2): {(0, 1, 1), (1, 1, 1), (1, 1, 2), (2, 1, 2)}}
 
 
 def _steps(route: tuple[tuple[int, int, int], ...]) -> list[tuple[int, ...]]:
@@ -219,7 +263,103 @@ BAD_FILES = [
 ]
 
 
-@pytest.mark.parametrize(("files", "named", "field_path", "expected", "found"), BAD_FILES)
+REQUESTS = "global = { photo = [[3, 1, 2]], upload = [[9, 13, 5]] }"
+MISSION = f'formula = "{F8}"'
+ASSIST = '\n[[requests.local]]\nname = "assist"\ncell = [5, 10, 1]\nappear = 5.0\npriority = 1'
+WALLED = "shape = [14, 16, 8]\nobstacle_boxes = [{lo = [7, 0, 0], hi = [7, 15, 7]}]"
+FINE = "\n[[environment.fine_regions]]\ncell = {cell}\nrefinement = {refinement}\nobstacles = {obstacles}"
+
+
+def mission_text(requests: str = REQUESTS, mission: str = MISSION, environment: str = ENVIRONMENT,
+                 vehicle: str = "start = [3, 1, 2]", rest: str = "") -> str:
+    return (f'name = "bad"\n[environment]\n{environment}\n\n[requests]\n{requests}\n\n'
+            f"[mission]\n{mission}\n\n[vehicle]\n{vehicle}\n\n{rest}\n")
+
+
+def upload_at(cell: str) -> str:
+    return f"global = {{ photo = [[3, 1, 2]], upload = [{cell}] }}"
+
+
+def fine(cell: str = "[8, 8, 2]", refinement: int = 2, obstacles: str = "[[0, 0, 0]]") -> str:
+    return ENVIRONMENT + FINE.format(cell=cell, refinement=refinement, obstacles=obstacles)
+
+
+BAD_MISSIONS = [
+    bad("bad formula", mission_text(mission='formula = "GF photo & G(photo -> X upload"'),
+        "mission.formula", "an LTL formula", "column"),
+    bad("unknown proposition", mission_text(mission='formula = "GF photo & GF uplaod"'),
+        "mission.formula", "propositions of requests.global (photo, upload)", "uplaod"),
+    bad("unreachable request", mission_text(environment=WALLED),
+        "requests.global.upload[0]", "a cell reachable from vehicle.start [3, 1, 2]",
+        "[9, 13, 5], which obstacles cut off"),
+    bad("overlapping global and local requests",
+        mission_text(requests=REQUESTS + '\n[[requests.local]]\nname = "assist"\ncell = [9, 13, 5]'),
+        "requests.local[0].cell", "a cell no other request uses",
+        "[9, 13, 5], also requests.global.upload[0]"),
+    bad("overlapping global requests", mission_text(requests=upload_at("[3, 1, 2]")),
+        "requests.global.upload[0]", "a cell no other request uses",
+        "[3, 1, 2], also requests.global.photo[0]"),
+    bad("empty language", mission_text(mission='formula = "G !photo & F upload"'),
+        "mission.formula", "a formula that some run of the environment satisfies", "no accepting run"),
+    bad("bad local specification",
+        mission_text(requests=REQUESTS + ASSIST, mission=MISSION + '\nlocal = "(assist|"'),
+        "mission.local", "a regular expression over the local request names", "(assist|"),
+    bad("local specification naming an unknown request",
+        mission_text(requests=REQUESTS + ASSIST, mission=MISSION + '\nlocal = "(extinguish|assist)*"'),
+        "mission.local", "a regular expression", "'extinguish' is not a local request"),
+    bad("request on an obstacle", mission_text(requests=upload_at("[5, 1, 2]")),
+        "requests.global.upload[0]", "a free cell", "[5, 1, 2], an obstacle of environment.obstacles"),
+    bad("request outside the grid", mission_text(requests=upload_at("[9, 16, 5]")),
+        "requests.global.upload[0]", "a cell inside the grid [14, 16, 8]", "[9, 16, 5]"),
+    bad("request name that is no proposition", mission_text(requests="global = { Photo = [[3, 1, 2]] }"),
+        "requests.global.Photo", "a request name matching [a-z][a-z0-9_]*", "string 'Photo'"),
+    bad("local request named like a global one",
+        mission_text(requests=REQUESTS + '\n[[requests.local]]\nname = "photo"\ncell = [5, 10, 1]'),
+        "requests.local[0].name", "a name no global request uses", "string 'photo'"),
+    bad("local request disappearing before it appears",
+        mission_text(requests=REQUESTS + ASSIST + "\ndisappear = 2.0"),
+        "requests.local[0].disappear", "a time after requests.local[0].appear (5 s)", "number 2.0"),
+    bad("negative priority",
+        mission_text(requests=REQUESTS + ASSIST.replace("priority = 1", "priority = -1")),
+        "requests.local[0].priority", "an integer >= 0", "number -1"),
+    bad("local request without a cell",
+        mission_text(requests=REQUESTS + '\n[[requests.local]]\nname = "fire"'),
+        "requests.local[0].cell", "a value", "nothing (the key is required)"),
+    bad("both a route and a mission", scenario_text(rest=f"[mission]\n{MISSION}"),
+        "mission", "either a [route] or a [mission] section", "both"),
+    bad("requests in a fixed-route scenario", scenario_text(rest="[requests]\nglobal = { a = [[3, 1, 2]] }"),
+        "requests", "a [mission] section to go with it", "a fixed-route scenario"),
+    bad("mission without a start", mission_text(vehicle="v_max = 0.6"),
+        "vehicle.start", "a start cell (or a [route])", "nothing"),
+    bad("mission without a formula", mission_text(mission="sensor_range = 3"),
+        "mission.formula", "a string", "nothing (the key is required)"),
+    bad("empty formula", mission_text(mission='formula = "  "'),
+        "mission.formula", "an LTL formula", "an empty string"),
+    bad("sensor range 0", mission_text(mission=MISSION + "\nsensor_range = 0"),
+        "mission.sensor_range", "an integer >= 1", "number 0"),
+    bad("unknown mission key", mission_text(mission=MISSION + "\nhorizon = 3"),
+        "mission.horizon", "one of the keys formula, local", "an unknown key"),
+    bad("fallback not a boolean", mission_text(rest='[planner]\nfallback = "yes"'),
+        "planner.fallback", "true or false", "string 'yes'"),
+    bad("fine region refinement 4", mission_text(environment=fine(refinement=4)),
+        "environment.fine_regions[0].refinement", "2 or 3", "number 4"),
+    bad("fine obstacle outside its region", mission_text(environment=fine(obstacles="[[2, 0, 0]]")),
+        "environment.fine_regions[0].obstacles[0]", "a fine cell with every index in [0, 2)", "[2, 0, 0]"),
+    bad("fine region without obstacles", mission_text(environment=fine(obstacles="[]")),
+        "environment.fine_regions[0].obstacles", "at least one fine obstacle cell", "an empty array"),
+    bad("fine region on an obstacle", mission_text(environment=fine(cell="[5, 1, 2]")),
+        "environment.fine_regions[0].cell", "a cell that is not an obstacle",
+        "[5, 1, 2], an obstacle of environment.obstacles"),
+    bad("request in a fine region",
+        mission_text(environment=fine(), requests=upload_at("[8, 8, 2]")),
+        "requests.global.upload[0]", "a free cell",
+        "[8, 8, 2], the fine-resolution region environment.fine_regions[0]"),
+    bad("start in a fine region", mission_text(environment=fine(cell="[3, 1, 2]")),
+        "vehicle.start", "a free cell", "[3, 1, 2], the fine-resolution region environment.fine_regions[0]"),
+]
+
+
+@pytest.mark.parametrize(("files", "named", "field_path", "expected", "found"), BAD_FILES + BAD_MISSIONS)
 def test_a_bad_file_gets_a_one_line_error_naming_file_field_expected_and_found(
         tmp_path, files, named, field_path, expected, found):
     for name, content in files.items():
@@ -391,3 +531,84 @@ def test_yaw_is_bounded_to_a_half_turn(tmp_path):
     path.write_text(scenario_text(rest=f"[vehicle]\nyaw = {math.pi + 0.1}"))
     with pytest.raises(ScenarioError, match=r"vehicle\.yaw: expected an angle in \[-pi, pi\] rad"):
         load(path)
+
+
+# ---- missions ---------------------------------------------------------------------------------------------
+
+
+def test_a_mission_gets_the_defaults_and_its_requests(tmp_path):
+    path = tmp_path / "mission.toml"
+    path.write_text(mission_text(requests=REQUESTS + ASSIST + "\ndisappear = 50.0"))
+    scenario = load(path)
+    assert scenario.route is None
+    mission = scenario.mission
+    assert (mission.formula, mission.local, mission.sensor_range, mission.cycles) == (F8, None, 3, 2)
+    assert (mission.fallback, mission.fine_resolution) == (True, True)
+    env = scenario.environment
+    assert env.labels((9, 13, 5)) == {"upload"} and env.labels((3, 1, 2)) == {"photo"}
+    (assist,) = env.local_requests
+    assert (assist.name, assist.cell, assist.appear_t, assist.disappear_t, assist.priority) == (
+        "assist", (5, 10, 1), 5.0, 50.0, 1)
+    assert env.obstacles == {(5, 1, 2)}  # the [environment] is kept as it was
+
+
+def test_a_bad_mission_makes_the_command_line_exit_2_with_one_line(tmp_path, capsys):
+    from planner_controller import cli
+
+    path = tmp_path / "scenario.toml"
+    path.write_text(mission_text(mission='formula = "GF photo & GF uplaod"'))
+    assert cli.main(["run", str(path), "--out", str(tmp_path / "runs")]) == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "mission.formula" in err and "uplaod" in err
+    assert not (tmp_path / "runs").exists()  # nothing was flown
+
+
+MISSION_FUZZ_BASE = """name = "fuzz"
+[environment]
+shape = [8, 8, 4]
+obstacles = [[4, 4, 1]]
+[[environment.fine_regions]]
+cell = [6, 6, 1]
+refinement = 2
+obstacles = [[0, 0, 0]]
+[requests]
+global = { photo = [[1, 1, 1]], upload = [[6, 1, 1]] }
+[[requests.local]]
+name = "assist"
+cell = [3, 5, 1]
+appear = 2.0
+disappear = 9.0
+priority = 1
+[mission]
+formula = "GF photo & GF upload"
+local = "assist*"
+sensor_range = 2
+cycles = 1
+[planner]
+fallback = true
+fine_resolution = false
+patience = 4
+[vehicle]
+start = [1, 1, 1]
+"""
+
+
+def test_no_value_in_any_mission_field_escapes_as_anything_but_a_one_line_scenario_error(tmp_path):
+    path = tmp_path / "scenario.toml"
+    path.write_text(MISSION_FUZZ_BASE)
+    load(path)  # the base file is valid
+    lines = MISSION_FUZZ_BASE.splitlines()
+    values = [*FUZZ_VALUES, '"GF"', '"photo U"', '"F (photo"', '"assist |"', '"(assist"', "[[9, 9, 9]]"]
+    rejected = 0
+    for i, line in enumerate(lines):
+        if " = " not in line:
+            continue
+        key = line.split(" = ")[0]
+        for value in values:
+            path.write_text("\n".join([*lines[:i], f"{key} = {value}", *lines[i + 1:]]) + "\n")
+            try:
+                load(path)
+            except ScenarioError as exc:
+                assert "\n" not in str(exc) and str(exc).startswith(f"{tmp_path}"), (key, value, str(exc))
+                rejected += 1
+    assert rejected > 550

@@ -1,0 +1,447 @@
+"""The mission planner: the receding-horizon LTL planner with its livelock fallback and fine resolver.
+
+Sources: thesis sections 3.2 (Ulusoy & Belta's receding horizon), 5.3 (local plan resolver), 5.4 (Algorithms 1
+and 2, the global fallback) and 6.1 (the planner re-plans when the vehicle enters a new cell);
+`shared/MATH.md`, "Planning"; `shared/DESIGN.md`, "LTL semantics we fix".
+
+Offline (the constructor, thesis Algorithm 1): the product P = T ⊗ B with its energy, the least-cost global
+lasso, checked against the formula with Spot, and the local specification's automaton.
+
+Online (`update`, every planner period): the planner works on the coarse cell of the kinematic model z.
+
+- A *visit*: the route toward a request cell ends in it, so z hovers at its centre; the request counts only
+  once the vehicle r is inside that cell too. Then the product state advances (a global request) or the
+  request is served and the local specification advances (a local request), and a new route is planned.
+  While z waits there for r, nothing is replanned.
+- Otherwise a replan happens when z entered a new coarse cell, or when the set of sensed local requests
+  (active, unserved, inside the sensing cube) changed.
+- Modes: the receding horizon (`receding_horizon.local_step`); when it finds no route and a fine region is
+  near, a fine route (`fine_resolution.resolve`) flown at the slow speed on cells of size h/R until its coarse
+  target cell is reached; when the live-lock detector fires, a global A* route (`livelock`) followed until the
+  vehicle is closer than d* to its goal. Neither the fine route nor the fallback reacts to local requests
+  (thesis 5.4); both enter no request cell but their own goal.
+- The run is *finished* after `cycles` returns to the first accepting product state it reached (the
+  accepting cycle of the lasso), or as soon as the visits decide the formula (a good prefix, e.g. for
+  F(a & F b)).
+
+Events (`events`) are plain dicts ready for events.jsonl; wall-clock replan latencies are their only
+non-reproducible field (pass a constant `clock` to make the event log reproducible).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from planner_controller.controller import PlanUpdate
+from planner_controller.environment import Cell, Environment, LocalRequest
+from planner_controller.fine_resolution import FineResolutionSupervisor, resolve
+from planner_controller.livelock import LivelockParams, LivelockSupervisor
+from planner_controller.local_spec import LocalSpec
+from planner_controller.ltl import (
+    Buchi,
+    Letter,
+    SpecificationError,
+    decided_satisfied,
+    lasso_satisfies,
+    prefix_consistent,
+    translate,
+)
+from planner_controller.metrics import percentile_ms
+from planner_controller.product import Lasso, PlanningError, Product, ProductState, build_product
+from planner_controller.receding_horizon import ModeSwitch, PlannerMode, TargetKind, Window, local_step
+from planner_controller.vector_field import cell_center, cell_of
+
+DEFAULT_PATIENCE = LivelockParams().patience  # replans, the live-lock detector's default
+
+
+class MissionSpecError(SpecificationError):
+    """Mission parameters out of their range (the scenario loader checks them first, with field paths)."""
+
+
+def _is_int(value: object, lo: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= lo
+
+
+@dataclass(frozen=True)
+class MissionSpec:
+    """What a scenario's [mission] and [planner] sections ask of the planner."""
+
+    formula: str  # global LTL formula over global request names (thesis formula 8)
+    local: str | None  # regular expression over local request names, e.g. "(extinguish|assist)*"; None: all
+    sensor_range: int  # cells: the sensing cube has a side of 2 * sensor_range + 1 cells
+    cycles: int  # finish after this many returns to the first accepting product state
+    fallback: bool = True  # the global A* fallback out of a live-lock (thesis 5.4)
+    fine_resolution: bool = True  # the local plan resolver on refined grids (thesis 5.3)
+    patience: int = DEFAULT_PATIENCE  # replans without a decrease of the cost-to-go that declare a live-lock
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.formula, str) or not self.formula.strip():
+            raise MissionSpecError(f"mission formula must be a non-empty string, found {self.formula!r}")
+        if self.local is not None and not isinstance(self.local, str):
+            raise MissionSpecError(f"local specification must be a string or None, found {self.local!r}")
+        for name, lo in (("sensor_range", 1), ("cycles", 1), ("patience", 1)):
+            if not _is_int(getattr(self, name), lo):
+                found = getattr(self, name)
+                raise MissionSpecError(f"mission {name} must be an integer >= {lo}, found {found!r}")
+        for name in ("fallback", "fine_resolution"):
+            if not isinstance(getattr(self, name), bool):
+                raise MissionSpecError(f"planner {name} must be true or false, found {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
+class _Goal:
+    """The request cell the current route ends in."""
+
+    cell: Cell
+    kind: TargetKind  # GLOBAL_REQUEST or LOCAL_REQUEST
+    request: LocalRequest | None  # for a local request
+
+
+def _cells(cells: Iterable[Cell]) -> list[list[int]]:
+    return [list(c) for c in cells]
+
+
+def _words(letters: Iterable[Letter]) -> list[list[str]]:
+    return [sorted(x) for x in letters]
+
+
+def _state(p: ProductState) -> list[Any]:
+    return [list(p[0]), p[1]]
+
+
+def check_mission(env: Environment, mission: MissionSpec, start: Cell) -> tuple[Product, LocalSpec | None]:
+    """The offline part of a mission: its product (with energy) and its local specification.
+
+    Raises FormulaSyntaxError, UnknownPropositionError, EmptyLanguageError or LocalSpecError (all
+    SpecificationError, one line), or a WorldError for a bad start cell.
+    """
+    product = build_product(env, start, mission.formula)
+    names = {r.name for r in env.local_requests}
+    spec = None if mission.local is None else LocalSpec.compile(mission.local, names)
+    return product, spec
+
+
+def verify_visits(formula: str, visits: Iterable[Iterable[str]]) -> dict[str, bool | None]:
+    """Check a run's visit sequence (L(start) first) against the formula (DESIGN.md, "LTL semantics").
+
+    mission_consistent: some accepting run of the automaton still extends it; mission_satisfied: True for a
+    good prefix (every continuation satisfies the formula), False for a bad one, None when undecided.
+    """
+    word = [frozenset(v) for v in visits]
+    return {"mission_consistent": prefix_consistent(translate(formula), word),
+            "mission_satisfied": decided_satisfied(formula, word)}
+
+
+class MissionPlanner:
+    """The planner of one mission (module docstring). Pure: no I/O, no threads; `clock` only times replans."""
+
+    def __init__(
+        self,
+        env: Environment,
+        mission: MissionSpec,
+        start: Cell,
+        v_max: float,
+        v_slow: float,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        if not (0 < v_slow <= v_max and math.isfinite(v_max)):
+            raise MissionSpecError(f"speeds must satisfy 0 < v_slow <= v_max, found {v_slow}, {v_max} m/s")
+        self.env = env
+        self.mission = mission
+        self.v_max = float(v_max)  # m/s
+        self.v_slow = float(v_slow)  # m/s
+        self._clock = clock
+        self.product, self._spec = check_mission(env, mission, start)
+        self.start_cell = self.product.ts.start
+        self.lasso: Lasso = self.product.global_plan()
+        self.plan_verified = lasso_satisfies(mission.formula, self.lasso.prefix_word, self.lasso.cycle_word)
+        self._negation: Buchi = translate(f"!({mission.formula})")  # a good prefix leaves it no live state
+        self._p: ProductState = self.product.initial_state()
+        self._anchor: ProductState | None = self._p if self._p in self.product.accepting else None
+        self._livelock = LivelockSupervisor(env, LivelockParams(mission.patience))
+        self._fine = FineResolutionSupervisor()
+        self._mode = PlannerMode.RECEDING_HORIZON
+        self._goal: _Goal | None = None
+        self._last_cell: Cell | None = None
+        self._sensed: frozenset[LocalRequest] = frozenset()
+        self._visits: list[Letter] = []
+        self._served: list[dict[str, Any]] = []
+        self._served_set: set[LocalRequest] = set()
+        self._together: dict[LocalRequest, set[LocalRequest]] = {}  # requests serviceable at the same time
+        self._in_priority_order = True
+        self._livelocks: set[ProductState] = set()  # product states whose live-lock was reported
+        self._events: list[dict[str, Any]] = []
+        self._latencies: list[float] = []  # s, wall time of each call (start, update) that returned a route
+        self._replans = 0
+        self._cycles = 0
+        self._finished = False
+        self._started = False
+        self._call_event: dict[str, Any] | None = None  # this call's replan event, for its latency
+
+    # ---- the public interface ----------------------------------------------------------------------------
+
+    @property
+    def mode(self) -> PlannerMode:
+        """What produces the current route."""
+        return self._mode
+
+    @property
+    def product_state(self) -> ProductState:
+        """The current state of the product automaton."""
+        return self._p
+
+    @property
+    def finished(self) -> bool:
+        """Whether the mission flew its `cycles` accepting cycles (or its visits decided the formula)."""
+        return self._finished
+
+    def start(self, t: float) -> PlanUpdate:
+        """The first route, from the centre of the start cell at time t (s); records the global plan."""
+        if self._started:
+            raise PlanningError("the planner has already started")
+        self._started = True
+        lasso = self.lasso
+        prefix, cycle = _cells(p[0] for p in lasso.prefix), _cells(p[0] for p in lasso.cycle)
+        self._emit(t, "plan", prefix=prefix, cycle=cycle,
+                   prefix_word=_words(lasso.prefix_word), cycle_word=_words(lasso.cycle_word),
+                   cost=lasso.prefix_cost + lasso.cycle_cost, verified=self.plan_verified)
+        cell = self.start_cell
+        self._record_visit(t, cell, start=True)
+        z = cell_center(cell, self.env.cell_size)
+        began = self._clock()
+        self._call_event = None
+        update = self._hover(cell) if self._finished else self._replan(t, z, cell)
+        self._timed(began)
+        self._last_cell = cell
+        return update
+
+    def update(self, t: float, z: ArrayLike, r: ArrayLike) -> PlanUpdate | None:
+        """The planner's step at time t (s) with z the kinematic model and r the vehicle (m).
+
+        Returns a new route, or None to keep flying the current one (module docstring).
+        """
+        if not self._started:
+            raise PlanningError("call start() before update()")
+        if self._finished:
+            return None
+        began = self._clock()
+        self._call_event = None
+        update = self._step(t, np.asarray(z, dtype=float), r)
+        if update is not None:
+            self._timed(began)
+        return update
+
+    def _step(self, t: float, z: np.ndarray, r: ArrayLike) -> PlanUpdate | None:
+        h = self.env.cell_size
+        cell = cell_of(z, h)
+        goal = self._goal
+        if goal is not None and cell == goal.cell:
+            self._last_cell = cell
+            if cell_of(r, h) != cell:
+                return None  # z hovers in the request cell until the vehicle is in it too
+            self._arrive(t, goal)
+            if self._finished:
+                return None  # the route ends in this cell: z keeps hovering there
+            return self._replan(t, z, cell)
+        entered = cell != self._last_cell
+        self._last_cell = cell
+        if self._mode is PlannerMode.FINE_RESOLUTION:
+            if entered:
+                self._switch(t, self._fine.on_cell(cell))
+            if self._mode is PlannerMode.FINE_RESOLUTION:
+                return None  # committed to the fine route until its coarse target cell
+            return self._replan(t, z, cell)
+        if self._mode is PlannerMode.GLOBAL_FALLBACK:
+            if not entered:
+                return None
+            self._switch(t, self._livelock.on_cell(cell))
+            if self._mode is PlannerMode.GLOBAL_FALLBACK:
+                fallback = self._livelock.fallback
+                if fallback is not None and cell in fallback.route:
+                    return None  # still on the A* route: keep flying it
+                return self._fallback_route(t, cell)
+            self._livelock.detector.reset()
+            return self._replan(t, z, cell)
+        if not entered and self._sensed_at(t, cell) == self._sensed:
+            return None
+        return self._replan(t, z, cell)
+
+    def events(self) -> list[dict[str, Any]]:
+        """The events since the last call, oldest first; each {"t": s, "event": name, ...}."""
+        out, self._events = self._events, []
+        return out
+
+    def verification(self) -> dict[str, Any]:
+        """What metrics.json reports about the mission (module docstring and `verify_visits`)."""
+        checked = verify_visits(self.mission.formula, self._visits)
+        return {
+            **checked,
+            "plan_verified": self.plan_verified,
+            "visits": [sorted(v) for v in self._visits],
+            "cycles": self._cycles,
+            "finished": self._finished,
+            "local_requests_served": [dict(s) for s in self._served],
+            "local_requests_in_priority_order": self._in_priority_order,
+            "replans": self._replans,
+            "livelocks_detected": len(self._livelocks),
+            "replan_latency_p50_ms": percentile_ms(self._latencies, 50),
+            "replan_latency_p99_ms": percentile_ms(self._latencies, 99),
+        }
+
+    # ---- visits -------------------------------------------------------------------------------------------
+
+    def _arrive(self, t: float, goal: _Goal) -> None:
+        """z and r are both in the goal's cell: leave the fallback or fine mode, then visit or serve."""
+        self._goal = None
+        if self._mode is PlannerMode.GLOBAL_FALLBACK:
+            self._switch(t, self._livelock.on_cell(goal.cell))
+            self._livelock.detector.reset()
+        elif self._mode is PlannerMode.FINE_RESOLUTION:
+            self._switch(t, self._fine.on_cell(goal.cell))
+        if goal.kind is TargetKind.GLOBAL_REQUEST:
+            self._p = self.product.advance(self._p, goal.cell)
+            self._record_visit(t, goal.cell, start=False)
+        elif goal.request is not None and goal.request.active_at(t) and goal.request not in self._served_set:
+            self._serve(t, goal.request)
+
+    def _record_visit(self, t: float, cell: Cell, start: bool) -> None:
+        labels = self.env.labels(cell)
+        self._visits.append(labels)
+        self._emit(t, "visit", cell=list(cell), labels=sorted(labels), product_state=_state(self._p),
+                   start=start)
+        p = self._p
+        if p in self.product.accepting and not start:
+            if self._anchor is None:
+                self._anchor = p
+            elif p == self._anchor:
+                self._cycles += 1
+                self._emit(t, "cycle", count=self._cycles)
+        if self._cycles >= self.mission.cycles:
+            self._finish(t, "cycles")
+        elif not prefix_consistent(self._negation, self._visits):
+            self._finish(t, "decided")
+
+    def _finish(self, t: float, reason: str) -> None:
+        self._finished = True
+        self._emit(t, "finished", reason=reason, cycles=self._cycles)
+
+    def _serve(self, t: float, request: LocalRequest) -> None:
+        pending = [y for y in self._together.get(request, ()) if y.priority < request.priority
+                   and y not in self._served_set and y.active_at(t)]
+        if pending:
+            self._in_priority_order = False
+        self._served_set.add(request)
+        if self._spec is not None:
+            self._spec = self._spec.advance(request.name)
+        entry = {"name": request.name, "t": t, "priority": request.priority, "cell": list(request.cell)}
+        self._served.append(entry)
+        self._emit(t, "served", name=request.name, cell=list(request.cell), priority=request.priority,
+                   more_urgent_pending=sorted(y.name for y in pending))
+
+    # ---- planning ----------------------------------------------------------------------------------------
+
+    def _enabled(self) -> frozenset[str]:
+        if self._spec is None:
+            return frozenset(r.name for r in self.env.local_requests)
+        return self._spec.enabled()
+
+    def _pending(self, t: float) -> list[LocalRequest]:
+        return [r for r in self.env.active_local_requests(t) if r not in self._served_set]
+
+    def _sensed_at(self, t: float, cell: Cell) -> frozenset[LocalRequest]:
+        window = Window.around(self.env, cell, self.mission.sensor_range)
+        return frozenset(r for r in self._pending(t) if window.contains(r.cell))
+
+    def _replan(self, t: float, z: np.ndarray, cell: Cell) -> PlanUpdate:
+        """A receding-horizon replan from `cell`, or a fine route or the fallback when it fails."""
+        if not self.env.is_free(cell):
+            raise PlanningError(f"the receding horizon cannot plan from cell {cell}, which is not free")
+        if self._mode is not PlannerMode.RECEDING_HORIZON:
+            raise PlanningError(f"a receding-horizon replan in mode {self._mode.value}")
+        self._sensed = self._sensed_at(t, cell)
+        enabled = self._enabled()
+        serviceable = [r for r in self._sensed if r.name in enabled]
+        for r in serviceable:
+            self._together.setdefault(r, set()).update(serviceable)
+        pending = self._pending(t)
+        rng = self.mission.sensor_range
+        plan = local_step(self.env, self.product, self._p, cell, rng, pending, enabled)
+        if plan.kind is TargetKind.NONE and self.mission.fine_resolution:
+            fine = resolve(self.env, self.product, self._p, cell, z, rng, pending, enabled)
+            if fine is not None:
+                self._switch(t, self._fine.engage(fine, cell))
+                self._set_goal(fine.choice.kind, fine.target, fine.choice.local_request)
+                update = PlanUpdate(fine.cells, fine.cell_size, self.v_slow, self._mode.value)
+                self._replanned(t, cell, fine.choice.kind, fine.target, update)
+                return update
+        if self.mission.fallback:
+            switch = self._livelock.on_replan(cell, self._p, plan)
+            if switch is not None:
+                self._livelocks.add(self._p)
+                self._switch(t, switch)
+                return self._fallback_route(t, cell)
+        else:
+            reason = self._livelock.detector.observe(cell, self._p, plan)
+            if reason is not None and self._p not in self._livelocks:
+                self._livelocks.add(self._p)
+                self._emit(t, "livelock", reason=reason.value, cell=list(cell), product_state=_state(self._p))
+        if plan.kind is TargetKind.NONE or plan.target is None:
+            self._goal = None
+            self._call_event = self._emit(t, "no_route", cell=list(cell), product_state=_state(self._p),
+                                          latency_ms=None)
+            return self._hover(cell)
+        self._set_goal(plan.kind, plan.target, plan.choice.local_request)
+        update = PlanUpdate(plan.route, self.env.cell_size, self.v_max, self._mode.value)
+        self._replanned(t, cell, plan.kind, plan.target, update)
+        return update
+
+    def _fallback_route(self, t: float, cell: Cell) -> PlanUpdate:
+        fallback = self._livelock.fallback
+        if fallback is None:
+            raise PlanningError("no fallback route is being followed")
+        route = self._livelock.route_from(cell)
+        self._goal = _Goal(fallback.goal, TargetKind.GLOBAL_REQUEST, None)
+        update = PlanUpdate(route, self.env.cell_size, self.v_max, self._mode.value)
+        self._replanned(t, cell, TargetKind.GLOBAL_REQUEST, fallback.goal, update)
+        return update
+
+    def _set_goal(self, kind: TargetKind, target: Cell, request: LocalRequest | None) -> None:
+        if kind in (TargetKind.GLOBAL_REQUEST, TargetKind.LOCAL_REQUEST):
+            self._goal = _Goal(target, kind, request)
+        else:
+            self._goal = None
+
+    def _hover(self, cell: Cell) -> PlanUpdate:
+        return PlanUpdate((cell,), self.env.cell_size, self.v_max, self._mode.value)
+
+    def _replanned(self, t: float, cell: Cell, kind: TargetKind, target: Cell, update: PlanUpdate) -> None:
+        self._replans += 1
+        self._call_event = self._emit(t, "replan", cell=list(cell), mode=update.mode, kind=kind.value,
+                                      target=list(target), route_length=len(update.cells), h=update.h,
+                                      v_max=update.v_max, latency_ms=None)
+
+    def _timed(self, began: float) -> None:
+        """Record the wall time of a call that returned a route, in the statistics and its replan event."""
+        elapsed = self._clock() - began
+        self._latencies.append(elapsed)
+        if self._call_event is not None:
+            self._call_event["latency_ms"] = elapsed * 1000.0
+
+    def _switch(self, t: float, switch: ModeSwitch | None) -> None:
+        if switch is None:
+            return
+        self._mode = switch.mode
+        self._emit(t, "mode_switch", previous=switch.previous.value, mode=switch.mode.value,
+                   reason=switch.reason, cell=list(switch.cell))
+
+    def _emit(self, t: float, event: str, **fields: Any) -> dict[str, Any]:
+        entry = {"t": t, "event": event, **fields}
+        self._events.append(entry)
+        return entry
