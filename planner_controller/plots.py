@@ -87,14 +87,7 @@ def trajectory_xy(path: Path, z: np.ndarray, r: np.ndarray, h: float, route: Ite
         ax.plot(other[:, 0], other[:, 1], linewidth=1.0, linestyle="--", label=label)
     ax.set_aspect("equal")
     ax.autoscale_view()
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(title)
-    ax.grid(True, linewidth=0.3)
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, ax, path, title, "x (m)", "y (m)")
 
 
 def tracking_error(path: Path, series: dict[str, tuple[np.ndarray, np.ndarray]], bound: float | None,
@@ -105,9 +98,14 @@ def tracking_error(path: Path, series: dict[str, tuple[np.ndarray, np.ndarray]],
         ax.plot(t, error, linewidth=1.0, label=label)
     if bound is not None:
         ax.axhline(bound, color="red", linewidth=1.2, label=f"bound 2 v_max / k = {bound:.2f} m")
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("tracking error (m)")
     ax.set_ylim(bottom=0.0)
+    _save(fig, ax, path, title, "t (s)", "tracking error (m)")
+
+
+def _save(fig, ax, path: Path, title: str, xlabel: str, ylabel: str) -> None:
+    """Labels, grid and legend of a 2D figure, then write it and free it."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(True, linewidth=0.3)
     ax.legend(loc="best", fontsize=8)

@@ -23,3 +23,24 @@ def quadrotor_fmu(fmu_paths: dict[str, Path]) -> Path:
 @pytest.fixture(scope="session")
 def double_integrator_fmu(fmu_paths: dict[str, Path]) -> Path:
     return fmu_paths["double_integrator"]
+
+
+def _serve(fmu: Path):
+    from planner_controller.runtime import PlantProcess
+
+    process = PlantProcess(fmu, "lockstep")
+    address = process.start()
+    yield address
+    assert process.stop() == 0
+
+
+@pytest.fixture(scope="session")
+def quad_plant(quadrotor_fmu: Path):
+    """A lockstep plant process serving the quadrotor FMU; one session after another, for the whole run."""
+    yield from _serve(quadrotor_fmu)
+
+
+@pytest.fixture(scope="session")
+def di_plant(double_integrator_fmu: Path):
+    """A lockstep plant process serving the double-integrator FMU."""
+    yield from _serve(double_integrator_fmu)

@@ -5,22 +5,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import pytest
-
 from planner_controller import runtime
 from planner_controller.controller import ExitStatus
 from planner_controller.planner import verify_visits
 from planner_controller.scenario import load
 
 REPO = Path(__file__).resolve().parent.parent
-
-
-@pytest.fixture(scope="module")
-def quad_plant(quadrotor_fmu):
-    process = runtime.PlantProcess(quadrotor_fmu, "lockstep")
-    address = process.start()
-    yield address
-    assert process.stop() == 0
 
 
 def events_of(folder: Path) -> list[dict]:

@@ -42,22 +42,6 @@ def with_speed(path: Path, v_max: float, kind: str = "asr", k: float = 1.0):
     )
 
 
-@pytest.fixture(scope="module")
-def di_plant(double_integrator_fmu):
-    process = runtime.PlantProcess(double_integrator_fmu, "lockstep")
-    address = process.start()
-    yield address
-    assert process.stop() == 0
-
-
-@pytest.fixture(scope="module")
-def quad_plant(quadrotor_fmu):
-    process = runtime.PlantProcess(quadrotor_fmu, "lockstep")
-    address = process.start()
-    yield address
-    assert process.stop() == 0
-
-
 def test_ten_appendix_routes_exist():
     assert len(ROUTES) == 10
 
