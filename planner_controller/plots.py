@@ -39,14 +39,24 @@ def _error_indices(n: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(n, ERROR_LINES)).astype(int)) if n else np.empty(0, dtype=int)
 
 
+CellGroup = tuple[Iterable[Cell], float, str]  # cells, their size (m), a colour
+
+
 def trajectory_3d(path: Path, z: np.ndarray, r: np.ndarray, h: float, route: Iterable[Cell] = (),
                   obstacles: Iterable[Cell] = (), title: str = "", extra: dict[str, np.ndarray] | None = None,
-                  labels: tuple[str, str] = ("abstract model z", "vehicle r")) -> None:
-    """The 3D trajectory (thesis figures 20-23): abstract path green, actual red, error lines yellow."""
+                  labels: tuple[str, str] = ("abstract model z", "vehicle r"),
+                  marked: Sequence[CellGroup] = ()) -> None:
+    """The 3D trajectory (thesis figures 20-23, 37): abstract path green, actual red, error lines yellow.
+
+    marked: more cells to draw, each group in its colour (requests, fine-resolution obstacles).
+    """
     fig = plt.figure(figsize=(7, 6))
-    ax = fig.add_subplot(projection="3d")
+    ax = fig.add_subplot(projection="3d", computed_zorder=False)  # the paths drawn last stay in front
+    route, obstacles = list(route), list(obstacles)
     _cells_3d(ax, route, h, "tab:blue", 0.06)
-    _cells_3d(ax, obstacles, h, "0.4", 0.35)
+    _cells_3d(ax, obstacles, h, "0.4", 0.18)
+    for cells, size, color in marked:
+        _cells_3d(ax, cells, size, color, 0.45)
     for i in _error_indices(len(z)):
         ax.plot(*zip(z[i], r[i], strict=True), color="gold", linewidth=0.8)
     ax.plot(z[:, 0], z[:, 1], z[:, 2], color="green", linewidth=1.5, label=labels[0])
@@ -73,12 +83,15 @@ def trajectory_3d(path: Path, z: np.ndarray, r: np.ndarray, h: float, route: Ite
 
 def trajectory_xy(path: Path, z: np.ndarray, r: np.ndarray, h: float, route: Iterable[Cell] = (),
                   obstacles: Iterable[Cell] = (), title: str = "", extra: dict[str, np.ndarray] | None = None,
-                  labels: tuple[str, str] = ("abstract model z", "vehicle r")) -> None:
-    """The X-Y projection (thesis figures 16-19)."""
+                  labels: tuple[str, str] = ("abstract model z", "vehicle r"),
+                  marked: Sequence[CellGroup] = ()) -> None:
+    """The X-Y projection (thesis figures 16-19); obstacle columns are drawn once, darker when taller."""
     fig, ax = plt.subplots(figsize=(6, 6))
-    for cells, color, alpha in ((route, "tab:blue", 0.12), (obstacles, "0.4", 0.5)):
+    groups = [(route, h, "tab:blue", 0.12), (obstacles, h, "0.4", 0.3), *((c, sz, col, 0.6) for c, sz, col in marked)]
+    for cells, size, color, alpha in groups:
         for i, j in {(c[0], c[1]) for c in cells}:
-            ax.add_patch(plt.Rectangle((i * h, j * h), h, h, facecolor=color, edgecolor="0.6", alpha=alpha))
+            ax.add_patch(plt.Rectangle((i * size, j * size), size, size, facecolor=color, edgecolor="0.6",
+                                       alpha=alpha))
     for i in _error_indices(len(z)):
         ax.plot([z[i, 0], r[i, 0]], [z[i, 1], r[i, 1]], color="gold", linewidth=0.8)
     ax.plot(z[:, 0], z[:, 1], color="green", linewidth=1.5, label=labels[0])

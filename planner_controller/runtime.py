@@ -27,7 +27,7 @@ from planner_controller.interface import AsrInterface
 from planner_controller.planner_thread import PlannerThread
 from planner_controller.runlog import SESSION_FILE, RunLog, dump_json, new_run_dir, read_trace
 from planner_controller.scenario import Scenario
-from planner_controller.vector_field import cell_center, cell_of
+from planner_controller.vector_field import Cell, cell_center, cell_of
 from protocol.client import LOST_S, PlantClient
 from protocol.errors import PlantClosed, PlantLost, ProtocolError
 from protocol.messages import Command, Hello, HelloAck, Mode, State, StateFlags, new_session_id
@@ -415,6 +415,31 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
     return data
 
 
+def figure_cells(scenario: Scenario, assigned: set) -> dict[str, Any]:
+    """What a run's figures draw besides the paths: the assigned cells, the obstacles near them (a whole valley
+    would hide the flight), and marked groups: global requests green, local ones cyan, fine obstacles yellow
+    (the colours of the thesis's figures 37 and 43)."""
+    env = scenario.environment
+    blocked = set(env.obstacles) | {(i, j, k) for b in env.obstacle_boxes for i in range(b.lo[0], b.hi[0] + 1)
+                                    for j in range(b.lo[1], b.hi[1] + 1) for k in range(b.lo[2], b.hi[2] + 1)}
+    offsets = [(a - 1, b - 1, c - 1) for a, b, c in np.ndindex(3, 3, 3)]
+    near = {(i + a, j + b, k + c) for i, j, k in assigned for a, b, c in offsets}
+    fine: list[Cell] = []
+    fine_h = env.cell_size
+    for region in env.fine_regions:
+        fine_h = env.cell_size / region.refinement
+        fine += [tuple(c * region.refinement + o for c, o in zip(region.cell, local, strict=True))
+                 for local in region.obstacles]
+    h = env.cell_size
+    return {
+        "route": sorted(assigned),
+        "obstacles": sorted(blocked & near),
+        "marked": [(sorted(env.global_request_cells()), h, "tab:green"),
+                   (sorted(req.cell for req in env.local_requests), h, "tab:cyan"),
+                   (fine, fine_h, "gold")],
+    }
+
+
 def write_plots(scenario: Scenario, folder: Path, assigned: set) -> None:
     """The thesis-style figures of a run folder: 3D trajectory, its XY projection, tracking error."""
     trace = read_trace(folder / "trace.csv")
@@ -422,15 +447,11 @@ def write_plots(scenario: Scenario, folder: Path, assigned: set) -> None:
         return
     z = np.column_stack([trace["z_x"], trace["z_y"], trace["z_z"]])
     r = np.column_stack([trace["r_x"], trace["r_y"], trace["r_z"]])
-    env = scenario.environment
-    obstacles = sorted(set(env.obstacles) | {(i, j, k) for b in env.obstacle_boxes
-                                             for i in range(b.lo[0], b.hi[0] + 1)
-                                             for j in range(b.lo[1], b.hi[1] + 1)
-                                             for k in range(b.lo[2], b.hi[2] + 1)})
+    h = scenario.environment.cell_size
     title = f"{scenario.name}: {scenario.controller.kind}, v_max = {scenario.vehicle.v_max} m/s"
-    cells = sorted(assigned)
-    plots.trajectory_3d(folder / "trajectory_3d.png", z, r, env.cell_size, cells, obstacles, title)
-    plots.trajectory_xy(folder / "trajectory_xy.png", z, r, env.cell_size, cells, obstacles, title)
+    cells = figure_cells(scenario, assigned)
+    plots.trajectory_3d(folder / "trajectory_3d.png", z, r, h, title=title, **cells)
+    plots.trajectory_xy(folder / "trajectory_xy.png", z, r, h, title=title, **cells)
     bound = trace["bound"][0]
     plots.tracking_error(folder / "tracking_error.png", {"|r - z|": (trace["t"], trace["error"])},
                          None if np.isnan(bound) else float(bound), title)
