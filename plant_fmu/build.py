@@ -123,6 +123,7 @@ def build(name: str, out_dir: Path = DEFAULT_OUT, force: bool = False) -> Path:
     stamp = out_dir / f"{name}.sha256"
     digest = sources.digest()
     if not force and fmu_path.is_file() and stamp.is_file() and stamp.read_text().strip() == digest:
+        fmu_path.touch()  # up to date: tell make so, or it would ask again on every target
         return fmu_path
     stamp.unlink(missing_ok=True)
     package(sources, fmu_path)
