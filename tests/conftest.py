@@ -28,7 +28,9 @@ def double_integrator_fmu(fmu_paths: dict[str, Path]) -> Path:
 def _serve(fmu: Path):
     from planner_controller.runtime import PlantProcess
 
-    process = PlantProcess(fmu, "lockstep")
+    # idle between the tests that use it (for minutes, while others run): the fixture, not the idle
+    # timeout, ends it
+    process = PlantProcess(fmu, "lockstep", idle_timeout=3600.0)
     address = process.start()
     yield address
     assert process.stop() == 0
