@@ -15,8 +15,15 @@ SCENARIO ?= scenarios/surveillance.toml
 OUT ?= runs
 FMU_ARG = $(if $(filter command line environment,$(origin FMU)),--fmu $(FMU))
 MODE_ARG = $(if $(filter command line environment,$(origin MODE)),--mode $(MODE))
+CONTROLLER ?= pd
+OBJECTIVE ?= ramp
+# tune takes the section 6.2 comparison route unless SCENARIO is given (a fixed-route scenario)
+COMPARISON := scenarios/routes/comparison.toml
+TUNE_SCENARIO = $(if $(filter command line environment,$(origin SCENARIO)),$(SCENARIO),$(COMPARISON))
+TUNE_ARGS = $(if $(SEED),--seed $(SEED)) $(if $(WORKERS),--workers $(WORKERS))
+TUNE_ARGS += $(if $(MAX_EVALS),--max-evals $(MAX_EVALS))
 
-.PHONY: install fmu plant controller run replay test lint bench clean
+.PHONY: install fmu plant controller run replay tune test lint bench clean
 
 install: $(STAMP) $(FMUS)
 
@@ -47,6 +54,11 @@ run: install
 replay: install
 	@test -n "$(RUN)" || { echo "make replay: set RUN=runs/<run folder>"; exit 2; }
 	$(PY) -m planner_controller replay $(RUN) $(FMU_ARG)
+
+# tune the gains on the FMU: runs/tune-<controller>-<objective>-<UTC stamp>/ with gains.toml and report.md
+tune: install
+	$(PY) -m planner_controller tune --controller $(CONTROLLER) --objective $(OBJECTIVE) \
+		--scenario $(TUNE_SCENARIO) --out $(OUT) $(FMU_ARG) $(TUNE_ARGS)
 
 test: install
 	$(PY) -m pytest -q

@@ -1,9 +1,10 @@
 """Run every benchmark in turn."""
 
-from bench import fmu_step, planner, plant_roundtrip, route_run
+from bench import fmu_step, planner, plant_roundtrip, route_run, tune
 
 if __name__ == "__main__":
     fmu_step.main()
     plant_roundtrip.main()
     route_run.main()
     planner.main()
+    tune.main()

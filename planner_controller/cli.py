@@ -1,4 +1,4 @@
-"""Command line: `python -m planner_controller run|replay ...`.
+"""Command line: `python -m planner_controller run|replay|tune ...`.
 
 Exit codes: 0 the run completed; 1 it ended without completing (time limit, collision); 2 bad input (a
 scenario, an FMU, an argument); 3 a fault (the plant was lost or failed). Every error a user can cause is one
@@ -38,6 +38,15 @@ def parser() -> argparse.ArgumentParser:
     replay = sub.add_parser("replay", help="re-send a run's recorded commands to a plant, open loop")
     replay.add_argument("run_dir", type=Path)
     replay.add_argument("--fmu", type=Path, help="plant FMU (default: the one the run used)")
+    tune = sub.add_parser("tune", help="tune the controller's gains on the FMU (planner_controller/tune.py)")
+    tune.add_argument("--controller", required=True, help="the law to tune: pd or asr")
+    tune.add_argument("--objective", default="ramp", help="ramp (thesis section 6.2, default) or route")
+    tune.add_argument("--scenario", type=Path, help="plant, u_max, start gains and, for route, the route")
+    tune.add_argument("--fmu", type=Path, help="plant FMU (default: the scenario's)")
+    tune.add_argument("--out", type=Path, default=Path("runs"), help="where the tuning folder goes (runs/)")
+    tune.add_argument("--seed", type=int, default=1, help="optimizer seed (default 1)")
+    tune.add_argument("--workers", type=int, help="worker processes (default: one per core)")
+    tune.add_argument("--max-evals", type=int, help="evaluation budget (default: the objective's)")
     return p
 
 
@@ -82,6 +91,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"planner_controller: {result.fault}", file=sys.stderr)
                 return EXIT_FAULT
             return EXIT_OK if result.status.completed else EXIT_INCOMPLETE
+        if args.command == "tune":
+            from planner_controller import tune_report
+
+            return tune_report.main(args)
         from planner_controller import replay
 
         return replay.main(args.run_dir, args.fmu)
