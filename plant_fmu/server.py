@@ -12,10 +12,10 @@ resending the same STATE; an older k is dropped (STALE).
 
 Realtime: the plant steps on absolute deadlines t0 + n*dt of its wall clock, holding the last command, and
 sends STATE n after every step. With no COMMAND for FAILSAFE_S it hovers and sets the FAILSAFE flag, until
-commands resume. Hover brakes the vehicle to rest where it is: u_a = -v / FAILSAFE_TAU_S, its norm capped at
-FAILSAFE_ACCEL_MAX (u_a = 0 alone would keep the velocity it had, so a climbing or cruising vehicle would fly
-on). Only a COMMAND keeps failsafe away; a resent HELLO does not. Each step's lateness behind its deadline is
-recorded.
+commands resume. Hover brakes the vehicle to rest where it is, altitude first (see hover_command): u_a =
+-v / FAILSAFE_TAU_S, its norm capped at FAILSAFE_ACCEL_MAX (u_a = 0 alone would keep the velocity it had, so a
+climbing or cruising vehicle would fly on). Only a COMMAND keeps failsafe away; a resent HELLO does not. Each
+step's lateness behind its deadline is recorded.
 """
 
 from __future__ import annotations
@@ -43,17 +43,18 @@ _FAILSAFE = int(StateFlags.FAILSAFE)  # as a plain int: building an IntFlag for 
 
 
 def hover_command(vel: tuple[float, float, float]) -> tuple[float, float, float]:
-    """Failsafe u_a (m/s^2, world frame) for a vehicle at velocity `vel` (m/s): first-order braking to rest,
-    u_a = -vel / tau with tau = FAILSAFE_TAU_S, scaled down to norm a = FAILSAFE_ACCEL_MAX where it is larger.
+    """Failsafe u_a (m/s^2, world frame) for a vehicle at velocity `vel` (m/s): brake to rest, altitude first.
 
-    For r'' = u_a (the feedback-linearized plant, MATH.md) the velocity keeps its direction and shrinks: at a
-    while |v| > a * tau, then as exp(-t / tau). The way to rest is |v| * tau for |v| <= a * tau (0.75 m/s) and
-    (|v|^2 + (a * tau)^2) / (2 a) beyond; the altitude changes by its share |vz| / |v| of that."""
+    Each axis decays as v' = -v / FAILSAFE_TAU_S. The vertical command takes what it needs up to
+    FAILSAFE_ACCEL_MAX; the horizontal one, straight against the horizontal velocity, gets what is left of that
+    norm. So a fast cruise does not starve the altitude hold: on r'' = u_a a climb or sink of |vz| <=
+    FAILSAFE_ACCEL_MAX * tau (0.75 m/s) stops within |vz| * tau of where failsafe began."""
     gain = 1.0 / FAILSAFE_TAU_S
-    norm = math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2) * gain
-    if norm > FAILSAFE_ACCEL_MAX:
-        gain *= FAILSAFE_ACCEL_MAX / norm
-    return (-gain * vel[0], -gain * vel[1], -gain * vel[2])
+    uz = max(-FAILSAFE_ACCEL_MAX, min(FAILSAFE_ACCEL_MAX, -gain * vel[2]))
+    room = math.sqrt(max(FAILSAFE_ACCEL_MAX**2 - uz * uz, 0.0))
+    horizontal = math.hypot(vel[0], vel[1]) * gain
+    scale = gain if horizontal <= room else gain * room / horizontal
+    return (-scale * vel[0], -scale * vel[1], uz)
 
 
 class StopReason(Enum):

@@ -224,7 +224,8 @@ class UdpEndpoint(Transport):
         if self._spin_skip:
             self._spin_skip -= 1
             spin_s = 0.0
-        spin_until = min(monotonic() + spin_s, deadline)
+        started = monotonic()
+        spin_until = min(started + spin_s, deadline)
         while True:
             got = _socket_call("recvfrom_into", receive, buffer, 0, socket.MSG_DONTWAIT)
             if got is not None:
@@ -239,7 +240,7 @@ class UdpEndpoint(Transport):
                 continue
             now = monotonic()
             if now >= spin_until:
-                if spin_s and now < deadline:
+                if spin_s and spin_until > started:  # a spin that had time to find something, and did not
                     self._spin_backoff = min(2 * self._spin_backoff + 1, SPIN_BACKOFF_MAX)
                     self._spin_skip = self._spin_backoff
                 break

@@ -496,23 +496,25 @@ def flight_plan(n: int) -> tuple[float, float, float]:
     return (1.0, 0.0, 0.8 if n >= PAUSE.start - 50 else 0.0)
 
 
-@pytest.mark.parametrize("vel", [(0.5, 0.0, 0.0), (0.0, 0.0, -0.3), (2.0, -1.0, 0.5), (0.0, 6.0, 0.0)])
-def test_hover_command_brakes_along_the_velocity_to_rest(vel):
+@pytest.mark.parametrize("vel", [(0.5, 0.0, 0.0), (0.0, 0.0, -0.3), (2.0, -1.0, 0.5), (0.0, 6.0, 0.0),
+                                 (1.5, 0.5, 0.7)])
+def test_hover_command_brakes_altitude_first_to_rest(vel):
     tau, a_max = FAILSAFE_TAU_S, FAILSAFE_ACCEL_MAX
-    speed = math.hypot(*vel)
     u = np.array(hover_command(vel))
-    assert np.linalg.norm(u) == pytest.approx(min(speed / tau, a_max))
-    assert np.allclose(np.cross(u, vel), 0.0) and u @ np.array(vel) < 0.0  # straight against the velocity
-    # on r'' = u_a the way to rest is the one the docstring gives
+    assert np.linalg.norm(u) <= a_max + 1e-12
+    assert u[2] == pytest.approx(np.clip(-vel[2] / tau, -a_max, a_max))  # the altitude takes what it needs
+    v_xy = np.array(vel[:2])
+    if v_xy.any():  # the rest brakes straight against the horizontal velocity
+        assert abs(np.cross(u[:2], v_xy)) < 1e-12 and u[:2] @ v_xy < 0.0
+    # on r'' = u_a the vehicle comes to rest, and a climb of |vz| <= a_max * tau stops within |vz| * tau
     h, r, v = 1e-4, np.zeros(3), np.array(vel)
-    for _ in range(40_000):
+    for _ in range(60_000):
         v_next = v + h * np.array(hover_command(tuple(v)))
         r += 0.5 * h * (v + v_next)
         v = v_next
-    limit = a_max * tau
-    way = speed * tau if speed <= limit else (speed**2 + limit**2) / (2.0 * a_max)
-    assert np.linalg.norm(v) < 1e-3 * speed
-    assert np.linalg.norm(r) == pytest.approx(way, rel=0.01)
+    assert np.linalg.norm(v) < 1e-3 * math.hypot(*vel)
+    if abs(vel[2]) <= a_max * tau:
+        assert abs(r[2]) == pytest.approx(abs(vel[2]) * tau, rel=0.01)
 
 
 def test_hover_command_at_rest_is_zero():
