@@ -23,7 +23,7 @@ TUNE_SCENARIO = $(if $(filter command line environment,$(origin SCENARIO)),$(SCE
 TUNE_ARGS = $(if $(SEED),--seed $(SEED)) $(if $(WORKERS),--workers $(WORKERS))
 TUNE_ARGS += $(if $(MAX_EVALS),--max-evals $(MAX_EVALS))
 
-.PHONY: install fmu plant controller run replay tune test lint bench clean
+.PHONY: install fmu plant controller run replay experiments tune test lint bench clean
 
 install: $(STAMP) $(FMUS)
 
@@ -54,6 +54,10 @@ run: install
 replay: install
 	@test -n "$(RUN)" || { echo "make replay: set RUN=runs/<run folder>"; exit 2; }
 	$(PY) -m planner_controller replay $(RUN) $(FMU_ARG)
+
+# the thesis's chapter-6 experiments, ours beside them: runs/experiments-<UTC stamp>/report.md (QUICK=1: reduced)
+experiments: install
+	$(PY) -m planner_controller experiments $(if $(QUICK),--quick)
 
 # tune the gains on the FMU: runs/tune-<controller>-<objective>-<UTC stamp>/ with gains.toml and report.md
 tune: install

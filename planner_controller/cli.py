@@ -47,6 +47,10 @@ def parser() -> argparse.ArgumentParser:
     tune.add_argument("--seed", type=int, default=1, help="optimizer seed (default 1)")
     tune.add_argument("--workers", type=int, help="worker processes (default: one per core)")
     tune.add_argument("--max-evals", type=int, help="evaluation budget (default: the objective's)")
+    experiments = sub.add_parser("experiments", help="the thesis's chapter-6 experiments and ours: report.md")
+    experiments.add_argument("--quick", action="store_true", help="a reduced grid (2 speeds, 2 routes)")
+    experiments.add_argument("--out", type=Path, help="its folder (default: runs/experiments-<UTC stamp>/)")
+    experiments.add_argument("--workers", type=int, default=2, help="worker processes, one plant each (2)")
     return p
 
 
@@ -95,6 +99,10 @@ def main(argv: list[str] | None = None) -> int:
             from planner_controller import tune_report
 
             return tune_report.main(args)
+        if args.command == "experiments":
+            from planner_controller import experiments
+
+            return experiments.main(args)
         from planner_controller import replay
 
         return replay.main(args.run_dir, args.fmu)

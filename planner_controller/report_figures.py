@@ -1,0 +1,429 @@
+"""The figures of the experiments' report, drawn from the run folders that results.json names.
+
+In the style of the thesis's chapter 6 (plots.py): trajectories with the kinematic model z and the vehicle r
+(figures 16-32, 35-38, 43), the tracking error against the bound (33-34, 39-42), and the sweeps' own plots
+(the excursion against v_max, the highest safe v_max against the interface's time scale k, the bound ratio on
+the double integrator).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from planner_controller import plots  # noqa: E402
+from planner_controller.environment import Environment  # noqa: E402
+from planner_controller.report import FIGURES, RunFolder, row_at, steady_mask  # noqa: E402
+from planner_controller.scenario import REPO_ROOT, load  # noqa: E402
+
+
+def obstacle_cells(env: Environment) -> list[tuple[int, int, int]]:
+    """The coarse obstacle cells (not the fine regions)."""
+    return [c for c in (tuple(int(x) for x in idx) for idx in np.argwhere(env.blocked)) if env.is_obstacle(c)]
+
+
+def _positions(trace: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    z = np.column_stack([trace["z_x"], trace["z_y"], trace["z_z"]])
+    r = np.column_stack([trace["r_x"], trace["r_y"], trace["r_z"]])
+    return z, r
+
+
+OBSTACLE = "#808080"
+GLOBAL_REQUEST = "#2ca02c"
+LOCAL_REQUESTS = ("#17becf", "#f5e050", "#e377c2", "#ff7f0e")  # by priority: figure 37's cyan, then yellow
+FINE_OBSTACLE = "#d4a017"  # figure 43's yellow cells, darker than a local request's
+
+
+def _local_colors(env: Environment) -> dict[Any, str]:
+    ranked = sorted(env.local_requests, key=lambda req: (req.priority, req.name))
+    return {req: LOCAL_REQUESTS[i % len(LOCAL_REQUESTS)] for i, req in enumerate(ranked)}
+
+
+def _fine_cells(env: Environment) -> list[tuple[np.ndarray, float]]:
+    """Every fine obstacle as (lower corner (m), edge (m))."""
+    h = env.cell_size
+    return [(np.array(region.cell) * h + np.array(c) * h / region.refinement, h / region.refinement)
+            for region in env.fine_regions for c in sorted(region.obstacles)]
+
+
+def world_3d(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
+    """Obstacles grey, global requests green, local requests by priority, fine obstacles dark yellow; z blue,
+    the vehicle r red."""
+    h, shape = env.cell_size, env.shape
+    filled = np.zeros(shape, dtype=bool)
+    colors = np.empty(shape, dtype=object)
+    for c in obstacle_cells(env):
+        filled[c], colors[c] = True, OBSTACLE + "30"
+    for cells_ in env.global_requests.values():
+        for c in cells_:
+            filled[c], colors[c] = True, GLOBAL_REQUEST + "a0"
+    for req, color in _local_colors(env).items():
+        filled[req.cell], colors[req.cell] = True, color + "a0"
+    ax.voxels(*(np.indices(np.array(shape) + 1) * h), filled, facecolors=colors, edgecolor="#40404020",
+              linewidth=0.2)
+    for region in env.fine_regions:
+        n = region.refinement
+        fine = np.zeros((n, n, n), dtype=bool)
+        for c in region.obstacles:
+            fine[c] = True
+        corner = np.array(region.cell) * h
+        ax.voxels(*(corner[:, None, None, None] + np.indices((n + 1,) * 3) * h / n), fine,
+                  facecolors=FINE_OBSTACLE + "c0", edgecolor="#60400060", linewidth=0.2)
+    ax.plot(z[:, 0], z[:, 1], z[:, 2], color="tab:blue", linewidth=1.4, label="abstract model z")
+    ax.plot(r[:, 0], r[:, 1], r[:, 2], color="red", linewidth=1.0, label="vehicle r")
+    ax.set_xlim(0, shape[0] * h)
+    ax.set_ylim(0, shape[1] * h)
+    ax.set_zlim(0, shape[2] * h)
+    ax.set_box_aspect(shape)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.legend(loc="upper left", fontsize=8)
+
+
+def world_xy(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
+    """The same seen from above: an obstacle column is darker the more of its cells are obstacles."""
+    h, shape = env.cell_size, env.shape
+    columns: dict[tuple[int, int], int] = {}
+    for c in obstacle_cells(env):
+        columns[c[:2]] = columns.get(c[:2], 0) + 1
+    for (i, j), count in columns.items():
+        ax.add_patch(plt.Rectangle((i * h, j * h), h, h, color=OBSTACLE, alpha=0.1 + 0.6 * count / shape[2],
+                                   linewidth=0))
+    for label, cells_ in env.global_requests.items():
+        for c in cells_:
+            ax.add_patch(plt.Rectangle((c[0] * h, c[1] * h), h, h, color=GLOBAL_REQUEST, alpha=0.7))
+            ax.annotate(f"{label} {list(c)}", ((c[0] + 0.5) * h, (c[1] + 1.05) * h), fontsize=7, ha="center")
+    for req, color in _local_colors(env).items():
+        ax.add_patch(plt.Rectangle((req.cell[0] * h, req.cell[1] * h), h, h, color=color, alpha=0.8))
+        ax.annotate(f"{req.name} {list(req.cell)}", ((req.cell[0] + 0.5) * h, (req.cell[1] + 1.05) * h),
+                    fontsize=7, ha="center")
+    for corner, edge in _fine_cells(env):
+        ax.add_patch(plt.Rectangle(corner[:2], edge, edge, color=FINE_OBSTACLE, alpha=0.5, linewidth=0))
+    ax.plot(z[:, 0], z[:, 1], color="tab:blue", linewidth=1.4, label="abstract model z")
+    ax.plot(r[:, 0], r[:, 1], color="red", linewidth=1.0, label="vehicle r")
+    ax.set_xlim(0, shape[0] * h)
+    ax.set_ylim(0, shape[1] * h)
+    ax.set_aspect("equal")
+    ax.set_xticks(np.arange(shape[0] + 1) * h, minor=True)
+    ax.set_yticks(np.arange(shape[1] + 1) * h, minor=True)
+    ax.grid(True, which="minor", linewidth=0.2)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="best", fontsize=8)
+
+
+def world_slice(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
+    """A vertical x-z slice through the fine regions at the vehicle's median y inside them (figure 43's slot):
+    the coarse and fine obstacles that the plane cuts, and the paths."""
+    h = env.cell_size
+    inside = np.array([env.fine_region(tuple(int(x) for x in np.floor(p / h))) is not None for p in r])
+    y = float(np.median(r[inside, 1])) if inside.any() else float(np.median(r[:, 1]))
+    for c in obstacle_cells(env):
+        if c[1] * h <= y < (c[1] + 1) * h:
+            ax.add_patch(plt.Rectangle((c[0] * h, c[2] * h), h, h, color=OBSTACLE, alpha=0.5, linewidth=0))
+    for corner, edge in _fine_cells(env):
+        if corner[1] <= y < corner[1] + edge:
+            ax.add_patch(plt.Rectangle((corner[0], corner[2]), edge, edge, facecolor=FINE_OBSTACLE, alpha=0.8,
+                                       linewidth=0.3, edgecolor="0.3"))
+    ax.plot(z[:, 0], z[:, 2], color="tab:blue", linewidth=1.4, label="abstract model z")
+    ax.plot(r[:, 0], r[:, 2], color="red", linewidth=1.0, label="vehicle r")
+    cells_ = np.array([region.cell for region in env.fine_regions])
+    ax.set_xlim((cells_[:, 0].min() - 1.5) * h, (cells_[:, 0].max() + 2.5) * h)
+    ax.set_ylim((cells_[:, 2].min() - 1.0) * h, (cells_[:, 2].max() + 2.0) * h)
+    ax.set_aspect("equal")
+    ax.grid(True, linewidth=0.2)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("z (m)")
+    ax.set_title(f"slice at y = {y:.2f} m through the fine regions", fontsize=9)
+    ax.legend(loc="best", fontsize=8)
+
+
+class Figures:
+    """Draws the report's figures into <folder>/figures and lists them (file, caption) per section."""
+
+    def __init__(self, folder: Path):
+        self.folder = Path(folder)
+        (self.folder / FIGURES).mkdir(exist_ok=True)
+        self.made: dict[str, list[dict[str, str]]] = {}
+
+    def path(self, section: str, name: str, caption: str) -> Path:
+        self.made.setdefault(section, []).append({"file": f"{FIGURES}/{name}", "caption": caption})
+        return self.folder / FIGURES / name
+
+    def run(self, row: Mapping[str, Any] | None) -> RunFolder | None:
+        """The run folder of a row, if it recorded a trajectory to draw."""
+        if row is None or row.get("run") is None:
+            return None
+        run = RunFolder((self.folder / row["run"]).parent, self.folder)
+        return run if (run.metric("ticks") or 0) >= 2 else None
+
+    def trajectory_xy(self, section: str, name: str, caption: str, row: Mapping[str, Any] | None,
+                      scenario: Path, obstacles: bool = True) -> None:
+        """z, r and the error between them from above (thesis figures 16-19, 25-28, 38); `obstacles` False
+        leaves out the obstacle cells, which in a 3D world would cover the whole plane."""
+        run = self.run(row)
+        if run is None:
+            return
+        s = load(scenario)
+        z, r = _positions(run.trace())
+        plots.trajectory_xy(self.path(section, name, caption), z, r, s.environment.cell_size, s.route or (),
+                            obstacle_cells(s.environment) if obstacles else (), caption)
+
+    def sweep(self, section: str, name: str, caption: str, sweeps: Mapping[str, Mapping[str, Any]]) -> None:
+        """Max excursion and max tracking error against v_max per controller; ours and the thesis's marked."""
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        for (kind, sweep), color in zip(sweeps.items(), ("tab:blue", "tab:orange"), strict=False):
+            runs = [x for x in sweep["runs"] if x["run"] and x["values"]["max_excursion_m"] is not None
+                    and x["values"]["max_tracking_error_m"] is not None]
+            v = [x["values"]["v_max"] for x in runs]
+            axes[0].plot(v, [x["values"]["max_excursion_m"] for x in runs], "o-", ms=3, color=color,
+                         label=kind.upper())
+            axes[1].plot(v, [x["values"]["max_tracking_error_m"] for x in runs], "o-", ms=3, color=color,
+                         label=kind.upper())
+            for ax in axes:
+                if sweep["max_safe_v_max"] is not None:
+                    ax.axvline(sweep["max_safe_v_max"], color=color, linewidth=1.0,
+                               label=f"{kind.upper()} highest safe v_max (ours)")
+                ax.axvline(sweep["thesis_max_safe_v_max"], color=color, linewidth=1.0, linestyle=":",
+                           label=f"{kind.upper()} thesis")
+        axes[0].set_ylabel("max distance of r outside the assigned cells (m)")
+        axes[1].set_ylabel("max tracking error |r - z| (m)")
+        for ax in axes:
+            ax.set_xlabel("v_max of Sigma_k (m/s)")
+            ax.grid(True, linewidth=0.3)
+        axes[0].legend(fontsize=7, loc="upper left")
+        fig.suptitle(caption, fontsize=10)
+        fig.tight_layout()
+        fig.savefig(self.path(section, name, caption), dpi=100)
+        plt.close(fig)
+
+    def errors(self, section: str, name: str, caption: str, rows: Iterable[Mapping[str, Any]],
+               label_key: str = "route") -> None:
+        """Tracking error over time of several runs (thesis figures 33-34, 40-42) against their bounds."""
+        series, bounds = {}, set()
+        for row in rows:
+            run = self.run(row)
+            if run is None:
+                continue
+            trace = run.trace()
+            series[row.get(label_key, row["name"])] = (trace["t"], trace["error"])
+            if run.metric("bound_m") is not None:
+                bounds.add(run.metric("bound_m"))
+        if not series:
+            return
+        if len(series) == 1:
+            plots.tracking_error(self.path(section, name, caption), series, max(bounds, default=None),
+                                 caption)
+            return
+        fig, ax = plt.subplots(figsize=(9, 4))  # many runs: the legend goes beside the axes
+        for label, (t, error) in series.items():
+            ax.plot(t, error, linewidth=1.0, label=label)
+        for bound in sorted(bounds):
+            ax.axhline(bound, color="red", linewidth=1.2, label=f"bound 2 v_max / k = {bound:.2f} m")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("tracking error (m)")
+        ax.set_ylim(bottom=0.0)
+        ax.grid(True, linewidth=0.3)
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+        ax.set_title(caption, fontsize=10)
+        fig.tight_layout()
+        fig.savefig(self.path(section, name, caption), dpi=100)
+        plt.close(fig)
+
+    def steady(self, section: str, name: str, caption: str, row: Mapping[str, Any],
+               steady: Mapping[str, Any]) -> None:
+        """The tracking error with the ticks that count as steady highlighted (thesis figure 39)."""
+        run = self.run(row)
+        if run is None:
+            return
+        trace = run.trace()
+        mask = steady_mask(trace, steady["moving_speed"], steady["settle_s"])
+        highlighted = np.where(mask, trace["error"], np.nan)
+        bound = row["values"].get("bound_m")
+        series = {"|r - z|": (trace["t"], trace["error"]),
+                  f"steady: moving, >= {steady['settle_s']:g} s after a turn": (trace["t"], highlighted)}
+        plots.tracking_error(self.path(section, name, caption), series, bound, caption)
+
+    def world(self, section: str, name: str, caption: str, row: Mapping[str, Any], scenario: Path) -> None:
+        """The trajectory in its world, in 3D and seen from above (thesis figures 37, 38 and 43)."""
+        run = self.run(row)
+        if run is None:
+            return
+        env = load(scenario).environment
+        z, r = _positions(run.trace())
+        panels = 3 if env.fine_regions else 2
+        fig = plt.figure(figsize=(6.5 * panels, 6))
+        grid = fig.add_gridspec(1, panels, wspace=0.3)
+        world_3d(fig.add_subplot(grid[0], projection="3d"), env, z, r)
+        world_xy(fig.add_subplot(grid[1]), env, z, r)
+        if env.fine_regions:
+            world_slice(fig.add_subplot(grid[2]), env, z, r)
+        fig.suptitle(caption, fontsize=10)
+        fig.savefig(self.path(section, name, caption), dpi=100, bbox_inches="tight")
+        plt.close(fig)
+
+    def modes(self, section: str, name: str, caption: str, row: Mapping[str, Any],
+              switches: Sequence[Mapping[str, Any]]) -> None:
+        """Tracking error and bound over time, the planner's modes as shaded spans (figure 43's switches)."""
+        run = self.run(row)
+        if run is None:
+            return
+        trace = run.trace()
+        fig, ax = plt.subplots(figsize=(8, 3.8))
+        ax.plot(trace["t"], trace["error"], linewidth=1.0, label="|r - z|")
+        if not np.all(np.isnan(trace["bound"])):
+            ax.plot(trace["t"], trace["bound"], color="red", linewidth=1.0,
+                    label="bound 2 v_max / k of the route")
+        edges = [(s["t"], s["mode"]) for s in switches]
+        for (start, mode), end in zip(edges, [*[e[0] for e in edges[1:]], trace["t"][-1]], strict=True):
+            if mode != "receding_horizon":
+                ax.axvspan(start, end, alpha=0.2, color="gold" if mode == "fine_resolution" else "tab:purple",
+                           label=mode.replace("_", " "))
+        for start, mode in edges:
+            ax.axvline(start, color="0.3", linewidth=0.6, linestyle="--")
+            ax.text(start, ax.get_ylim()[1] * 0.95, f" {mode}", fontsize=7, rotation=90, va="top")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("tracking error (m)")
+        ax.set_ylim(bottom=0.0)
+        ax.grid(True, linewidth=0.3)
+        ax.legend(fontsize=7, loc="center", bbox_to_anchor=(0.5, 0.7))
+        ax.set_title(caption, fontsize=9)
+        fig.tight_layout()
+        fig.savefig(self.path(section, name, caption), dpi=100)
+        plt.close(fig)
+
+    def safe_vs_k(self, section: str, name: str, caption: str, e6: Mapping[str, Any], u_max: float) -> None:
+        """E6: the highest safe v_max against k, defaults and tuned; PD's as horizontal lines; the speed up to
+        which the interface's input bound k v_max (1 + 1/(2 alpha)) stays within u_max."""
+        fig, ax = plt.subplots(figsize=(7.5, 4.5))
+        ks = np.linspace(min(e6["k"]) * 0.9, max(e6["k"]) * 1.05, 100)
+        for (gains, marker), color in zip((("defaults", "o"), ("tuned", "s")), ("tab:blue", "tab:orange"),
+                                          strict=True):
+            sweeps = sorted((s for s in e6["sweeps"] if s["kind"] == "asr" and s["gains"] == gains),
+                            key=lambda s: s["k"])
+            if not sweeps:
+                continue
+            ax.plot([s["k"] for s in sweeps], [s["max_safe_v_max"] or 0.0 for s in sweeps], marker=marker,
+                    color=color, label=f"ASR, {gains}")
+            for s in sweeps:
+                if s["end_of_grid"]:
+                    ax.annotate(f">= {s['max_safe_v_max']:g} (the end of the grid)",
+                                (s["k"], s["max_safe_v_max"]), textcoords="offset points", xytext=(-118, 2),
+                                fontsize=7, color=color)
+            alpha = next((s["boundary"]["values"]["interface.alpha"] for s in sweeps if s["boundary"]), None)
+            if alpha is not None:
+                ax.plot(ks, u_max / (ks * (1 + 1 / (2 * alpha))), color=color, linestyle=":", linewidth=1.0,
+                        label=f"input bound = u_max at alpha = {alpha:.3g}")
+        pd_lines = [("PD, Table 1 (E1)", e6["pd_table_1"], "0.3")]
+        pd_lines += [("PD, tuned", s["max_safe_v_max"], "tab:green") for s in e6["sweeps"]
+                     if s["kind"] == "pd"]
+        for label, value, color in pd_lines:
+            if value is not None:
+                ax.axhline(value, color=color, linestyle="--", linewidth=1.0, label=label)
+        ax.set_ylim(0, max(e6["grid"]) * 1.05)
+        ax.set_xlabel("interface time scale k (1/s)")
+        ax.set_ylabel("highest safe v_max (m/s)")
+        ax.grid(True, linewidth=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+        ax.set_title(caption, fontsize=9)
+        fig.tight_layout()
+        fig.savefig(self.path(section, name, caption), dpi=100)
+        plt.close(fig)
+
+    def bound_ratios(self, section: str, name: str, caption: str, di: Mapping[str, Any]) -> None:
+        """E6 double integrator: max over the routes of error / bound, against v_max, one line per k."""
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for k in di["k"]:
+            found = [(row["v_max"], row["max_ratio"]) for row in di["rows"]
+                     if row["k"] == k and row["max_ratio"]]
+            if found:
+                ax.plot(*zip(*found, strict=True), "o-", label=f"k = {k:g}")
+        ax.axhline(1.0, color="red", linewidth=1.2, label="the bound 2 v_max / k")
+        ax.set_ylim(0, 1.1)
+        ax.set_xlabel("v_max of Sigma_k (m/s)")
+        ax.set_ylabel("max over routes of |r - z| / bound")
+        ax.grid(True, linewidth=0.3)
+        ax.legend(fontsize=8)
+        ax.set_title(caption, fontsize=9)
+        fig.tight_layout()
+        fig.savefig(self.path(section, name, caption), dpi=100)
+        plt.close(fig)
+
+    def trajectory_3d(self, section: str, name: str, caption: str, row: Mapping[str, Any] | None,
+                      scenario: Path) -> None:
+        run = self.run(row)
+        if run is None:
+            return
+        s = load(scenario)
+        z, r = _positions(run.trace())
+        plots.trajectory_3d(self.path(section, name, caption), z, r, s.environment.cell_size, s.route or (),
+                            obstacle_cells(s.environment), caption)
+
+
+def _e1(f: Figures, results: Mapping[str, Any]) -> None:
+    e1 = results["E1"]
+    f.sweep("E1", "e1_sweep.png", "E1: comparison route, safety and tracking error against v_max",
+            e1["sweeps"])
+    for kind, sweep in e1["sweeps"].items():
+        thesis = [v for v in results["thesis_e1_speeds"][kind] if v in e1["grid"]]
+        ours = [x["values"]["v_max"] for x in (sweep["boundary"], sweep["next"]) if x]
+        for v in sorted({*thesis, *ours}):
+            f.trajectory_xy(f"E1 {kind}", f"e1_xy_{kind}_v{v:g}.png", f"{kind.upper()} at v_max {v:g} m/s",
+                            row_at(sweep["runs"], v), REPO_ROOT / e1["route"])
+    for v in results["thesis_e1_error_speeds"]:
+        row = row_at(e1["sweeps"]["asr"]["runs"], v)
+        if row is not None:
+            f.errors("E1 error", f"e1_error_asr_v{v:g}.png", f"E1: ASR tracking error at v_max {v:g} m/s",
+                     [row], label_key="name")
+
+
+def _e2_e3(f: Figures, results: Mapping[str, Any]) -> None:
+    e2 = results["E2"]
+    for v in e2["speeds"]:
+        f.errors("E2", f"e2_error_v{v:g}.png",
+                 f"E2: tracking error of the Appendix-A routes at v_max {v:g} m/s",
+                 [row for row in e2["rows"] if row["values"].get("v_max") == v])
+    e3 = results["E3"]
+    for row in e3["rows"]:
+        kind = row["values"].get("controller") or row["name"]
+        caption = f"E3: narrow passage, {str(kind).upper()} at {e3['v_max']:g} m/s"
+        f.trajectory_xy("E3", f"e3_xy_{kind}.png", caption + " (x-y)", row, REPO_ROOT / e3["scenario"])
+        f.trajectory_3d("E3", f"e3_3d_{kind}.png", caption, row, REPO_ROOT / e3["scenario"])
+
+
+def _missions(f: Figures, results: Mapping[str, Any]) -> None:
+    e4, e5 = results["E4"], results["E5"]
+    if e4.get("row") and e4["row"]["run"]:
+        scenario = REPO_ROOT / e4["scenario"]
+        f.world("E4", "e4_world.png", "E4: surveillance mission in its environment", e4["row"], scenario)
+        f.trajectory_xy("E4", "e4_xy.png", "E4: the mission trajectory from above (figure 38)", e4["row"],
+                        scenario, obstacles=False)
+        f.steady("E4", "e4_error.png", "E4: tracking error over time against the bound", e4["row"],
+                 e4["steady"])
+    if e5.get("row") and e5["row"]["run"]:
+        f.world("E5", "e5_world.png", "E5: the fine-resolution area", e5["row"], REPO_ROOT / e5["scenario"])
+        f.modes("E5", "e5_modes.png", "E5: planner modes over time", e5["row"], e5["mode_switches"])
+
+
+def draw(folder: Path, results: Mapping[str, Any]) -> dict[str, list[dict[str, str]]]:
+    """Every figure of the report, from the run folders the results name; returns them per section."""
+    f = Figures(folder)
+    _e1(f, results)
+    _e2_e3(f, results)
+    _missions(f, results)
+    e6 = results["E6"]
+    f.safe_vs_k("E6", "e6_safe_vs_k.png", "E6: highest safe v_max on the comparison route against k", e6,
+                e6["u_max"])
+    if e6["double_integrator"]["rows"]:
+        f.bound_ratios("E6 di", "e6_double_integrator.png",
+                       "E6: the bound on the double integrator (max over the routes)",
+                       e6["double_integrator"])
+    return f.made

@@ -1,0 +1,267 @@
+"""The experiments command: the --quick pipeline once (module fixture), its report checked against its runs;
+the stop rule of a sweep, the steady error after turns and the other derived numbers on their own."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner_controller import cli, experiments, report
+from planner_controller.scenario import ControllerSpec, ScenarioError
+
+SECTIONS = ("## Summary", "## E1.", "## E2.", "## E3.", "## E4.", "## E5.", "## E6.",
+            "## Where our numbers differ from the thesis's, and why")
+TUNED_ALPHA = 2.0  # the hand-written "tuned" gains of the fixture, to see them arrive in E6's runs
+TUNED_KP = 2.5
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory, fmu_paths):
+    """One --quick pipeline, with given gains files in place of the tuning command (tested on its own)."""
+    root = tmp_path_factory.mktemp("experiments")
+    asr, pd = root / "asr_gains.toml", root / "pd_gains.toml"
+    asr.write_text(f"[controller]\nalpha = {TUNED_ALPHA}\nk = 2.0\n")
+    pd.write_text(f"[controller]\nkp_xy = {TUNED_KP}\nkd_xy = 2.0\nkp_z = {TUNED_KP}\nkd_z = 2.0\n")
+    stream = io.StringIO()
+    result = experiments.run_experiments(root / "out", experiments.QUICK, workers=2,
+                                         gains={"asr": asr, "pd": pd}, stream=stream)
+    return result, stream.getvalue()
+
+
+def table_rows(node):
+    """Every table row of results.json: a dict with a "run" link (and the values its table shows)."""
+    if isinstance(node, dict):
+        if node.get("run"):
+            yield node
+        for value in node.values():
+            yield from table_rows(value)
+    elif isinstance(node, list):
+        for value in node:
+            yield from table_rows(value)
+
+
+def report_cells(text: str, link: str) -> list[list[str]]:
+    """The cells of every table line of report.md that links to `link`."""
+    return [[c.strip() for c in line.strip().strip("|").split("|")] for line in text.splitlines()
+            if line.startswith("|") and f"]({link})" in line]
+
+
+def test_report_exists_with_every_section_and_figure(quick):
+    result, progress = quick
+    text = result.report.read_text()
+    positions = [text.find(heading) for heading in SECTIONS]
+    assert all(p >= 0 for p in positions), [h for h, p in zip(SECTIONS, positions, strict=True) if p < 0]
+    assert positions == sorted(positions)
+    assert (result.folder / "results.json").is_file()
+    assert result.errors == 0, result.results["errors"]
+    figures = [item["file"] for items in result.results["figures"].values() for item in items]
+    assert len(figures) >= 10
+    for name in figures:
+        assert (result.folder / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert f"]({name})" in text, name
+    last = progress.strip().splitlines()[-1].split("] ")[1].split(" runs")[0]
+    done, total = (int(x) for x in last.split("/"))
+    assert done == total == result.results["run_count"] > 0
+
+
+def test_every_table_row_matches_its_runs_metrics(quick):
+    result, _ = quick
+    text = result.report.read_text()
+    rows = list(table_rows(result.results))
+    assert len(rows) >= 25
+    for row in rows:
+        run = report.RunFolder((result.folder / row["run"]).parent, result.folder)
+        assert (result.folder / row["run"]).is_file(), row["run"]
+        for key, value in row["values"].items():
+            assert run.metric(key) == value, (row["run"], key)
+        lines = report_cells(text, row["run"])
+        assert lines, f"no table line links to {row['run']}"
+        assert any(all(report.fmt(v, k) in cells for k, v in row["values"].items()) for cells in lines), row
+
+
+@pytest.mark.parametrize("kind", ["asr", "pd"])
+def test_e1_answer_is_the_boundary(quick, kind):
+    result, _ = quick
+    sweep = result.results["E1"]["sweeps"][kind]
+    grid = result.results["E1"]["grid"]
+    metrics = [json.loads((result.folder / r["run"]).read_text()) for r in sweep["runs"]]
+    assert [m["v_max"] for m in metrics] == grid
+    safe = [m["completed"] and not m["left_assigned_cells"] for m in metrics]
+    assert safe == [r["safe"] for r in sweep["runs"]]
+    best = sweep["max_safe_v_max"]
+    boundary = grid.index(best) if best is not None else -1
+    assert all(safe[: boundary + 1])
+    if boundary + 1 < len(grid):
+        assert not safe[boundary + 1]
+        assert sweep["next"]["values"]["v_max"] == grid[boundary + 1]
+    else:
+        assert sweep["end_of_grid"]
+    assert sweep["thesis_max_safe_v_max"] == experiments.THESIS_MAX_SAFE[kind]
+
+
+def test_e6_sweeps_stop_at_their_first_unsafe_speed_and_use_the_given_gains(quick):
+    result, _ = quick
+    sweeps = result.results["E6"]["sweeps"]
+    kinds = {(s["kind"], s["gains"]) for s in sweeps}
+    assert kinds == {("asr", "defaults"), ("asr", "tuned"), ("pd", "tuned")}
+    grid = result.results["E6"]["grid"]
+    for s in sweeps:
+        safe = [r["safe"] for r in s["runs"]]
+        assert all(safe[:-1]), s["study"]
+        if all(safe):
+            assert len(safe) == len(grid) and s["end_of_grid"], s["study"]
+        else:
+            assert s["max_safe_v_max"] == (grid[len(safe) - 2] if len(safe) > 1 else None), s["study"]
+    tuned = [s for s in sweeps if s["gains"] == "tuned" and s["kind"] == "asr" and s["boundary"]]
+    assert tuned and all(s["boundary"]["values"]["interface.alpha"] == TUNED_ALPHA for s in tuned)
+    pd = [s for s in sweeps if s["kind"] == "pd" and s["boundary"]]
+    assert pd and all(s["boundary"]["values"]["interface.kp_xy"] == TUNED_KP for s in pd)
+    k1 = next(s for s in sweeps if s["gains"] == "defaults" and s["k"] == 1.0)
+    e1 = result.results["E1"]["sweeps"]["asr"]
+    assert k1["max_safe_v_max"] == e1["max_safe_v_max"]
+    flown = [r["run"] for r in e1["runs"]][: len(k1["runs"])]
+    assert [r["folder"] for r in k1["runs"]] == flown  # the same runs, flown once
+
+
+def test_double_integrator_keeps_the_bound_and_its_steady_error_is_the_interfaces_lag(quick):
+    result, _ = quick
+    di = result.results["E6"]["double_integrator"]
+    assert di["rows"] and all(row["max_ratio"] < 1.0 for row in di["rows"])
+    for row in di["rows"]:
+        for run in row["runs"]:
+            m = json.loads((result.folder / run["folder"]).read_text())
+            assert m["fmu"]["model_name"] == "double_integrator"
+            assert m["max_tracking_error_m"] / m["bound_m"] <= row["max_ratio"] + 1e-12
+    # on a straight leg of r'' = u_a the error settles at the interface's lag 2 alpha |v| / (k (1 + alpha))
+    straight = next(r for row in di["rows"] for r in row["runs"] if r["route"].startswith("01_"))
+    run = report.RunFolder((result.folder / straight["folder"]).parent, result.folder)
+    v_max, alpha, k = run.metric("v_max"), run.metric("interface.alpha"), run.metric("interface.k")
+    found = report.steady_error(run.trace(), report.MOVING_FRACTION * 0.8 * v_max)
+    assert found["ticks"] > 200
+    lag = report.asr_steady_lag(alpha, k, found["median_speed"])
+    assert found["median_m"] == pytest.approx(lag, rel=0.02)
+
+
+def test_steady_errors_and_mode_switches_come_from_the_run_folders(quick):
+    result, _ = quick
+    for row in result.results["E2"]["rows"]:
+        run = report.RunFolder((result.folder / row["run"]).parent, result.folder)
+        found = report.steady_error(run.trace(), report.MOVING_FRACTION * 0.8 * run.metric("v_max"))
+        assert row["steady"]["median_m"] == found["median_m"]
+    e5 = result.results["E5"]
+    if e5["skipped"]:
+        pytest.skip(f"E5 did not run: {e5['skipped']}")
+    events = [json.loads(line) for line in (result.folder / e5["events"]).read_text().splitlines()]
+    assert e5["mode_switches"] == [e for e in events if e["event"] == "mode_switch"]
+    assert [s["mode"] for s in e5["mode_switches"]][:1] == ["fine_resolution"]
+
+
+def test_published_copy_drops_run_links_and_keeps_its_figures(quick, tmp_path):
+    result, _ = quick
+    path = report.publish(result.folder, tmp_path / "results")
+    text = path.read_text()
+    assert "metrics.json)" not in text and "events.jsonl)" not in text
+    for section in SECTIONS:
+        assert section in text
+    figures = sorted(p.name for p in (tmp_path / "results" / "figures").iterdir())
+    assert figures == sorted(Path(item["file"]).name for items in result.results["figures"].values()
+                             for item in items)
+    size = sum(p.stat().st_size for p in (tmp_path / "results").rglob("*") if p.is_file())
+    assert size < 5_000_000
+
+
+@pytest.mark.parametrize(("safe", "expected"), [
+    ([True, True, False, True], 0.3),  # safe again above the first failure: the answer stays below it
+    ([True, True, True, True], 0.5),  # the end of the grid
+    ([False, True, True, True], None),  # unsafe from the start
+])
+def test_max_safe_speed(safe, expected):
+    assert report.max_safe_speed([0.2, 0.3, 0.4, 0.5], safe) == expected
+
+
+def job(v_max: float) -> experiments.Job:
+    return experiments.Job(Path("s.toml"), f"v{v_max}", Path("."), Path("f.fmu"), v_max,
+                           ControllerSpec("asr", 4.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0), 10.0, False, 1.0)
+
+
+@pytest.mark.parametrize(("safe", "flown"), [([True, False, True], 2), ([True, True, True], 3), ([False], 1)])
+def test_a_sweep_stops_at_its_first_unsafe_run(safe, flown):
+    jobs = [job(v) for v in (0.2, 0.3, 0.4)]
+    steps = experiments.until_unsafe(jobs)
+    asked, batch = [], next(steps)
+    try:
+        while True:
+            (current,) = batch
+            asked.append(current)
+            ok = safe[len(asked) - 1]
+            batch = steps.send([experiments.Outcome(current, None, "goal", None, None, True, not ok)])
+    except StopIteration as stop:
+        outcomes = stop.value
+    assert asked == jobs[:flown]
+    assert [o.job for o in outcomes] == jobs[:flown]
+
+
+def synthetic_trace(cells: list[tuple[int, int, int]], ticks_per_cell: int, dt: float = 0.1) -> dict:
+    """z crossing `cells` at 0.5 m/s, ticks_per_cell ticks each, with an error of 0.2 m throughout."""
+    n = len(cells) * ticks_per_cell
+    cell = np.repeat(np.array(cells), ticks_per_cell, axis=0)
+    t = np.arange(n) * dt
+    return {"t": t, "cell_i": cell[:, 0], "cell_j": cell[:, 1], "cell_k": cell[:, 2],
+            "v_x": np.full(n, 0.5), "v_y": np.zeros(n), "v_z": np.zeros(n), "error": np.full(n, 0.2)}
+
+
+def test_turns_are_direction_changes_starts_and_the_last_cell():
+    cells = [(0, 0, 0), (1, 0, 0), (2, 0, 0), (2, 1, 0), (2, 2, 0)]  # +x, +x, then +y, +y
+    trace = synthetic_trace(cells, 30)
+    speed = np.full(len(trace["t"]), 0.5)
+    speed[100:110] = 0.0  # hovering for 1 s in the fourth cell, then moving again
+    c = np.column_stack([trace["cell_i"], trace["cell_j"], trace["cell_k"]]).astype(int)
+    turns = report.turn_times(trace["t"], c, speed, moving_speed=0.2)
+    # the start, the entry into (2, 0, 0) (left by +y), the restart at tick 110, the last cell (hover)
+    assert turns == pytest.approx([0.0, 6.0, 11.0, 12.0])
+
+
+def test_steady_error_skips_the_settling_after_each_turn():
+    cells = [(0, 0, 0), (1, 0, 0), (2, 0, 0), (2, 1, 0), (2, 2, 0), (2, 3, 0)]
+    trace = synthetic_trace(cells, 40)
+    t = trace["t"]
+    trace["error"] = np.where((t < 2.0) | ((t >= 8.0) & (t < 10.0)), 1.0, 0.2)  # turns at 0 s and at 8 s
+    trace["v_x"][200:] = 0.0  # hovering in the last cell
+    found = report.steady_error(trace, moving_speed=0.2)
+    assert found["median_m"] == pytest.approx(0.2)
+    assert found["windows"] == 2
+    assert found["ticks"] == (80 - 20) + (200 - 100)  # the two legs, each without its first 2 s
+
+
+def test_asr_steady_lag_is_the_interfaces_equilibrium():
+    alpha, k, v = 3.0, 2.0, 0.5
+    lag = report.asr_steady_lag(alpha, k, v)
+    gain = k**2 * (1 + alpha) / (4 * alpha)
+    assert 0.5 * k * v - gain * (-lag) - k * v == pytest.approx(0.0)  # u_a = 0 with r' = v, e = r - z = -lag
+
+
+def test_a_config_grid_must_ascend():
+    with pytest.raises(ValueError, match="ascending"):
+        experiments.ExperimentConfig(quick=True, grid=(0.5, 0.4), routes=("01_straight.toml",),
+                                     e2_speeds=(0.3,), e6_k=(1.0,), di_speeds=(0.3,), di_k=(1.0,),
+                                     mission_duration=None, tune=False)
+
+
+def test_a_non_empty_out_folder_is_refused_with_exit_code_2(tmp_path, capsys):
+    (tmp_path / "something").write_text("x")
+    assert cli.main(["experiments", "--quick", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--out" in err[0] and str(tmp_path) in err[0]
+
+
+def test_a_gains_file_loads_through_the_scenario_loader_and_a_scenario_is_not_one(tmp_path):
+    gains = tmp_path / "gains.toml"
+    gains.write_text("[controller]\nalpha = 0.5\nk = 2.5\n")
+    spec = experiments.controller_from_gains(gains, tmp_path / "probe.toml")
+    assert (spec.alpha, spec.k, spec.gains_file) == (0.5, 2.5, gains.resolve())
+    with pytest.raises(ScenarioError, match="controller"):  # the tuning folder also holds scenarios
+        experiments.controller_from_gains(experiments.COMPARISON, tmp_path / "probe.toml")
