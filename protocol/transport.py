@@ -32,7 +32,7 @@ from protocol.messages import Message
 Address = tuple[str, int]  # (IPv4 address or in-process name, port)
 
 DEFAULT_RCVBUF = 1 << 20  # bytes asked for the socket receive buffer (the kernel may cap it)
-DEFAULT_SPIN_S = 0.00005  # s a receive busy-polls before it sleeps in poll(), backing off after misses; 0: never
+DEFAULT_SPIN_S = 0.0002  # s a receive busy-polls before it sleeps in poll(), backing off after misses; 0: never
 SPIN_BACKOFF_MAX = 64  # receives, the longest run of receives that skip the spin after missed spins
 
 _log = logging.getLogger(__name__)
