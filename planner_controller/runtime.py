@@ -8,6 +8,7 @@ metrics.json says how it ended.
 
 from __future__ import annotations
 
+import gc
 import re
 import select
 import subprocess
@@ -145,6 +146,7 @@ class RunResult:
 
 
 PLANNER_PERIOD_TICKS = 20  # the planner runs every 20th tick: 10 Hz at dt = 5 ms
+REALTIME_SWITCH_INTERVAL_S = 0.0005  # s, Python's GIL switch interval while the realtime threads run
 
 
 def collides(env, pos) -> bool:
@@ -252,10 +254,16 @@ class FlightRun:
         own 10 Hz thread on the latest (t, z, r), and a new route is taken at the next tick."""
         thread = PlannerThread(self.planner)
         self.source = thread
+        # The planner thread holds the GIL for up to the switch interval (5 ms by default) whenever the control
+        # loop wakes during a replan: a whole tick. Ask for the GIL to be handed over ten times as often.
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+        gc.freeze()  # what exists now (the product automaton, Spot's objects) is never scanned again by a tick
         thread.start()
         try:
             self._realtime(client, thread)
         finally:
+            sys.setswitchinterval(switch)
             thread.stop()
             self.planner_lateness = list(thread.lateness)
             self._events(self.sim_time)
