@@ -72,6 +72,13 @@ def summary(result, metrics: dict) -> str:
         f"  safety      left cells {metrics['left_assigned_cells']}   max excursion "
         f"{fmt('max_excursion_m', ' m')}   collided {metrics['collided']}",
     ]
+    if "mission_consistent" in metrics:
+        served = ", ".join(f"{s['name']} at {s['t']:.1f} s" for s in metrics["local_requests_served"]) or "none"
+        lines.append(f"  mission     consistent {metrics['mission_consistent']}   satisfied "
+                     f"{metrics['mission_satisfied']}   plan verified {metrics['plan_verified']}   cycles "
+                     f"{metrics['cycles']}")
+        lines.append(f"  local       served {served}   in priority order {metrics['local_requests_in_priority_order']}"
+                     f"   replan p99 {fmt('replan_latency_p99_ms', ' ms')}")
     if metrics.get("lateness_p99_ms") is not None:
         lines.append(f"  lateness    p50 {fmt('lateness_p50_ms', ' ms')}   p99 {fmt('lateness_p99_ms', ' ms')}")
     if result.fault:
