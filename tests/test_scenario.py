@@ -421,26 +421,32 @@ FUZZ_VALUES = [
 ]
 
 
+def fuzz_rejections(path, base: str, values) -> int:
+    """Replace every value line of `base` by each of `values` in turn: each file either loads or gives a one-line
+    ScenarioError naming the file. Returns how many were rejected (most should be: the few that load are valid)."""
+    lines = base.splitlines()
+    rejected = 0
+    for i, line in enumerate(lines):
+        if " = " not in line:
+            continue
+        key = line.split(" = ")[0]
+        for value in values:
+            path.write_text("\n".join([*lines[:i], f"{key} = {value}", *lines[i + 1:]]) + "\n")
+            try:
+                load(path)
+            except ScenarioError as exc:
+                assert "\n" not in str(exc) and str(exc).startswith(f"{path.parent}"), (key, value, str(exc))
+                rejected += 1
+    return rejected
+
+
 def test_no_value_in_any_field_escapes_as_anything_but_a_one_line_scenario_error(tmp_path):
     (tmp_path / "gains.toml").write_text("[controller]\nkd_xy = 0.9\n")
     (tmp_path / "plant.fmu").write_bytes(b"")
     path = tmp_path / "scenario.toml"
     path.write_text(FUZZ_BASE)
     load(path)  # the base file is valid
-    lines = FUZZ_BASE.splitlines()
-    rejected = 0
-    for i, line in enumerate(lines):
-        if " = " not in line:
-            continue
-        key = line.split(" = ")[0]
-        for value in FUZZ_VALUES:
-            path.write_text("\n".join([*lines[:i], f"{key} = {value}", *lines[i + 1:]]) + "\n")
-            try:
-                load(path)
-            except ScenarioError as exc:
-                assert "\n" not in str(exc) and str(exc).startswith(f"{tmp_path}"), (key, value, str(exc))
-                rejected += 1
-    assert rejected > 500  # nearly every replacement is an error; the few that load are valid values
+    assert fuzz_rejections(path, FUZZ_BASE, FUZZ_VALUES) > 500
 
 
 # ---- gains files and the laws -----------------------------------------------------------------------------
@@ -597,18 +603,5 @@ def test_no_value_in_any_mission_field_escapes_as_anything_but_a_one_line_scenar
     path = tmp_path / "scenario.toml"
     path.write_text(MISSION_FUZZ_BASE)
     load(path)  # the base file is valid
-    lines = MISSION_FUZZ_BASE.splitlines()
     values = [*FUZZ_VALUES, '"GF"', '"photo U"', '"F (photo"', '"assist |"', '"(assist"', "[[9, 9, 9]]"]
-    rejected = 0
-    for i, line in enumerate(lines):
-        if " = " not in line:
-            continue
-        key = line.split(" = ")[0]
-        for value in values:
-            path.write_text("\n".join([*lines[:i], f"{key} = {value}", *lines[i + 1:]]) + "\n")
-            try:
-                load(path)
-            except ScenarioError as exc:
-                assert "\n" not in str(exc) and str(exc).startswith(f"{tmp_path}"), (key, value, str(exc))
-                rejected += 1
-    assert rejected > 550
+    assert fuzz_rejections(path, MISSION_FUZZ_BASE, values) > 550
