@@ -13,7 +13,9 @@ import re
 import select
 import subprocess
 import sys
+import threading
 import time
+from collections import deque
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
@@ -45,7 +47,11 @@ class RunError(RuntimeError):
 
 @dataclass
 class PlantProcess:
-    """A `python -m plant_fmu` child process on a free port."""
+    """A `python -m plant_fmu` child process on a free port.
+
+    Its stdout and stderr are drained by two threads for as long as it runs (a plant serving a long sweep
+    prints a line per session, and a full pipe would stop it); the last lines of each are kept.
+    """
 
     fmu: Path
     mode: str
@@ -53,7 +59,9 @@ class PlantProcess:
     idle_timeout: float = 10.0  # s; the child exits by itself if this process dies
     proc: subprocess.Popen | None = None
     address: Address | None = None
-    output: str = ""  # what the plant printed after its ready line, read at stop()
+    _out: deque = field(default_factory=lambda: deque(maxlen=20), repr=False)
+    _err: deque = field(default_factory=lambda: deque(maxlen=20), repr=False)
+    _drains: list = field(default_factory=list, repr=False)
 
     def start(self) -> Address:
         command = [sys.executable, "-m", "plant_fmu", "--fmu", str(self.fmu), "--port", "0", "--mode", self.mode,
@@ -63,6 +71,10 @@ class PlantProcess:
         self.proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         ready, _, _ = select.select([self.proc.stdout], [], [], PLANT_START_TIMEOUT_S)
         line = self.proc.stdout.readline().strip() if ready else ""
+        for stream, tail in ((self.proc.stdout, self._out), (self.proc.stderr, self._err)):
+            drain = threading.Thread(target=tail.extend, args=(stream,), daemon=True)
+            drain.start()
+            self._drains.append(drain)
         match = READY.match(line)
         if match is None:
             self.stop()
@@ -72,10 +84,13 @@ class PlantProcess:
         return self.address
 
     @property
+    def output(self) -> str:
+        """The last lines the plant printed after its ready line (its counters, once it has stopped)."""
+        return "".join(self._out)
+
+    @property
     def stderr(self) -> str:
-        if self.proc is None or self.proc.poll() is None:
-            return ""
-        return self.proc.stderr.read() if self.proc.stderr else ""
+        return "".join(self._err)
 
     def stop(self) -> int | None:
         """SIGTERM, then SIGKILL if it does not exit in time; returns the exit code."""
@@ -89,8 +104,8 @@ class PlantProcess:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-        if proc.stdout:
-            self.output = proc.stdout.read()  # the plant's exit line: its counters and lateness
+        for drain in self._drains:
+            drain.join(PLANT_STOP_TIMEOUT_S)
         for stream in (proc.stdout, proc.stderr):
             if stream:
                 stream.close()
