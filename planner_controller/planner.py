@@ -164,7 +164,8 @@ class MissionPlanner:
         self.plan_verified = lasso_satisfies(mission.formula, self.lasso.prefix_word, self.lasso.cycle_word)
         self._negation: Buchi = translate(f"!({mission.formula})")  # a good prefix leaves it no live state
         self._p: ProductState = self.product.initial_state()
-        self._anchor: ProductState | None = self._p if self._p in self.product.accepting else None
+        # accepting product states visited since the last completed cycle: one coming back closes a cycle
+        self._cycle_seen: set[ProductState] = {self._p} if self._p in self.product.accepting else set()
         self._livelock = LivelockSupervisor(env, LivelockParams(mission.patience))
         self._fine = FineResolutionSupervisor()
         self._mode = PlannerMode.RECEDING_HORIZON
@@ -318,11 +319,15 @@ class MissionPlanner:
                    start=start)
         p = self._p
         if p in self.product.accepting and not start:
-            if self._anchor is None:
-                self._anchor = p
-            elif p == self._anchor:
+            # A cycle is closed when an accepting state comes back, whichever it is: with several cells for one
+            # request, or several accepting automaton states, the run may settle into a cycle that never
+            # returns to the first accepting state it met.
+            if p in self._cycle_seen:
                 self._cycles += 1
+                self._cycle_seen = {p}
                 self._emit(t, "cycle", count=self._cycles)
+            else:
+                self._cycle_seen.add(p)
         if self._cycles >= self.mission.cycles:
             self._finish(t, "cycles")
         elif not prefix_consistent(self._negation, self._visits):

@@ -483,3 +483,16 @@ def test_planner_thread_publishes_a_real_planners_route():
     assert update.cells[0] == (2, 4, 0) and update.mode == "receding_horizon"
     assert thread.lateness and thread.updates >= 1
     assert any(e["event"] == "replan" for e in thread.events())
+
+
+def test_a_cycle_that_never_returns_to_the_first_accepting_state_still_counts():
+    """Two photo cells: after the first photo at (1,1,0) the vehicle settles into photo (9,1,0) <-> upload; each
+    return of an accepting product state closes a cycle, not only a return of the first one met."""
+    env = Environment((12, 3, 1), global_requests={"photo": [(1, 1, 0), (9, 1, 0)], "upload": [(11, 1, 0)]})
+    mission = MissionSpec(formula="GF photo & G(photo -> X upload) & G(upload -> X photo)", local=None,
+                          sensor_range=3, cycles=2)
+    flight = fly(env, mission, (0, 1, 0), 0.6, 0.3, 200.0)
+    v = flight.planner.verification()
+    assert v["finished"] is True and v["cycles"] == 2
+    assert v["mission_consistent"] is True
+    assert [e["count"] for e in flight.events if e["event"] == "cycle"] == [1, 2]
