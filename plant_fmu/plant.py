@@ -159,12 +159,24 @@ class Plant:
                             if v.causality == "parameter" and v.type == "Real"}
         self._log: collections.deque[str] = collections.deque(maxlen=8)
         self._unzip_dir = extract(str(self.path))
-        self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzip_dir,
-                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
-        self._initialized = False
+        try:
+            self._fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._unzip_dir,
+                                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=instance_name)
+        except Exception as exc:  # fmpy raises plain Exceptions, e.g. no binary for this platform
+            shutil.rmtree(self._unzip_dir, ignore_errors=True)
+            raise FmuLoadError(f"{self.path}: cannot load the FMU's binary ({exc})") from None
+        self._initialized = False  # the FMU went through initialization: terminate it at close
+        self._touched = False  # reset() has begun setting the FMU up since instantiation
         self._closed = False
         self._callbacks = self._make_callbacks()
-        self._call("instantiate", callbacks=self._callbacks)
+        try:
+            self._call("instantiate", callbacks=self._callbacks)
+        except FmuCallError:
+            raise
+        except Exception as exc:  # fmpy raises a plain Exception when fmi2Instantiate returns NULL
+            shutil.rmtree(self._unzip_dir, ignore_errors=True)
+            raise FmuLoadError(f"{self.path}: fmi2Instantiate failed ({exc}; {'; '.join(self._log) or 'no log'})") \
+                from None
 
         inputs = self.binding.inputs
         self._in_names = tuple(inputs)
@@ -225,11 +237,13 @@ class Plant:
         unknown = sorted(set(values) - set(self._parameters))
         if unknown:
             raise UnknownParameter(f"{self.path}: FMU has no parameter(s) {', '.join(unknown)}")
-        if self._initialized:
+        if self._touched:  # a run, or a start-up that failed half-way (fmi2Reset brings both back)
             self._call("reset")
+        self._touched = True
         self._call("setupExperiment", startTime=start_time)
         if values:
             self._call("setReal", [self._parameters[n] for n in values], list(values.values()))
+        self._initialized = False
         self._call("enterInitializationMode")
         self._call("exitInitializationMode")
         self._initialized = True

@@ -266,3 +266,22 @@ def test_source_fmu_rebuilds_with_fmpy(quadrotor_fmu, tmp_path, monkeypatch):
     rebuilt = shutil.make_archive(str(tmp_path / "rebuilt"), "zip", unzipped)
     result = simulate_fmu(rebuilt, stop_time=1.0, output_interval=DT, start_values={"z0": 1.0})
     assert result["z"][-1] == pytest.approx(1.0, abs=1e-9)
+
+
+def test_a_failed_start_up_does_not_break_the_next_reset(quadrotor_fmu):
+    """A bad parameter fails initialization half-way; the next reset starts from fmi2Reset and works."""
+    with Plant(quadrotor_fmu) as plant:
+        with pytest.raises(FmuCallError, match="mass must be positive"):
+            plant.reset(parameters={"mass": -1.0})
+        assert plant.reset(initial=InitialState(pos=(1.0, 2.0, 3.0))).pos == (1.0, 2.0, 3.0)
+        assert plant.step(0.0, DT, (0.0, 0.0, 0.0)).pos == pytest.approx((1.0, 2.0, 3.0))
+
+
+def test_an_fmu_without_a_binary_for_this_platform_is_a_load_error(double_integrator_fmu, tmp_path):
+    stripped = tmp_path / "no_binary.fmu"
+    with zipfile.ZipFile(double_integrator_fmu) as src, zipfile.ZipFile(stripped, "w") as dst:
+        for item in src.infolist():
+            if not item.filename.startswith("binaries/"):
+                dst.writestr(item, src.read(item.filename))
+    with pytest.raises(FmuLoadError, match="no_binary.fmu"):
+        Plant(stripped)
