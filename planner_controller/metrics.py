@@ -41,7 +41,8 @@ def cell_boxes(cells: Iterable[Cell], h: float) -> tuple[FloatArray, FloatArray]
 
 
 def obstacle_boxes(env: Environment) -> tuple[FloatArray, FloatArray]:
-    """Corners (m) of every obstacle cell and box of the environment."""
+    """Corners (m) of every obstacle of the environment: its cells, its boxes, and the fine cells that are
+    obstacles inside fine-resolution regions (the same obstacles runtime.collides checks)."""
     h = env.cell_size
     cells = list(env.obstacles)
     lo, hi = cell_boxes(cells, h) if cells else (np.empty((0, 3)), np.empty((0, 3)))
@@ -49,6 +50,12 @@ def obstacle_boxes(env: Environment) -> tuple[FloatArray, FloatArray]:
         blo = np.array([b.lo for b in env.obstacle_boxes], dtype=float) * h
         bhi = (np.array([b.hi for b in env.obstacle_boxes], dtype=float) + 1.0) * h
         lo, hi = np.vstack([lo, blo]), np.vstack([hi, bhi])
+    for region in env.fine_regions:
+        if region.obstacles:
+            fine = h / region.refinement
+            flo, fhi = cell_boxes((tuple(c * region.refinement + o for c, o in zip(region.cell, local, strict=True))
+                                   for local in region.obstacles), fine)
+            lo, hi = np.vstack([lo, flo]), np.vstack([hi, fhi])
     return lo, hi
 
 
