@@ -15,7 +15,6 @@ from planner_controller.controller import ExitStatus
 from planner_controller.scenario import ScenarioError, load
 
 EXIT_OK, EXIT_INCOMPLETE, EXIT_BAD_INPUT, EXIT_FAULT = 0, 1, 2, 3
-FAULTS = (ExitStatus.PLANT_LOST, ExitStatus.PLANT_ERROR, ExitStatus.INTERRUPTED)
 
 
 def plant_address(text: str) -> tuple[str, int]:
@@ -96,8 +95,15 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{args.fmu}: --fmu: expected an existing FMU file, found no such file", file=sys.stderr)
                 return EXIT_BAD_INPUT
             scenario = load(args.scenario)
-            result = runtime.run_route(scenario, args.out, args.mode, args.fmu, args.plant)
+            try:
+                result = runtime.run_route(scenario, args.out, args.mode, args.fmu, args.plant)
+            except OSError as exc:  # e.g. a run folder that cannot be made
+                print(f"planner_controller: {exc}", file=sys.stderr)
+                return EXIT_BAD_INPUT
             print(summary(result, result.metrics))
+            if result.status is ExitStatus.BAD_INPUT:
+                print(f"planner_controller: {result.fault}", file=sys.stderr)
+                return EXIT_BAD_INPUT
             if result.fault:
                 print(f"planner_controller: {result.fault}", file=sys.stderr)
                 return EXIT_FAULT

@@ -31,6 +31,8 @@ class ExitStatus(Enum):
     PLANT_LOST = "plant_lost"  # the plant stopped answering
     PLANT_ERROR = "plant_error"  # the plant ended the session or failed
     INTERRUPTED = "interrupted"  # the user stopped the run
+    BAD_INPUT = "bad_input"  # the plant, its FMU or the run's parameters were refused at start
+    INTERNAL_ERROR = "internal_error"  # an exception of ours (a bug) ended the run
 
     @property
     def completed(self) -> bool:

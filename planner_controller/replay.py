@@ -126,6 +126,9 @@ def main(run_dir: Path, fmu: Path | None) -> int:
     print(f"replay folder: {folder}")
     print(f"  plant {comparison['model_name']}   commands {comparison['commands']}   "
           f"identical {comparison['identical']}")
-    print(f"  position difference: max {comparison['max_position_difference_m']:.6g} m   "
-          f"rms {comparison['rms_position_difference_m']:.6g} m")
+    if comparison["compared_states"]:
+        print(f"  position difference: max {comparison['max_position_difference_m']:.6g} m   "
+              f"rms {comparison['rms_position_difference_m']:.6g} m")
+    else:
+        print("  position difference: n/a (the run recorded no STATE to compare with)")
     return 0

@@ -117,10 +117,10 @@ def read_messages(path: Path) -> list[bytes]:
 
 
 def read_trace(path: Path) -> dict[str, np.ndarray]:
-    """trace.csv as one float array per column."""
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    """trace.csv as one float array per column (empty arrays for a run that recorded no tick)."""
     with open(path) as f:
         header = f.readline().strip().split(",")
-    if data.size == 0:
-        return {name: np.empty(0) for name in header}
+        if not f.readline():
+            return {name: np.empty(0) for name in header}
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     return {name: data[:, i] for i, name in enumerate(header)}

@@ -45,6 +45,11 @@ class RunError(RuntimeError):
     """A run could not start or went wrong in a way the user can act on (one-line message)."""
 
 
+class BadInput(RunError):
+    """The run's input was refused: no FMU file, an FMU the plant cannot load, parameters it rejects, or a
+    plant address that does not resolve."""
+
+
 @dataclass
 class PlantProcess:
     """A `python -m plant_fmu` child process on a free port.
@@ -77,9 +82,10 @@ class PlantProcess:
             self._drains.append(drain)
         match = READY.match(line)
         if match is None:
-            self.stop()
+            code = self.stop()
             err = self.stderr.strip().splitlines()
-            raise RunError(err[-1] if err else f"plant process did not start: {line or 'no output'}")
+            message = err[-1] if err else f"plant process did not start: {line or 'no output'}"
+            raise (BadInput if code == 2 else RunError)(message)  # the plant exits 2 for a bad FMU or port
         self.address = (match.group(1), int(match.group(2)))
         return self.address
 
@@ -120,22 +126,25 @@ def plant_session(scenario: Scenario, mode: str, fmu: Path | None = None,
     if plant is None:
         fmu_path = fmu or scenario.plant.fmu
         if not fmu_path.is_file():
-            raise RunError(f"{fmu_path}: FMU file not found (run `make fmu` to build this repo's FMUs)")
+            raise BadInput(f"{fmu_path}: FMU file not found (run `make fmu` to build this repo's FMUs)")
         process = PlantProcess(fmu_path, mode, scenario.plant.variables)
         plant = process.start()
-    transport = UdpEndpoint()
-    client = PlantClient(transport, plant)
+    transport: UdpEndpoint | None = None
     session = new_session_id()
     start = cell_center(scenario.vehicle.start, scenario.environment.cell_size)
     hello = Hello(session, mode, scenario.run.dt, tuple(start), (0.0, 0.0, 0.0), scenario.vehicle.yaw,
                   dict(scenario.plant.parameters))
     try:
         try:
+            transport = UdpEndpoint()
+            client = PlantClient(transport, plant)
             ack = client.hello(hello)
         except PlantClosed as exc:
-            raise RunError(f"plant refused the session: {exc.reason}") from None
+            raise BadInput(f"plant refused the session: {exc.reason}") from None
         except PlantLost:
             raise RunError(f"no plant answered at udp://{plant[0]}:{plant[1]}") from None
+        except ProtocolError as exc:  # e.g. a plant host name that does not resolve
+            raise BadInput(f"cannot talk to a plant at {plant[0]}:{plant[1]}: {exc}") from None
         try:
             yield client, ack, hello
         finally:
@@ -143,7 +152,8 @@ def plant_session(scenario: Scenario, mode: str, fmu: Path | None = None,
                 with suppress(ProtocolError):
                     client.bye("run finished")
     finally:
-        transport.close()
+        if transport is not None:
+            transport.close()
         if process is not None:
             process.stop()
 
@@ -377,10 +387,15 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
                 status, fault = ExitStatus.PLANT_LOST, str(exc)
             except PlantClosed as exc:
                 status, fault = ExitStatus.PLANT_ERROR, str(exc)
+    except BadInput as exc:
+        status, fault = ExitStatus.BAD_INPUT, str(exc)
     except RunError as exc:
         status, fault = ExitStatus.PLANT_ERROR, str(exc)
     except KeyboardInterrupt:
         status, fault = ExitStatus.INTERRUPTED, "interrupted by the user"
+    except Exception as exc:  # our bug: still say in the run folder how the run ended, then let it surface
+        status, fault = ExitStatus.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}"
+        raise
     finally:
         sim_time = run.sim_time if run is not None else 0.0
         if fault is not None:

@@ -148,3 +148,31 @@ def test_bad_scenario_is_one_line_and_exit_2(tmp_path):
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "bad.toml" in lines[0] and "route.cells[1]" in lines[0]
+
+
+@pytest.mark.parametrize(
+    ("case", "expected"),
+    [("plant_host", "cannot talk to a plant at nosuchhost.invalid:4000"),
+     ("not_an_fmu", "not a readable FMU"),
+     ("unknown_parameter", "plant refused the session"),
+     ("out_dir", "Not a directory")])
+def test_bad_run_input_is_one_line_and_exit_2(tmp_path, case, expected):
+    route_file = route("straight")
+    args = [sys.executable, "-m", "planner_controller", "run"]
+    if case == "plant_host":
+        args += [str(route_file), "--plant", "nosuchhost.invalid:4000", "--out", str(tmp_path)]
+    elif case == "not_an_fmu":
+        bogus = tmp_path / "bogus.fmu"
+        bogus.write_text("not a zip")
+        args += [str(route_file), "--fmu", str(bogus), "--out", str(tmp_path)]
+    elif case == "unknown_parameter":
+        scenario = tmp_path / "s.toml"
+        scenario.write_text(route_file.read_text() + "\n[plant]\nparameters = { wingspan = 1.0 }\n")
+        args += [str(scenario), "--out", str(tmp_path)]
+    else:
+        (tmp_path / "file").write_text("")
+        args += [str(route_file), "--out", str(tmp_path / "file" / "runs")]
+    proc = subprocess.run(args, capture_output=True, text=True)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and expected in lines[0]
