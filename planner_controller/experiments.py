@@ -445,7 +445,8 @@ def collect(plan: Plan, outcomes: Mapping[str, list[Outcome]], tuned: Mapping[st
         "thesis_e1_speeds": {kind: list(v) for kind, v in THESIS_E1_SPEEDS.items()},
         "thesis_e1_error_speeds": list(THESIS_E1_ERROR_SPEEDS), "thesis_steady_error": THESIS_STEADY_ERROR,
     }
-    e1 = {"route": rel(COMPARISON, REPO_ROOT), "grid": list(config.grid), "sweeps": {}}
+    shape = report.route_shape(plan.scenario(COMPARISON).route)
+    e1 = {"route": rel(COMPARISON, REPO_ROOT), "route_shape": shape, "grid": list(config.grid), "sweeps": {}}
     for kind in ("asr", "pd"):
         e1["sweeps"][kind] = {"thesis_max_safe_v_max": THESIS_MAX_SAFE[kind],
                               **_sweep(folder, outcomes[f"E1 {kind}"], report.E1_BOUNDARY_KEYS, shown=True)}
@@ -456,7 +457,9 @@ def collect(plan: Plan, outcomes: Mapping[str, list[Outcome]], tuned: Mapping[st
         row = _row(folder, o, report.E2_KEYS)
         row["route"] = o.job.scenario.stem
         if o.folder is not None:
-            row["steady"] = _steady(report.RunFolder(o.folder, folder))
+            run = report.RunFolder(o.folder, folder)
+            row["interface"] = {"alpha": run.metric("interface.alpha"), "k": run.metric("interface.k")}
+            row["steady"] = _steady(run)
         e2_rows.append(row)
     results["E2"] = {"speeds": list(config.e2_speeds), "routes": list(config.routes), "rows": e2_rows}
 
@@ -496,7 +499,8 @@ def collect(plan: Plan, outcomes: Mapping[str, list[Outcome]], tuned: Mapping[st
     di_rows = []
     for (k, v), group in sorted(di_groups.items()):
         rows = [{**_row(folder, o, report.DI_KEYS), "route": o.job.scenario.stem} for o in group]
-        worst = max((r for r in rows if r["run"]), default=None, key=report.bound_ratio)
+        worst = max((r for r in rows if r["run"] and report.bound_ratio(r) is not None), default=None,
+                    key=report.bound_ratio)
         di_rows.append({"k": k, "v_max": v, "worst": worst,
                         "max_ratio": report.bound_ratio(worst) if worst else None,
                         "runs": [_listed_only(r) for r in rows]})

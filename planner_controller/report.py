@@ -137,6 +137,28 @@ def asr_steady_lag(alpha: float, k: float, speed: float) -> float:
     return 2.0 * alpha * speed / (k * (1.0 + alpha))
 
 
+def route_shape(route: Sequence[Sequence[int]]) -> dict[str, int]:
+    """A fixed route's cells, its turns in the plane and its climbs and descents.
+
+    A turn in the plane: the horizontal direction of a step differs from that of the previous horizontal
+    step (vertical steps between them do not count). A climb (descent): a maximal run of steps up (down).
+    """
+    steps = np.diff(np.asarray(route, dtype=int).reshape(-1, 3), axis=0)
+    flat = [tuple(d[:2]) for d in steps if d[2] == 0]
+    vertical = [int(d[2]) for d in steps]
+    legs = [dz for i, dz in enumerate(vertical) if dz != 0 and (i == 0 or vertical[i - 1] != dz)]
+    turns = sum(a != b for a, b in zip(flat[:-1], flat[1:], strict=True))
+    return {"cells": len(route), "turns_in_plane": turns, "climbs": legs.count(1), "descents": legs.count(-1)}
+
+
+def flown(rows: Iterable[Mapping[str, Any]], link: str = "run") -> tuple[list[Mapping[str, Any]], int]:
+    """The rows whose run was flown and has a max tracking error (under `link`, the key of the run's link),
+    and how many of the rows failed (no run, or no error recorded)."""
+    rows = list(rows)
+    ok = [x for x in rows if x.get(link) and x["values"].get("max_tracking_error_m") is not None]
+    return ok, len(rows) - len(ok)
+
+
 def bound_ratio(row: Mapping[str, Any]) -> float | None:
     """max |r - z| / (2 v_max / k) of a row's run."""
     values = row.get("values", {})
@@ -361,6 +383,24 @@ def _runs(md: Markdown, sweep: Mapping[str, Any]) -> str:
     return f"{md.run(sweep['boundary'], 'at it')} · {md.run(sweep['next'], 'next step')}"
 
 
+def _failed(count: int) -> str:
+    return f", {count} failed run{'s' if count != 1 else ''} not counted" if count else ""
+
+
+def _route_text(shape: Mapping[str, int] | None) -> str:
+    if not shape:
+        return ""
+    parts = [f"{shape['turns_in_plane']} turns in the plane", f"{shape['climbs']} climbs"]
+    parts += [f"{shape['descents']} descents"] if shape["descents"] else []
+    return f" ({shape['cells']} cells: {', '.join(parts)})"
+
+
+def _interface_text(rows: Iterable[Mapping[str, Any]]) -> str:
+    """The ASR gains of rows with an "interface" entry: " (α = 1, k = 1)", or each pair if they differ."""
+    pairs = sorted({(x["interface"]["alpha"], x["interface"]["k"]) for x in rows if x.get("interface")})
+    return f" ({'; '.join(f'α = {a:g}, k = {k:g}' for a, k in pairs)})" if pairs else ""
+
+
 def _header(md: Markdown, r: Mapping[str, Any]) -> None:
     command = "python -m planner_controller experiments" + (" --quick" if r["quick"] else "")
     md.add("# Chapter 6 experiments: the thesis's numbers and ours", "",
@@ -377,9 +417,10 @@ def _summary(md: Markdown, r: Mapping[str, Any]) -> None:
     e1, e2, e3, e4, e5 = (r[name] for name in ("E1", "E2", "E3", "E4", "E5"))
     rows = [[f"E1: highest safe v_max, {kind.upper()}", f"{s['thesis_max_safe_v_max']:g} m/s",
              f"{speed(s['max_safe_v_max'])} m/s"] for kind, s in e1["sweeps"].items()]
-    violated = sum(bool(row["values"].get("bound_violated")) for row in e2["rows"])
+    counted, failed = flown(e2["rows"])
+    violated = sum(bool(row["values"].get("bound_violated")) for row in counted)
     rows.append([f"E2: bound violated on the {len(e2['routes'])} routes at {_join(e2['speeds'])} m/s",
-                 "never", f"{violated} of {len(e2['rows'])} runs"])
+                 "never", f"{violated} of {len(counted)} runs{_failed(failed)}"])
     by_kind = {row["values"].get("controller"): row["values"] for row in e3["rows"] if row["run"]}
     asr, pd = by_kind.get("asr", {}), by_kind.get("pd", {})
     rows.append([f"E3: at {e3['v_max']:g} m/s, ASR reaches the goal / PD collides", "yes / yes",
@@ -404,7 +445,7 @@ def _e1(md: Markdown, r: Mapping[str, Any], figures: Mapping[str, list]) -> None
     e1 = r["E1"]
     grid, sweeps = e1["grid"], e1["sweeps"]
     md.add("## E1. Velocity sweep on the comparison route (figures 16-34)", "",
-           f"Route `{e1['route']}` (16 cells: four turns in the plane, two one-cell climbs), v_max on the "
+           f"Route `{e1['route']}`{_route_text(e1.get('route_shape'))}, v_max on the "
            f"grid {grid[0]:g} ... {grid[-1]:g} m/s ({len(grid)} speeds), ASR and PD, the same u_max.")
     md.table(["controller", "thesis (m/s)", "ours: v_max (m/s)", "max excursion (m)", "max error (m)",
               "next step (m/s)", "its status", "its max excursion (m)", "runs"],
@@ -430,19 +471,24 @@ def _e1(md: Markdown, r: Mapping[str, Any], figures: Mapping[str, list]) -> None
 def _e2(md: Markdown, r: Mapping[str, Any], figures: Mapping[str, list]) -> None:
     e2 = r["E2"]
     md.add("## E2. Tracking error against the bound on the Appendix-A routes (figures 40-42)", "",
-           f"ASR (α = 1, k = 1) on {len(e2['routes'])} routes at {_join(e2['speeds'])} m/s. The steady "
-           "error is the median error over the ticks at which z moves, 2 s or more after a turn (defined "
-           "under E4).")
+           f"ASR{_interface_text(e2['rows'])} on {len(e2['routes'])} routes at {_join(e2['speeds'])} m/s. "
+           "The steady error is the median error over the ticks at which z moves, 2 s or more after a turn "
+           "(defined under E4).")
+    counted, failed = flown(e2["rows"])
     summary = []
     for v in e2["speeds"]:
-        rows = [x for x in e2["rows"] if x["run"] and x["values"].get("v_max") == v
-                and x["values"].get("max_tracking_error_m") is not None]
+        rows = [x for x in counted if x["values"].get("v_max") == v]
         worst = max(rows, key=lambda x: x["values"]["max_tracking_error_m"], default=None)
         violated = sum(bool(x["values"].get("bound_violated")) for x in rows)
+        bounds = sorted({x["values"]["bound_m"] for x in rows if x["values"].get("bound_m") is not None})
         summary.append([f"{v:g}", fmt(worst["values"]["max_tracking_error_m"]) if worst else "n/a",
-                        worst["route"] if worst else "n/a", fmt(2.0 * v), f"{violated} of {len(rows)}"])
+                        worst["route"] if worst else "n/a", ", ".join(fmt(b) for b in bounds) or "n/a",
+                        f"{violated} of {len(rows)}"])
     md.table(["v_max (m/s)", "largest max error (m)", "on route", "bound 2 v_max / k (m)",
               "runs violating it"], summary)
+    if failed:
+        md.add(f"{failed} of the {len(e2['rows'])} runs failed and are not counted above (see the runs that "
+               "failed).", "")
     md.table(["route", "v_max (m/s)", "max error (m)", "bound (m)", "violated", "steady error (m)", "run"],
              [[x["route"], *cells(x, E2_KEYS), fmt((x.get("steady") or {}).get("median_m")), md.run(x)]
               for x in e2["rows"]])
@@ -568,8 +614,8 @@ def _e6(md: Markdown, r: Mapping[str, Any], figures: Mapping[str, list]) -> None
     ratios = [row["max_ratio"] for row in di["rows"] if row["max_ratio"] is not None]
     if ratios:
         verdict = "below 1: the theorem holds in every run" if max(ratios) < 1 else "NOT below 1"
-        runs = sum(len(row["runs"]) for row in di["rows"])
-        md.add(f"Largest ratio over all {runs} runs: {max(ratios):.3f} ({verdict}).", "")
+        runs, failed = flown((x for row in di["rows"] for x in row["runs"]), link="folder")
+        md.add(f"Largest ratio over all {len(runs)} runs: {max(ratios):.3f} ({verdict}{_failed(failed)}).", "")
     md.figures(figures.get("E6 di", []))
 
 

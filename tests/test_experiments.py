@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from planner_controller import cli, experiments, report
-from planner_controller.scenario import ControllerSpec, ScenarioError
+from planner_controller.scenario import ControllerSpec, ScenarioError, load
 
 SECTIONS = ("## Summary", "## E1.", "## E2.", "## E3.", "## E4.", "## E5.", "## E6.",
             "## Where our numbers differ from the thesis's, and why")
@@ -172,6 +172,82 @@ def test_published_copy_drops_run_links_and_keeps_its_figures(quick, tmp_path):
                              for item in items)
     size = sum(p.stat().st_size for p in (tmp_path / "results").rglob("*") if p.is_file())
     assert size < 5_000_000
+
+
+def summary_cell(text: str, experiment: str) -> str:
+    """The "ours" cell of the summary table's line that starts with `experiment`."""
+    line = next(line for line in text.splitlines() if line.startswith(f"| {experiment}"))
+    return line.strip().strip("|").split("|")[-1].strip()
+
+
+def e2_speed_line(text: str, v: float) -> list[str]:
+    """The cells of E2's per-speed table line at v_max `v` (m/s)."""
+    section = text[text.index("## E2."):text.index("## E3.")]
+    return next(cells for line in section.splitlines() if line.startswith(f"| {v:g} |")
+                for cells in [[c.strip() for c in line.strip().strip("|").split("|")]])
+
+
+def test_e2_states_the_runs_own_bound_and_gains(quick):
+    result, _ = quick
+    r = json.loads(json.dumps(result.results))
+    for row in r["E2"]["rows"]:  # as if E2 had flown alpha = 3, k = 4: the bound is 2 v_max / 4
+        row["interface"] = {"alpha": 3.0, "k": 4.0}
+        row["values"]["bound_m"] = 0.5 * row["values"]["v_max"]
+    text = report.render(r)
+    assert "ASR (α = 3, k = 4) on" in text and "k = 1" not in text[text.index("## E2."):text.index("## E3.")]
+    for v in r["E2"]["speeds"]:
+        assert e2_speed_line(text, v)[3] == report.fmt(0.5 * v)
+    flown = result.results["E2"]["rows"][0]  # the quick grid itself: its runs' own gains and bound
+    m = json.loads((result.folder / flown["run"]).read_text())
+    assert flown["interface"] == {"alpha": m["interface"]["alpha"], "k": m["interface"]["k"]}
+    v = flown["values"]["v_max"]
+    assert report.fmt(flown["values"]["bound_m"]) in e2_speed_line(result.report.read_text(), v)[3]
+
+
+def test_failed_runs_are_not_counted_as_keeping_the_bound(quick):
+    result, _ = quick
+    r = json.loads(json.dumps(result.results))
+    rows = r["E2"]["rows"]
+    rows[0] = {"run": None, "name": rows[0]["name"], "error": "boom", "values": {}, "route": rows[0]["route"]}
+    di_runs = [x for row in r["E6"]["double_integrator"]["rows"] for x in row["runs"]]
+    di_runs[0].update(folder=None, values={})
+    text = report.render(r)
+    violated = sum(bool(x["values"].get("bound_violated")) for x in rows[1:])
+    assert summary_cell(text, "E2:") == f"{violated} of {len(rows) - 1} runs, 1 failed run not counted"
+    assert f"1 of the {len(rows)} runs failed and are not counted above" in text
+    assert f"Largest ratio over all {len(di_runs) - 1} runs:" in text and "1 failed run not counted)." in text
+    clean = result.report.read_text()
+    assert summary_cell(clean, "E2:").endswith(f"of {len(rows)} runs")
+    assert f"Largest ratio over all {len(di_runs)} runs:" in clean and "failed run" not in clean
+
+
+def test_e1_states_the_shape_of_its_route(quick):
+    result, _ = quick
+    shape = result.results["E1"]["route_shape"]
+    assert shape == report.route_shape(load(experiments.COMPARISON).route)
+    assert "comparison.toml` (16 cells: 4 turns in the plane, 2 climbs), v_max" in result.report.read_text()
+    r = json.loads(json.dumps(result.results))
+    r["E1"]["route_shape"] = {"cells": 9, "turns_in_plane": 1, "climbs": 0, "descents": 3}
+    assert "(9 cells: 1 turns in the plane, 0 climbs, 3 descents), v_max" in report.render(r)
+
+
+@pytest.mark.parametrize(("route", "expected"), [
+    pytest.param([(0, 0, 0)], (1, 0, 0, 0), id="one cell"),
+    pytest.param([(0, 0, 0), (1, 0, 0), (2, 0, 0)], (3, 0, 0, 0), id="straight"),
+    pytest.param([(0, 0, 0), (1, 0, 0), (1, 0, 1), (1, 0, 2), (1, 1, 2)], (5, 1, 1, 0),
+                 id="a climb of two cells between two legs is one climb and the legs' turn"),
+    pytest.param([(0, 0, 1), (1, 0, 1), (1, 0, 0), (2, 0, 0), (2, 0, 1)], (5, 0, 1, 1),
+                 id="down and up without a horizontal turn"),
+    pytest.param([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (0, 2, 0)], (5, 3, 0, 0), id="zigzag"),
+])
+def test_route_shape_counts_turns_in_the_plane_and_vertical_legs(route, expected):
+    shape = report.route_shape(route)
+    assert (shape["cells"], shape["turns_in_plane"], shape["climbs"], shape["descents"]) == expected
+
+
+def test_the_comparison_route_is_the_thesis_s_shape():
+    shape = report.route_shape(load(experiments.COMPARISON).route)
+    assert shape == {"cells": 16, "turns_in_plane": 4, "climbs": 2, "descents": 0}
 
 
 @pytest.mark.parametrize(("safe", "expected"), [

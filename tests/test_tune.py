@@ -305,17 +305,23 @@ def test_table_1_check_reports_both_gain_sets(tmp_path, quadrotor_fmu):
                  id="bad controller"),
     pytest.param(["--controller", "pd", "--objective", "route"], "--objective route: expected --scenario",
                  id="route without a scenario"),
-    pytest.param(["--controller", "asr", "--objective", "route", "--scenario", "{no_route}"],
-                 "{no_route}: route: expected a [route] section", id="scenario without a route"),
+    pytest.param(["--controller", "asr", "--objective", "route", "--scenario", "{no_route}",
+                  "--fmu", "{fmu}"],
+                 "{no_route}: route: expected a [route] section for the route objective",
+                 id="scenario without a route"),
     pytest.param(["--controller", "pd", "--fmu", "missing.fmu"], "--fmu: expected an existing FMU file",
                  id="missing fmu"),
     pytest.param(["--controller", "pd", "--workers", "0"], "--workers: expected an integer >= 1",
                  id="no workers"),
 ])
-def test_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys, args, expected):
-    no_route = tmp_path / "no_route.toml"
-    no_route.write_text('name = "no_route"\n[environment]\nshape = [4, 4, 4]\n')
-    code = cli.main(["tune", "--out", str(tmp_path), *(a.format(no_route=no_route) for a in args)])
+def test_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys, quadrotor_fmu, args, expected):
+    no_route = tmp_path / "no_route.toml"  # a valid scenario (a mission), so tune's own check refuses it
+    no_route.write_text('name = "no_route"\n[environment]\nshape = [4, 4, 4]\n'
+                        '[requests]\nglobal = { a = [[2, 2, 1]] }\n[mission]\nformula = "F a"\n'
+                        '[vehicle]\nstart = [1, 1, 1]\n')
+    assert load(no_route).mission is not None
+    code = cli.main(["tune", "--out", str(tmp_path),
+                     *(a.format(no_route=no_route, fmu=quadrotor_fmu) for a in args)])
     err = capsys.readouterr().err
     assert code == cli.EXIT_BAD_INPUT
     assert len(err.strip().splitlines()) == 1, err
