@@ -158,6 +158,12 @@ class FineRegion:
             raise FineRegionError(f"fine region {self.cell}: no fine obstacle (use a free cell instead)")
         object.__setattr__(self, "obstacles", obstacles)
 
+    def obstacle_cells(self) -> list[Cell]:
+        """The fine obstacles as cells of the whole grid refined `refinement` times (edge cell_size / refinement),
+        sorted: coarse cell * refinement + local index."""
+        return sorted(tuple(c * self.refinement + o for c, o in zip(self.cell, local, strict=True))
+                      for local in self.obstacles)
+
     def is_traversable(self) -> bool:
         """Whether some connected set of free fine cells touches two different faces of the coarse cell."""
         r = self.refinement
@@ -322,6 +328,10 @@ class Environment:
     def is_obstacle(self, cell: Cell) -> bool:
         """Whether the cell is a (coarse) obstacle cell; a fine region is not one."""
         return self.in_bounds(cell) and bool(self._blocked[cell]) and cell not in self._fine
+
+    def obstacle_cells(self) -> list[Cell]:
+        """Every coarse obstacle cell, from `obstacles` and `obstacle_boxes` (not the fine regions), sorted."""
+        return [c for c in (tuple(int(x) for x in idx) for idx in np.argwhere(self._blocked)) if c not in self._fine]
 
     def fine_region(self, cell: Cell) -> FineRegion | None:
         """The fine-resolution region at a coarse cell, if any."""

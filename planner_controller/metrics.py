@@ -53,8 +53,7 @@ def obstacle_boxes(env: Environment) -> tuple[FloatArray, FloatArray]:
     for region in env.fine_regions:
         if region.obstacles:
             fine = h / region.refinement
-            flo, fhi = cell_boxes((tuple(c * region.refinement + o for c, o in zip(region.cell, local, strict=True))
-                                   for local in region.obstacles), fine)
+            flo, fhi = cell_boxes(region.obstacle_cells(), fine)
             lo, hi = np.vstack([lo, flo]), np.vstack([hi, fhi])
     return lo, hi
 

@@ -24,11 +24,6 @@ from planner_controller.report import FIGURES, RunFolder, row_at, steady_mask  #
 from planner_controller.scenario import REPO_ROOT, load  # noqa: E402
 
 
-def obstacle_cells(env: Environment) -> list[tuple[int, int, int]]:
-    """The coarse obstacle cells (not the fine regions)."""
-    return [c for c in (tuple(int(x) for x in idx) for idx in np.argwhere(env.blocked)) if env.is_obstacle(c)]
-
-
 def _positions(trace: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     z = np.column_stack([trace["z_x"], trace["z_y"], trace["z_z"]])
     r = np.column_stack([trace["r_x"], trace["r_y"], trace["r_z"]])
@@ -49,8 +44,8 @@ def _local_colors(env: Environment) -> dict[Any, str]:
 def _fine_cells(env: Environment) -> list[tuple[np.ndarray, float]]:
     """Every fine obstacle as (lower corner (m), edge (m))."""
     h = env.cell_size
-    return [(np.array(region.cell) * h + np.array(c) * h / region.refinement, h / region.refinement)
-            for region in env.fine_regions for c in sorted(region.obstacles)]
+    return [(np.array(c) * h / region.refinement, h / region.refinement)
+            for region in env.fine_regions for c in region.obstacle_cells()]
 
 
 def world_3d(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
@@ -59,7 +54,7 @@ def world_3d(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
     h, shape = env.cell_size, env.shape
     filled = np.zeros(shape, dtype=bool)
     colors = np.empty(shape, dtype=object)
-    for c in obstacle_cells(env):
+    for c in env.obstacle_cells():
         filled[c], colors[c] = True, OBSTACLE + "30"
     for cells_ in env.global_requests.values():
         for c in cells_:
@@ -92,7 +87,7 @@ def world_xy(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
     """The same seen from above: an obstacle column is darker the more of its cells are obstacles."""
     h, shape = env.cell_size, env.shape
     columns: dict[tuple[int, int], int] = {}
-    for c in obstacle_cells(env):
+    for c in env.obstacle_cells():
         columns[c[:2]] = columns.get(c[:2], 0) + 1
     for (i, j), count in columns.items():
         ax.add_patch(plt.Rectangle((i * h, j * h), h, h, color=OBSTACLE, alpha=0.1 + 0.6 * count / shape[2],
@@ -126,7 +121,7 @@ def world_slice(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
     h = env.cell_size
     inside = np.array([env.fine_region(tuple(int(x) for x in np.floor(p / h))) is not None for p in r])
     y = float(np.median(r[inside, 1])) if inside.any() else float(np.median(r[:, 1]))
-    for c in obstacle_cells(env):
+    for c in env.obstacle_cells():
         if c[1] * h <= y < (c[1] + 1) * h:
             ax.add_patch(plt.Rectangle((c[0] * h, c[2] * h), h, h, color=OBSTACLE, alpha=0.5, linewidth=0))
     for corner, edge in _fine_cells(env):
@@ -175,7 +170,7 @@ class Figures:
         s = load(scenario)
         z, r = _positions(run.trace())
         plots.trajectory_xy(self.path(section, name, caption), z, r, s.environment.cell_size, s.route or (),
-                            obstacle_cells(s.environment) if obstacles else (), caption)
+                            s.environment.obstacle_cells() if obstacles else (), caption)
 
     def sweep(self, section: str, name: str, caption: str, sweeps: Mapping[str, Mapping[str, Any]]) -> None:
         """Max excursion and max tracking error against v_max per controller; ours and the thesis's marked."""
@@ -365,7 +360,7 @@ class Figures:
         s = load(scenario)
         z, r = _positions(run.trace())
         plots.trajectory_3d(self.path(section, name, caption), z, r, s.environment.cell_size, s.route or (),
-                            obstacle_cells(s.environment), caption)
+                            s.environment.obstacle_cells(), caption)
 
 
 def _e1(f: Figures, results: Mapping[str, Any]) -> None:

@@ -458,16 +458,14 @@ def figure_cells(scenario: Scenario, assigned: set) -> dict[str, Any]:
     would hide the flight), and marked groups: global requests green, local ones cyan, fine obstacles yellow
     (the colours of the thesis's figures 37 and 43)."""
     env = scenario.environment
-    blocked = set(env.obstacles) | {(i, j, k) for b in env.obstacle_boxes for i in range(b.lo[0], b.hi[0] + 1)
-                                    for j in range(b.lo[1], b.hi[1] + 1) for k in range(b.lo[2], b.hi[2] + 1)}
+    blocked = set(env.obstacle_cells())
     offsets = [(a - 1, b - 1, c - 1) for a, b, c in np.ndindex(3, 3, 3)]
     near = {(i + a, j + b, k + c) for i, j, k in assigned for a, b, c in offsets}
     fine: list[Cell] = []
     fine_h = env.cell_size
     for region in env.fine_regions:
         fine_h = env.cell_size / region.refinement
-        fine += [tuple(c * region.refinement + o for c, o in zip(region.cell, local, strict=True))
-                 for local in region.obstacles]
+        fine += region.obstacle_cells()
     h = env.cell_size
     return {
         "route": sorted(assigned),

@@ -202,3 +202,11 @@ def test_fine_region_traversability(obstacles: frozenset, traversable: bool) -> 
     else:
         with pytest.raises(UnreachableRequestError):
             Environment(**world)
+
+
+def test_obstacle_cells_are_the_cells_and_boxes_but_not_the_fine_regions():
+    region = FineRegion((0, 0, 1), 2, frozenset({(1, 0, 1)}))
+    env = Environment((3, 3, 3), obstacles=frozenset({(2, 2, 2)}), obstacle_boxes=(Box((0, 0, 0), (1, 0, 0)),),
+                      fine_regions=(region,))
+    assert env.obstacle_cells() == [(0, 0, 0), (1, 0, 0), (2, 2, 2)]
+    assert region.obstacle_cells() == [(1, 0, 3)]  # coarse (0, 0, 1) * 2 + local (1, 0, 1)
