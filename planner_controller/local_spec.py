@@ -7,7 +7,9 @@ prefix of a word of the expression's language; a request is *enabled* when servi
 Syntax: request names, juxtaposition (whitespace) for concatenation, `|` for union, `&` for intersection,
 postfix `*`, `+`, `?`, and parentheses. The regular-expression work (parsing, NFA, determinisation,
 minimisation) is done by `automata-lib` (`NFA.from_regex`, `DFA.from_nfa`); this module only maps each
-request name to one symbol of that library's single-character alphabet and keeps the DFA's state.
+request name to one symbol of that library's single-character alphabet and keeps the DFA's state. The
+construction runs in a forked child under a time cap and a memory cap, and its DFA is refused above a
+state cap (`bounded.LOCAL_SECONDS`, `LOCAL_STATES`, `MEMORY`); each expression is built once per process.
 """
 
 from __future__ import annotations
@@ -15,12 +17,14 @@ from __future__ import annotations
 import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from types import MappingProxyType
 
 from automata.base.exceptions import AutomatonException, RegexException
 from automata.fa.dfa import DFA
 from automata.fa.nfa import NFA
 
+from planner_controller.bounded import LOCAL_SECONDS, LOCAL_STATES, run_capped
 from planner_controller.ltl import SpecificationError
 
 _TOKEN = re.compile(r"\s*(?:([a-z][a-z0-9_]*)|([()|&*+?]))")
@@ -68,8 +72,9 @@ def _encode(expression: str, names: frozenset[str]) -> tuple[str, dict[str, str]
     return "".join(out), symbols
 
 
-def _compile(expression: str, names: frozenset[str]) -> _Machine:
-    encoded, symbols = _encode(expression, names)
+def _minimal_dfa(expression: str, encoded: str, symbols: Mapping[str, str]) -> tuple[object, frozenset, dict]:
+    """In the capped child: the minimal DFA of the encoded expression as (initial, final states, transitions
+    over request names), plain values that pickle."""
     try:
         dfa = DFA.from_nfa(NFA.from_regex(encoded, input_symbols=set(symbols.values())), minify=True)
     except (RegexException, AutomatonException) as err:
@@ -78,21 +83,32 @@ def _compile(expression: str, names: frozenset[str]) -> _Machine:
             message = message.replace(sym, name)
         raise LocalSpecError(f"local specification {expression!r}: {message}") from None
     name_of = {sym: name for name, sym in symbols.items()}
+    moves = {s: {name_of[sym]: d for sym, d in out.items()} for s, out in dfa.transitions.items()}
+    return dfa.initial_state, frozenset(dfa.final_states), moves
+
+
+@lru_cache(maxsize=256)
+def _constructed(expression: str, names: frozenset[str]) -> tuple[object, frozenset, dict]:
+    encoded, symbols = _encode(expression, names)
+    return run_capped(lambda: _minimal_dfa(expression, encoded, symbols), LOCAL_SECONDS)
+
+
+def _compile(expression: str, names: frozenset[str]) -> _Machine:
+    initial, final, transitions = _constructed(expression, names)
+    LOCAL_STATES.check(len(transitions))
     # Keep only co-reachable states (those from which an accepting state is reachable).
-    alive = set(dfa.final_states)
+    alive = set(final)
     grew = True
     while grew:
         grew = False
-        for state, moves in dfa.transitions.items():
+        for state, moves in transitions.items():
             if state not in alive and any(dst in alive for dst in moves.values()):
                 alive.add(state)
                 grew = True
-    if dfa.initial_state not in alive:
+    if initial not in alive:
         raise LocalSpecError(f"local specification {expression!r}: accepts no sequence of requests")
-    step = {
-        s: MappingProxyType({name_of[sym]: d for sym, d in dfa.transitions[s].items() if d in alive}) for s in alive
-    }
-    return _Machine(dfa.initial_state, frozenset(dfa.final_states), MappingProxyType(step))
+    step = {s: MappingProxyType({name: d for name, d in transitions[s].items() if d in alive}) for s in alive}
+    return _Machine(initial, final, MappingProxyType(step))
 
 
 @dataclass(frozen=True)

@@ -13,15 +13,21 @@ Conventions fixed here:
   mention are ignored.
 - A *visit sequence* is the word read so far: the label of the start cell first (folded into the initial
   states of the product), then the label of each global request cell entered, in order.
+- Translation runs in a forked child under a time cap and a memory cap, and its automaton is refused above
+  a state cap (`bounded.SPOT_SECONDS`, `SPOT_STATES`, `MEMORY`); each formula is translated once per
+  process and its automaton kept as HOA text.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import spot
 from spot import buddy
+
+from planner_controller.bounded import SPOT_SECONDS, SPOT_STATES, run_capped
 
 Letter = frozenset[str]
 
@@ -152,9 +158,27 @@ def _live_states(edges: Sequence[Sequence[tuple[int, object]]], accepting: froze
     return frozenset(closure(recurrent, pred))
 
 
+def _translate_hoa(formula: str) -> tuple[str, int]:
+    """In the capped child: the state-based Büchi automaton of a parsed formula, as HOA text, and its size."""
+    aut = spot.translate(formula, "Buchi", "state-based")
+    return aut.to_str("hoa"), aut.num_states()
+
+
+@lru_cache(maxsize=256)
+def _translated(formula: str) -> tuple[str, int]:
+    return run_capped(lambda: _translate_hoa(formula), SPOT_SECONDS)
+
+
+def _automaton(f: spot.formula) -> spot.twa_graph:
+    """`spot.translate(f, 'Buchi', 'state-based')` within the caps; raises bounded.CapExceeded past one."""
+    hoa, states = _translated(str(f))
+    SPOT_STATES.check(states)
+    return spot.automaton(hoa)
+
+
 def translate(formula: str) -> Buchi:
     """The state-based Büchi automaton of `formula`: `spot.translate(f, 'Buchi', 'state-based')`."""
-    aut = spot.translate(parse(formula), "Buchi", "state-based")
+    aut = _automaton(parse(formula))
     # state_is_accepting below is only meaningful for state-based Büchi acceptance ('BA' would not give it).
     if not (aut.prop_state_acc().is_true() and aut.acc().is_buchi()):
         raise SpecificationError(f"formula {formula!r}: Spot did not return a state-based Büchi automaton")
@@ -180,7 +204,7 @@ def lasso_satisfies(formula: str, prefix: Sequence[Letter], cycle: Sequence[Lett
     if not cycle:
         raise ValueError("a lasso needs a non-empty cycle")
     f = parse(formula)
-    negation = spot.translate(spot.formula.Not(f), "Buchi", "state-based")
+    negation = _automaton(spot.formula.Not(f))
     aps = sorted(str(ap) for ap in spot.atomic_prop_collect(f))
     for ap in aps:
         negation.register_ap(ap)
