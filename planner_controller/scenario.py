@@ -26,17 +26,26 @@ A route may visit a cell twice only by ending where it started (a closed loop): 
 middle would make "the route position of z" ambiguous to the controller's progress index and to the
 ``enter_cell`` events. Limits that the wire protocol imposes (positions, accelerations, the FMU parameter
 overrides of a HELLO) are checked here, so that a scenario that loads can be sent.
+
+Limits on input: the file must be a regular file (a symlink is followed and its target checked) of at most
+MAX_FILE_BYTES, read with a bounded read; TOML nested too deep for the parser is refused; every number has
+the physical range of `RANGES` (unit and bounds beside each key); the mission's formula and local
+specification must translate within the caps of `bounded.CAPS` (time, states, memory; each named, with the
+environment variable that raises it, in the message).
 """
 
 from __future__ import annotations
 
 import math
+import os
+import stat
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from planner_controller.bounded import CapExceeded
 from planner_controller.environment import (
     Box,
     Cell,
@@ -60,10 +69,11 @@ from planner_controller.ltl import (
     FormulaSyntaxError,
     SpecificationError,
     UnknownPropositionError,
+    translate,
 )
 from planner_controller.planner import DEFAULT_PATIENCE, MissionSpec, check_mission
 from planner_controller.vector_field import RouteError, exit_facet
-from protocol.messages import ACC_CAP, MAX_NAME_LEN, MAX_PARAMS, PARAM_CAP, POS_CAP, TIME_MAX, VEL_CAP
+from protocol.messages import ACC_CAP, MAX_NAME_LEN, MAX_PARAMS, PARAM_CAP, POS_CAP, TIME_MAX
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_FMU = REPO_ROOT / "build" / "fmu" / "quadrotor.fmu"
@@ -74,6 +84,55 @@ MAX_GRID_CELLS = 1_000_000  # cells of a grid; the thesis's is 14 x 16 x 8 = 1,7
 REFINEMENTS = (2, 3)  # fine cells per coarse cell edge of a fine-resolution region (thesis section 5.3)
 DEFAULT_SENSOR_RANGE = 3  # cells, Ulusoy & Belta's example
 DEFAULT_CYCLES = 2  # accepting cycles a mission flies (surveillance: two photo -> upload rounds)
+MAX_FILE_BYTES = 1 << 20  # bytes of a scenario or gains file (1 MiB: some 60,000 obstacle cells)
+
+
+@dataclass(frozen=True)
+class Range:
+    """The values a number of a scenario may take: [lo, hi], or (lo, hi] when lo_open."""
+
+    noun: str  # what the number is, for messages ("a speed")
+    lo: float  # in `unit`
+    hi: float  # in `unit`
+    unit: str = ""  # "" for a dimensionless number
+    lo_open: bool = False
+
+    def expected(self) -> str:
+        def show(x: float) -> str:
+            return str(int(x)) if x == int(x) and abs(x) < 1e15 else f"{x:g}"
+
+        unit = f" {self.unit}" if self.unit else ""
+        return f"{self.noun} in {'(' if self.lo_open else '['}{show(self.lo)}, {show(self.hi)}]{unit}"
+
+    def bounds(self) -> dict[str, Any]:
+        """Keyword arguments of _Reader.number."""
+        return {"lo": self.lo, "hi": self.hi, "lo_open": self.lo_open, "what": self.expected()}
+
+
+# Physical ranges of the scenario's numbers: wide enough for every research value we know of (the thesis,
+# our tuner's boxes, racing quadrotors), narrow enough that no value overflows the laws, the bound 2 v_max / k
+# or the run's files. Integers are counts.
+RANGES = {
+    "environment.cell_size": Range("a length", 0.01, 1000.0, "m"),
+    "vehicle.v_max": Range("a speed", 0.001, 50.0, "m/s"),
+    "vehicle.v_slow": Range("a speed", 0.001, 50.0, "m/s"),
+    "vehicle.yaw": Range("an angle", -math.pi, math.pi, "rad"),
+    "controller.u_max": Range("an acceleration", 0.01, ACC_CAP, "m/s^2"),
+    "controller.alpha": Range("a number", 1e-3, 1e3),
+    "controller.k": Range("a time scale", 0.01, 100.0, "1/s"),
+    "controller.kp_xy": Range("a gain", 1e-3, 1e4, "1/s^2"),
+    "controller.kd_xy": Range("a gain", 1e-3, 1e3, "1/s"),
+    "controller.kp_z": Range("a gain", 1e-3, 1e4, "1/s^2"),
+    "controller.kd_z": Range("a gain", 1e-3, 1e3, "1/s"),
+    "run.duration": Range("a duration", 0.0, 86400.0, "s", lo_open=True),
+    "run.dt": Range("a tick", 1e-4, 0.1, "s"),
+    "run.hold": Range("a duration", 0.0, 3600.0, "s"),
+    "requests.local.appear": Range("a time", 0.0, TIME_MAX, "s"),
+    "requests.local.priority": Range("an integer", 0, 1_000_000),
+    "mission.sensor_range": Range("an integer", 1, 1000, "cells"),
+    "mission.cycles": Range("an integer", 1, 1_000_000),
+    "planner.patience": Range("an integer", 1, 1_000_000, "replans"),
+}
 CONTRACT_VARIABLES = ("ax_cmd", "ay_cmd", "az_cmd", "yaw_cmd", "x", "y", "z", "vx", "vy", "vz",
                       "phi", "theta", "psi", "p", "q", "r", "thrust")  # DESIGN.md "FMU contract"
 
@@ -215,6 +274,14 @@ class _Reader:
             raise self.error(path, f"an integer >= {lo}", _describe(value))
         return value
 
+    def counted(self, data: dict, key: str, path: str, default: int) -> int:
+        """An integer count in the range RANGES gives for the key."""
+        where = _join(path, key)
+        value, limits = data.get(key, default), RANGES[f"{path.split('[')[0]}.{key}"]
+        if isinstance(value, bool) or not isinstance(value, int) or not limits.lo <= value <= limits.hi:
+            raise self.error(where, limits.expected(), _describe(value))
+        return value
+
     def string(self, data: dict, key: str, path: str, default: str | None,
                choices: tuple[str, ...] = ()) -> str:
         where = _join(path, key)
@@ -299,7 +366,7 @@ def _environment(r: _Reader, data: Any) -> Environment:
     if math.prod(shape) > MAX_GRID_CELLS:
         raise r.error("environment.shape", f"a grid of at most {MAX_GRID_CELLS} cells",
                       f"{list(shape)}, {math.prod(shape)} cells")
-    cell_size = r.number(env, "cell_size", "environment", 1.0, lo=0.0, lo_open=True, what="a length > 0 m")
+    cell_size = r.number(env, "cell_size", "environment", 1.0, **RANGES["environment.cell_size"].bounds())
     if max(shape) * cell_size > POS_CAP:
         raise r.error("environment.cell_size", f"a grid at most {POS_CAP:g} m across (the protocol's cap)",
                       f"{max(shape) * cell_size:g} m")
@@ -452,13 +519,12 @@ def _requests(r: _Reader, data: Any, env: Environment, start: Cell) -> Environme
             raise r.error(f"{where}.name", "a name no global request uses", _describe(name))
         cell = r.cell(item["cell"], f"{where}.cell")
         claim(cell, f"{where}.cell")
-        appear = r.number(item, "appear", where, 0.0, lo=0.0, hi=TIME_MAX,
-                          what=f"a time in [0, {TIME_MAX:g}] s")
+        appear = r.number(item, "appear", where, 0.0, **RANGES["requests.local.appear"].bounds())
         disappear = None
         if "disappear" in item:
             disappear = r.number(item, "disappear", where, lo=appear, lo_open=True, hi=TIME_MAX,
                                  what=f"a time after {where}.appear ({appear:g} s)")
-        priority = r.integer(item.get("priority", 0), f"{where}.priority", lo=0)
+        priority = r.counted(item, "priority", where, 0)
         local.append(LocalRequest(name, cell, appear, disappear, priority))
     try:
         return replace(env, global_requests=global_requests, local_requests=tuple(local))
@@ -477,15 +543,19 @@ def _mission(r: _Reader, data: Any, planner: Any, env: Environment, start: Cell)
     mission = MissionSpec(
         formula=formula,
         local=local,
-        sensor_range=r.integer(m.get("sensor_range", DEFAULT_SENSOR_RANGE), "mission.sensor_range"),
-        cycles=r.integer(m.get("cycles", DEFAULT_CYCLES), "mission.cycles"),
+        sensor_range=r.counted(m, "sensor_range", "mission", DEFAULT_SENSOR_RANGE),
+        cycles=r.counted(m, "cycles", "mission", DEFAULT_CYCLES),
         fallback=r.boolean(p, "fallback", "planner", True),
         fine_resolution=r.boolean(p, "fine_resolution", "planner", True),
-        patience=r.integer(p.get("patience", DEFAULT_PATIENCE), "planner.patience"),
+        patience=r.counted(p, "patience", "planner", DEFAULT_PATIENCE),
     )
     known = ", ".join(sorted(env.global_requests)) or "none"
     try:
         check_mission(env, mission, start)
+        translate(f"!({formula})")  # the planner's and the verification's automaton of the negation
+    except CapExceeded as exc:
+        where = "mission.local" if exc.subject == "local" else "mission.formula"
+        raise r.error(where, "a specification within the planner's caps", str(exc)) from None
     except FormulaSyntaxError as exc:
         raise r.error("mission.formula", "an LTL formula", str(exc)) from None
     except UnknownPropositionError as exc:
@@ -514,23 +584,18 @@ def _vehicle(r: _Reader, data: Any, env: Environment, route: tuple[Cell, ...] | 
         raise r.error("vehicle.start", "a free cell", f"{list(start)}, {_blocker(env, start)}")
     if route and start != route[0]:
         raise r.error("vehicle.start", f"the first route cell {list(route[0])}", str(list(start)))
-    speed = {"lo": 0.0, "lo_open": True, "hi": VEL_CAP, "what": f"a speed in (0, {VEL_CAP:g}] m/s"}
-    v_max = r.number(v, "v_max", "vehicle", 0.6, **speed)
-    v_slow = r.number(v, "v_slow", "vehicle", min(0.3, v_max), **speed)
+    v_max = r.number(v, "v_max", "vehicle", 0.6, **RANGES["vehicle.v_max"].bounds())
+    v_slow = r.number(v, "v_slow", "vehicle", min(0.3, v_max), **RANGES["vehicle.v_slow"].bounds())
     if v_slow > v_max:
         raise r.error("vehicle.v_slow", f"a speed <= vehicle.v_max ({v_max} m/s)", _describe(v_slow))
-    yaw = r.number(v, "yaw", "vehicle", 0.0, lo=-math.pi, hi=math.pi, what="an angle in [-pi, pi] rad")
+    yaw = r.number(v, "yaw", "vehicle", 0.0, **RANGES["vehicle.yaw"].bounds())
     return VehicleSpec(start=start, v_max=v_max, v_slow=v_slow, yaw=yaw)
 
 
 CONTROLLER_KEYS = ("kind", "u_max", "alpha", "k", "kp_xy", "kd_xy", "kp_z", "kd_z", "gains")
-_POSITIVE = {"lo": 0.0, "lo_open": True}
 _NUMBERS = {  # key: (default, bounds and what is expected)
-    "u_max": (DEFAULT_U_MAX, {**_POSITIVE, "hi": ACC_CAP,
-                              "what": f"an acceleration in (0, {ACC_CAP:g}] m/s^2"}),
-    "alpha": (DEFAULT_ALPHA, {**_POSITIVE, "what": "a number > 0"}),
-    "k": (DEFAULT_K, {**_POSITIVE, "what": "a time scale > 0 1/s"}),
-    **{key: (gain, {**_POSITIVE, "what": "a gain > 0"}) for key, gain in PD_TABLE_1.items()},
+    key: (default, RANGES[f"controller.{key}"].bounds())
+    for key, default in {"u_max": DEFAULT_U_MAX, "alpha": DEFAULT_ALPHA, "k": DEFAULT_K, **PD_TABLE_1}.items()
 }
 
 
@@ -589,21 +654,46 @@ def _plant(r: _Reader, data: Any) -> PlantSpec:
 def _run(r: _Reader, data: Any) -> RunSpec:
     run = r.table(data, "run", ("duration", "mode", "dt", "hold"))
     return RunSpec(
-        duration=r.number(run, "duration", "run", 60.0, lo=0.0, lo_open=True, hi=TIME_MAX,
-                          what=f"a duration in (0, {TIME_MAX:g}] s"),
+        duration=r.number(run, "duration", "run", 60.0, **RANGES["run.duration"].bounds()),
         mode=r.string(run, "mode", "run", "lockstep", MODES),
-        dt=r.number(run, "dt", "run", 0.005, lo=1e-4, hi=0.1, what="a tick in [0.0001, 0.1] s"),
-        hold=r.number(run, "hold", "run", 1.0, lo=0.0, hi=TIME_MAX,
-                      what=f"a duration in [0, {TIME_MAX:g}] s"),
+        dt=r.number(run, "dt", "run", 0.005, **RANGES["run.dt"].bounds()),
+        hold=r.number(run, "hold", "run", 1.0, **RANGES["run.hold"].bounds()),
     )
+
+
+def _kind(mode: int) -> str:
+    """What a file that is not a regular file is, for messages."""
+    kinds = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+             (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+    return next((name for test, name in kinds if test(mode)), "not a regular file")
+
+
+def _read_bounded(path: Path) -> bytes:
+    """The bytes of a regular file of at most MAX_FILE_BYTES. A FIFO or a device is refused before it is
+    opened (opening a FIFO blocks), and again on the open descriptor, which is what is read."""
+    expected = f"a regular file of at most {MAX_FILE_BYTES} bytes"
+    try:
+        found = path.stat()  # follows symlinks: the target is what is checked
+        if not stat.S_ISREG(found.st_mode):
+            target = path.resolve()
+            raise ScenarioError(path, "(file)", expected, _kind(found.st_mode)
+                                + (f" ({target})" if target != path.absolute() else ""))
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+        with os.fdopen(fd, "rb") as f:
+            mode = os.fstat(f.fileno()).st_mode
+            if not stat.S_ISREG(mode):
+                raise ScenarioError(path, "(file)", expected, _kind(mode))
+            raw = f.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ScenarioError(path, "(file)", "a readable TOML file", exc.strerror or str(exc)) from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise ScenarioError(path, "(file)", expected, f"more than {MAX_FILE_BYTES} bytes")
+    return raw
 
 
 def _parse(path: Path) -> tuple[str, dict[str, Any]]:
     """The text of a TOML file and its parsed content."""
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise ScenarioError(path, "(file)", "a readable TOML file", exc.strerror or str(exc)) from None
+    raw = _read_bounded(path)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -613,6 +703,9 @@ def _parse(path: Path) -> tuple[str, dict[str, Any]]:
         return text, tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(path, "(syntax)", "valid TOML", str(exc)) from None
+    except RecursionError:  # tomllib parses nested arrays and inline tables recursively
+        raise ScenarioError(path, "(syntax)", "TOML arrays and inline tables nested a few hundred deep at most",
+                            "deeper nesting") from None
 
 
 TOP_LEVEL = ("name", "description", "environment", "requests", "route", "mission", "planner", "vehicle",

@@ -208,9 +208,9 @@ BAD_FILES = [
     bad("unknown key in a section", scenario_text(rest="[vehicle]\nv_max = 0.6\nspeed = 1.0"),
         "vehicle.speed", "one of the keys start, v_max", "an unknown key"),
     bad("wrong type", scenario_text(rest='[vehicle]\nv_max = "fast"'),
-        "vehicle.v_max", "a speed in (0,", "string 'fast'"),
+        "vehicle.v_max", "a speed in [0.001, 50] m/s", "string 'fast'"),
     bad("negative speed", scenario_text(rest="[vehicle]\nv_max = -0.6"),
-        "vehicle.v_max", "a speed in (0,", "number -0.6"),
+        "vehicle.v_max", "a speed in [0.001, 50] m/s", "number -0.6"),
     bad("route cell out of bounds", scenario_text(route="[[3, 1, 2], [3, 0, 2], [3, -1, 2]]"),
         "route.cells[2]", "a cell inside the grid [14, 16, 8]", "[3, -1, 2]"),
     bad("route through an obstacle cell", scenario_text(route="[[3, 1, 2], [4, 1, 2], [5, 1, 2]]"),
@@ -243,7 +243,7 @@ BAD_FILES = [
         "controller.ki_xy", "one of the keys kind, u_max", "an unknown key",
         gains="[controller]\nkp_xy = 1.0\nki_xy = 0.1\n"),
     bad("gains file with a bad value", WITH_GAINS,
-        "alpha", "a number > 0", "number -1.0", gains="alpha = -1.0\n"),
+        "alpha", "a number in [0.001, 1000]", "number -1.0", gains="alpha = -1.0\n"),
     bad("gains file with a stray table", WITH_GAINS,
         "vehicle", "one of the keys controller", "an unknown key",
         gains="[controller]\nk = 2.0\n[vehicle]\nv_max = 1.0\n"),
@@ -259,7 +259,7 @@ BAD_FILES = [
     bad("parameters not a table", scenario_text(rest="[plant]\nparameters = 5"),
         "plant.parameters", "a table", "number 5"),
     bad("acceleration limit beyond the protocol's cap", scenario_text(rest="[controller]\nu_max = 5000.0"),
-        "controller.u_max", "an acceleration in (0, 1000] m/s^2", "number 5000.0"),
+        "controller.u_max", "an acceleration in [0.01, 1000] m/s^2", "number 5000.0"),
 ]
 
 
@@ -321,7 +321,7 @@ BAD_MISSIONS = [
         "requests.local[0].disappear", "a time after requests.local[0].appear (5 s)", "number 2.0"),
     bad("negative priority",
         mission_text(requests=REQUESTS + ASSIST.replace("priority = 1", "priority = -1")),
-        "requests.local[0].priority", "an integer >= 0", "number -1"),
+        "requests.local[0].priority", "an integer in [0, 1000000]", "number -1"),
     bad("local request without a cell",
         mission_text(requests=REQUESTS + '\n[[requests.local]]\nname = "fire"'),
         "requests.local[0].cell", "a value", "nothing (the key is required)"),
@@ -336,7 +336,7 @@ BAD_MISSIONS = [
     bad("empty formula", mission_text(mission='formula = "  "'),
         "mission.formula", "an LTL formula", "an empty string"),
     bad("sensor range 0", mission_text(mission=MISSION + "\nsensor_range = 0"),
-        "mission.sensor_range", "an integer >= 1", "number 0"),
+        "mission.sensor_range", "an integer in [1, 1000] cells", "number 0"),
     bad("unknown mission key", mission_text(mission=MISSION + "\nhorizon = 3"),
         "mission.horizon", "one of the keys formula, local", "an unknown key"),
     bad("fallback not a boolean", mission_text(rest='[planner]\nfallback = "yes"'),
@@ -535,7 +535,7 @@ def test_specs_reject_a_choice_the_loader_would_reject(make):
 def test_yaw_is_bounded_to_a_half_turn(tmp_path):
     path = tmp_path / "yaw.toml"
     path.write_text(scenario_text(rest=f"[vehicle]\nyaw = {math.pi + 0.1}"))
-    with pytest.raises(ScenarioError, match=r"vehicle\.yaw: expected an angle in \[-pi, pi\] rad"):
+    with pytest.raises(ScenarioError, match=r"vehicle\.yaw: expected an angle in \[-3.14159, 3.14159\] rad"):
         load(path)
 
 
