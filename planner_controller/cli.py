@@ -1,8 +1,9 @@
 """Command line: `python -m planner_controller run|replay|tune ...`.
 
 Exit codes: 0 the run completed; 1 it ended without completing (time limit, collision); 2 bad input (a
-scenario, an FMU, an argument); 3 a fault (the plant was lost or failed). Every error a user can cause is one
-line on stderr.
+scenario, an FMU, an argument); 3 a fault (the plant was lost or failed); 130 interrupted (Ctrl-C, SIGINT;
+the run folder is kept, its metrics.json says "interrupted"). Every error a user can cause is one line on
+stderr.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from planner_controller.controller import ExitStatus
 from planner_controller.scenario import ScenarioError, load
 
 EXIT_OK, EXIT_INCOMPLETE, EXIT_BAD_INPUT, EXIT_FAULT = 0, 1, 2, 3
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command Ctrl-C stopped
 
 
 def plant_address(text: str) -> tuple[str, int]:
@@ -104,6 +106,9 @@ def main(argv: list[str] | None = None) -> int:
             if result.status is ExitStatus.BAD_INPUT:
                 print(f"planner_controller: {result.fault}", file=sys.stderr)
                 return EXIT_BAD_INPUT
+            if result.status is ExitStatus.INTERRUPTED:
+                print(f"planner_controller: {result.fault}", file=sys.stderr)
+                return EXIT_INTERRUPTED
             if result.fault:
                 print(f"planner_controller: {result.fault}", file=sys.stderr)
                 return EXIT_FAULT
@@ -122,3 +127,6 @@ def main(argv: list[str] | None = None) -> int:
     except ScenarioError as exc:
         print(str(exc), file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:  # before a run folder exists (loading, translating) or after it is written
+        print("planner_controller: interrupted by the user", file=sys.stderr)
+        return EXIT_INTERRUPTED

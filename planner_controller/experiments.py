@@ -552,7 +552,7 @@ def summary(result: ExperimentResult) -> str:
 
 def main(args: Any) -> int:
     """`python -m planner_controller experiments [--quick] [--out DIR] [--workers N]` (cli.py's exit codes:
-    0 every run flew, 1 some run failed, 2 a bad argument, 3 a worker died or the user interrupted)."""
+    0 every run flew, 1 some run failed, 2 a bad argument, 3 a worker died, 130 the user interrupted)."""
     try:
         result = run_experiments(args.out, QUICK if args.quick else FULL, args.workers)
     except ExperimentInputError as exc:
@@ -563,6 +563,6 @@ def main(args: Any) -> int:
         return 3
     except KeyboardInterrupt:
         print("experiments: interrupted by the user", file=sys.stderr)
-        return 3
+        return 130
     print(summary(result))
     return 1 if result.errors else 0

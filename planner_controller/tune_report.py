@@ -23,7 +23,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from planner_controller.cli import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_OK  # noqa: E402
+from planner_controller.cli import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK  # noqa: E402
 from planner_controller.runlog import dump_json, new_run_dir  # noqa: E402
 from planner_controller.scenario import PD_TABLE_1, Scenario, ScenarioError, load  # noqa: E402
 from planner_controller.tune import (  # noqa: E402
@@ -404,6 +404,6 @@ def main(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("tune: interrupted by the user", file=sys.stderr)
-        return EXIT_FAULT
+        return EXIT_INTERRUPTED
     finally:
         close_plants()
