@@ -16,6 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
+from planner_controller.runlog import private_open  # noqa: E402
 from planner_controller.vector_field import Cell  # noqa: E402
 
 ERROR_LINES = 60  # yellow error segments drawn along a run
@@ -77,7 +78,8 @@ def trajectory_3d(path: Path, z: np.ndarray, r: np.ndarray, h: float, route: Ite
     ax.set_title(title)
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with private_open(path, "wb") as f:
+        fig.savefig(f, format="png", dpi=110)
     plt.close(fig)
 
 
@@ -123,5 +125,6 @@ def _save(fig, ax, path: Path, title: str, xlabel: str, ylabel: str) -> None:
     ax.grid(True, linewidth=0.3)
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with private_open(path, "wb") as f:
+        fig.savefig(f, format="png", dpi=110)
     plt.close(fig)

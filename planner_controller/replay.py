@@ -16,7 +16,14 @@ from typing import Any
 import numpy as np
 
 from planner_controller import plots
-from planner_controller.runlog import MESSAGE_LOG, SESSION_FILE, dump_json, new_run_dir, read_messages
+from planner_controller.runlog import (
+    MESSAGE_LOG,
+    SESSION_FILE,
+    dump_json,
+    new_run_dir,
+    private_open,
+    read_messages,
+)
 from planner_controller.runtime import PlantProcess, RunError
 from protocol.client import PlantClient
 from protocol.codec import decode
@@ -86,7 +93,7 @@ def replay(run_dir: Path, fmu: Path | None = None) -> tuple[Path, dict[str, Any]
         process.stop()
 
     folder = new_run_dir(run_dir, f"replay-{ack.model_name}")
-    with open(folder / "trace.csv", "w", newline="") as f:
+    with private_open(folder / "trace.csv", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(STATE_COLUMNS)
         for s in replayed:

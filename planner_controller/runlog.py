@@ -1,5 +1,8 @@
 """A run's folder (DESIGN.md "A run's folder"): the scenario as run, trace.csv, events.jsonl, the message log,
 metrics.json. Every file is flushed as it is written, so a run that dies leaves what it had.
+
+Run folders are made DIR_MODE (0700) and their files FILE_MODE (0600): the message log and the STATEs hold
+the session id, the only secret of an unauthenticated link. The umask can narrow these modes, not widen them.
 """
 
 from __future__ import annotations
@@ -7,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import re
 from datetime import UTC, datetime
 from pathlib import Path
@@ -32,6 +36,17 @@ TRACE_COLUMNS = (
 MESSAGE_LOG = "messages.msgpack"
 SESSION_FILE = "session.json"  # what the plant was asked for: FMU, dt, initial state, parameters, name map
 FLUSH_EVERY = 200  # trace rows between flushes (1 s of a 200 Hz run)
+DIR_MODE = 0o700  # a run folder: its owner only
+FILE_MODE = 0o600  # a file of a run folder: its owner only
+
+
+def _private(path: str, flags: int) -> int:
+    return os.open(path, flags, FILE_MODE)
+
+
+def private_open(path: Path, mode: str = "w", **kwargs: Any) -> IO[Any]:
+    """open() for a file of a run folder: a new file is created FILE_MODE."""
+    return open(path, mode, opener=_private, **kwargs)
 
 
 def _json_value(value: Any) -> Any:
@@ -53,7 +68,8 @@ def _json_value(value: Any) -> Any:
 def dump_json(path: Path, data: dict[str, Any]) -> None:
     """Write a JSON file atomically (a reader never sees half of it)."""
     partial = path.with_suffix(path.suffix + ".part")
-    partial.write_text(json.dumps(_json_value(data), indent=2, sort_keys=True) + "\n")
+    with private_open(partial) as f:
+        f.write(json.dumps(_json_value(data), indent=2, sort_keys=True) + "\n")
     partial.replace(path)
 
 
@@ -65,7 +81,7 @@ def new_run_dir(out: Path, name: str) -> Path:
     folder, n = base, 1
     while True:
         try:
-            folder.mkdir(parents=True)
+            folder.mkdir(mode=DIR_MODE, parents=True)
             return folder
         except FileExistsError:
             n += 1
@@ -78,13 +94,14 @@ class RunLog:
     def __init__(self, folder: Path, scenario_text: str | None = None):
         self.folder = folder
         if scenario_text is not None:
-            (folder / "scenario.toml").write_text(scenario_text)
-        self._trace_file: IO[str] = open(folder / "trace.csv", "w", newline="")  # noqa: SIM115
+            with private_open(folder / "scenario.toml") as f:
+                f.write(scenario_text)
+        self._trace_file: IO[str] = private_open(folder / "trace.csv", newline="")
         self._trace = csv.writer(self._trace_file)
         self._trace.writerow(TRACE_COLUMNS)
         self._rows = 0
-        self._events: IO[str] = open(folder / "events.jsonl", "w")  # noqa: SIM115
-        self._messages: IO[bytes] = open(folder / MESSAGE_LOG, "wb")  # noqa: SIM115
+        self._events: IO[str] = private_open(folder / "events.jsonl")
+        self._messages: IO[bytes] = private_open(folder / MESSAGE_LOG, "wb")
         self._closed = False
 
     def trace(self, row: tuple[float, ...]) -> None:
