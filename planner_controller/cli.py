@@ -12,6 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from planner_controller.bounded import CapExceeded
 from planner_controller.controller import ExitStatus
 from planner_controller.scenario import ScenarioError, load
 
@@ -52,7 +53,20 @@ def parser() -> argparse.ArgumentParser:
     experiments.add_argument("--quick", action="store_true", help="a reduced grid (2 speeds, 2 routes)")
     experiments.add_argument("--out", type=Path, help="its folder (default: runs/experiments-<UTC stamp>/)")
     experiments.add_argument("--workers", type=int, default=2, help="worker processes, one plant each (2)")
+    sub.add_parser("limits", help="the ranges of the scenario's numbers and the caps on a mission's automata")
     return p
+
+
+def limits() -> str:
+    """The table of scenario ranges (scenario.RANGES) and of construction caps (bounded.CAPS), as in force."""
+    from planner_controller.bounded import CAPS
+    from planner_controller.scenario import MAX_FILE_BYTES, RANGES
+
+    lines = [f"scenario and gains files: regular files of at most {MAX_FILE_BYTES} bytes", "ranges:"]
+    lines += [f"  {key:<26} {limits.expected()}" for key, limits in RANGES.items()]
+    lines.append("caps (environment variable = value in force):")
+    lines += [f"  {cap.variable}={cap.value():g}  {cap.unit} of {cap.what}" for cap in CAPS]
+    return "\n".join(lines)
 
 
 def summary(result, metrics: dict) -> str:
@@ -121,10 +135,13 @@ def main(argv: list[str] | None = None) -> int:
             from planner_controller import experiments
 
             return experiments.main(args)
+        if args.command == "limits":
+            print(limits())
+            return EXIT_OK
         from planner_controller import replay
 
         return replay.main(args.run_dir, args.fmu)
-    except ScenarioError as exc:
+    except (ScenarioError, CapExceeded) as exc:  # CapExceeded: a cap variable that is no number
         print(str(exc), file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:  # before a run folder exists (loading, translating) or after it is written

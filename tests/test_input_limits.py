@@ -22,7 +22,7 @@ import pytest
 from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 
-from planner_controller import runtime
+from planner_controller import cli, runtime
 from planner_controller.bounded import CAPS, LOCAL_SECONDS, MEMORY, SPOT_SECONDS, CapExceeded, run_capped
 from planner_controller.controller import ExitStatus
 from planner_controller.local_spec import LocalSpec
@@ -170,6 +170,20 @@ def test_every_cap_has_a_default_and_is_raised_by_its_variable(monkeypatch):
     monkeypatch.setenv(LOCAL_SECONDS.variable, "60")
     spec = LocalSpec.compile("(e|a)* e (e|a) (e|a)", ["e", "a"])  # a DFA of 8 states: within every cap
     assert spec.enabled() == {"e", "a"}
+
+
+def test_the_limits_command_prints_every_range_and_every_cap_in_force(monkeypatch, capsys):
+    monkeypatch.setenv(SPOT_SECONDS.variable, "45")
+    assert cli.main(["limits"]) == 0
+    out = capsys.readouterr().out
+    for key, limits in RANGES.items():
+        assert f"{key} " in out and limits.expected() in out, key
+    for cap in CAPS:
+        assert f"{cap.variable}={45 if cap is SPOT_SECONDS else cap.default:g} " in out, cap.variable
+    monkeypatch.setenv(SPOT_SECONDS.variable, "-1")
+    assert cli.main(["limits"]) == 2
+    assert capsys.readouterr().err.strip() == ("environment variable PLANNER_SPOT_TIMEOUT_S: expected a number > 0 "
+                                               "(s), found '-1'")
 
 
 def test_run_capped_hands_back_the_result_or_the_exception_of_the_child():
