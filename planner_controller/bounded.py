@@ -107,8 +107,12 @@ def _child(work: Callable[[], Any], memory: Cap, out: int) -> None:
         reply = ("memory", None)
     except Exception as exc:  # handed to the parent, which raises it
         reply = ("error", exc)
+    try:
+        data = pickle.dumps(reply)
+    except Exception as exc:  # an exception that does not pickle: its type and message do
+        data = pickle.dumps(("error", RuntimeError(f"{type(reply[1]).__name__}: {reply[1]} ({exc})")))
     with os.fdopen(out, "wb") as f:
-        pickle.dump(reply, f)
+        f.write(data)
 
 
 def run_capped(work: Callable[[], Any], seconds: Cap, memory: Cap = MEMORY) -> Any:

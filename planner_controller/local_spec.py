@@ -29,6 +29,7 @@ from planner_controller.ltl import SpecificationError
 
 _TOKEN = re.compile(r"\s*(?:([a-z][a-z0-9_]*)|([()|&*+?]))")
 _FIRST_SYMBOL = 0x100  # Latin Extended-A: printable, and none of automata-lib's reserved characters
+MAX_EXPRESSION_CHARS = 4096  # automata-lib's regex parser recurses on the nesting depth
 
 
 class LocalSpecError(SpecificationError):
@@ -46,6 +47,9 @@ class _Machine:
 
 def _encode(expression: str, names: frozenset[str]) -> tuple[str, dict[str, str]]:
     """Rewrite the expression over single-character symbols, one per request name."""
+    if len(expression) > MAX_EXPRESSION_CHARS:
+        raise LocalSpecError(f"local specification {expression[:40]!r}...: {len(expression)} characters, expected "
+                             f"at most {MAX_EXPRESSION_CHARS} (a fixed cap: the parser recurses on its depth)")
     symbols = {name: chr(_FIRST_SYMBOL + i) for i, name in enumerate(sorted(names))}
     out: list[str] = []
     pos = 0
@@ -77,7 +81,7 @@ def _minimal_dfa(expression: str, encoded: str, symbols: Mapping[str, str]) -> t
     over request names), plain values that pickle."""
     try:
         dfa = DFA.from_nfa(NFA.from_regex(encoded, input_symbols=set(symbols.values())), minify=True)
-    except (RegexException, AutomatonException) as err:
+    except (RegexException, AutomatonException, RecursionError) as err:
         message = str(err)
         for name, sym in symbols.items():
             message = message.replace(sym, name)

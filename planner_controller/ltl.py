@@ -30,6 +30,7 @@ from spot import buddy
 from planner_controller.bounded import SPOT_SECONDS, SPOT_STATES, run_capped
 
 Letter = frozenset[str]
+MAX_FORMULA_CHARS = 4096  # Spot's parser, printer and translator recurse on a formula's depth: 50,000 X crash it
 
 
 class SpecificationError(ValueError):
@@ -73,6 +74,9 @@ def parse(formula: str) -> spot.formula:
     """Parse an LTL formula with Spot; raises FormulaSyntaxError with a one-line message."""
     if not isinstance(formula, str) or not formula.strip():
         raise FormulaSyntaxError(f"formula {formula!r}: expected a non-empty LTL formula")
+    if len(formula) > MAX_FORMULA_CHARS:
+        raise FormulaSyntaxError(f"formula {formula[:40]!r}...: {len(formula)} characters, expected at most "
+                                 f"{MAX_FORMULA_CHARS} (a fixed cap: Spot recurses on the formula's depth)")
     try:
         return spot.formula(formula)
     except SyntaxError as err:

@@ -93,7 +93,7 @@ def _dev_zero(tmp: Path, _: str) -> Path:
 
 
 # (case, how to make the file, its text, the field the line names, a fragment of what it says, extra env):
-# the table, each run as a live command
+# the table and two more that hang or crash without a cap, each run as a live command
 BAD_INPUTS = [
     ("PD gains 1e308", _file, ROUTE + '[controller]\nkind = "pd"\nkp_xy = 1e308\nkd_xy = 1e308\n',
      "controller.kp_xy", "expected a gain in [0.001, 10000] 1/s^2, found number 1e+308", {}),
@@ -101,6 +101,11 @@ BAD_INPUTS = [
     ("a formula over 12 requests", _file, requests_mission(13), "mission.formula", "PLANNER_SPOT_TIMEOUT_S",
      {SPOT_SECONDS.variable: "2"}),
     ("the local expression x22", _file, local_mission(EXPONENTIAL_LOCAL), "mission.local",
+     "PLANNER_LOCAL_TIMEOUT_S", {LOCAL_SECONDS.variable: "2"}),
+    ("a formula 50,000 X deep (Spot's printer crashes on it)", _file,
+     requests_mission(2).replace('formula = "', 'formula = "' + "X " * 50_000), "mission.formula",
+     "characters, expected at most 4096", {}),
+    ("a local expression of 4,000 stars", _file, local_mission("e" + "*" * 4000), "mission.local",
      "PLANNER_LOCAL_TIMEOUT_S", {LOCAL_SECONDS.variable: "2"}),
     ("a FIFO as the scenario", _fifo, "", "(file)", "a FIFO", {}),
     ("a symlink to /dev/zero", _dev_zero, "", "(file)", "a character device (/dev/zero)", {}),
@@ -135,6 +140,8 @@ MORE_BAD_INPUTS = [
      "found number inf", {}),
     ("a file over the size cap", _file, ROUTE + "#" * MAX_FILE_BYTES + "\n", "(file)",
      f"more than {MAX_FILE_BYTES} bytes", {}),
+    ("a local expression over the length cap", _file, local_mission("(" * 2500 + "e" + ")" * 2500),
+     "mission.local", "5001 characters, expected at most 4096", {}),
     ("a directory as the scenario", lambda tmp, _: tmp, "", "(file)", "a directory", {}),
     ("a cap variable that is no number", _file, requests_mission(2), "mission.formula",
      "PLANNER_SPOT_TIMEOUT_S: expected a number > 0 (s), found 'soon'", {SPOT_SECONDS.variable: "soon"}),
