@@ -61,13 +61,15 @@ class Cap:
         return value
 
     def exceeded(self, found: str, subject: str = "") -> CapExceeded:
-        return CapExceeded(f"{self.what} went past its cap of {self.value():g} {self.unit} ({found}); "
+        value = self.value()
+        shown = f"{int(value)}" if value == int(value) else f"{value:g}"
+        return CapExceeded(f"{self.what} went past its cap of {shown} {self.unit} ({found}); "
                            f"set the environment variable {self.variable} to raise it", subject or self.subject)
 
-    def check(self, count: int) -> None:
-        """Raise CapExceeded if `count` (of `unit`) is above the cap."""
+    def check(self, count: int, how: str = "") -> None:
+        """Raise CapExceeded if `count` (of `unit`) is above the cap; `how` says how it was counted."""
         if count > self.value():
-            raise self.exceeded(f"{count} {self.unit}")
+            raise self.exceeded(f"{how}{count} {self.unit}")
 
 
 SPOT_SECONDS = Cap("PLANNER_SPOT_TIMEOUT_S", 30.0, "s", "Spot's translation of the mission formula", "formula")
@@ -76,8 +78,10 @@ SPOT_STATES = Cap("PLANNER_SPOT_MAX_STATES", 5000, "states", "the Büchi automat
 LOCAL_SECONDS = Cap("PLANNER_LOCAL_TIMEOUT_S", 10.0, "s", "the construction of the local specification's DFA",
                     "local")
 LOCAL_STATES = Cap("PLANNER_LOCAL_MAX_STATES", 5000, "states", "the DFA of the local specification", "local")
+PRODUCT_STATES = Cap("PLANNER_MAX_PRODUCT_STATES", 5_000_000, "states",
+                     "the product automaton (free cells x Büchi states)", "formula")
 MEMORY = Cap("PLANNER_SPEC_MEMORY_MB", 2048, "MiB", "the memory of a formula translation or DFA construction")
-CAPS = (SPOT_SECONDS, SPOT_STATES, LOCAL_SECONDS, LOCAL_STATES, MEMORY)
+CAPS = (SPOT_SECONDS, SPOT_STATES, LOCAL_SECONDS, LOCAL_STATES, PRODUCT_STATES, MEMORY)
 
 _READ = 1 << 16  # bytes per read from the child's pipe
 

@@ -45,7 +45,9 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from planner_controller.bounded import CapExceeded
+import numpy as np
+
+from planner_controller.bounded import PRODUCT_STATES, CapExceeded
 from planner_controller.environment import (
     Box,
     Cell,
@@ -69,6 +71,7 @@ from planner_controller.ltl import (
     FormulaSyntaxError,
     SpecificationError,
     UnknownPropositionError,
+    check_propositions,
     translate,
 )
 from planner_controller.planner import DEFAULT_PATIENCE, MissionSpec, check_mission
@@ -551,6 +554,9 @@ def _mission(r: _Reader, data: Any, planner: Any, env: Environment, start: Cell)
     )
     known = ", ".join(sorted(env.global_requests)) or "none"
     try:
+        check_propositions(formula, env.global_requests)
+        free, states = int(np.count_nonzero(~env.blocked)), len(translate(formula).states)
+        PRODUCT_STATES.check(free * states, f"{free} x {states} = ")  # before the planner builds it
         check_mission(env, mission, start)
         translate(f"!({formula})")  # the planner's and the verification's automaton of the negation
     except CapExceeded as exc:

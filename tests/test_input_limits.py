@@ -23,7 +23,15 @@ from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 
 from planner_controller import cli, runtime
-from planner_controller.bounded import CAPS, LOCAL_SECONDS, MEMORY, SPOT_SECONDS, CapExceeded, run_capped
+from planner_controller.bounded import (
+    CAPS,
+    LOCAL_SECONDS,
+    MEMORY,
+    PRODUCT_STATES,
+    SPOT_SECONDS,
+    CapExceeded,
+    run_capped,
+)
 from planner_controller.controller import ExitStatus
 from planner_controller.local_spec import LocalSpec
 from planner_controller.runlog import DIR_MODE, FILE_MODE
@@ -142,6 +150,9 @@ MORE_BAD_INPUTS = [
      f"more than {MAX_FILE_BYTES} bytes", {}),
     ("a local expression over the length cap", _file, local_mission("(" * 2500 + "e" + ")" * 2500),
      "mission.local", "5001 characters, expected at most 4096", {}),
+    ("a product over its state cap", _file, requests_mission(2), "mission.formula",
+     "the product automaton (free cells x Büchi states) went past its cap of 100 states (144 x ",
+     {PRODUCT_STATES.variable: "100"}),
     ("a directory as the scenario", lambda tmp, _: tmp, "", "(file)", "a directory", {}),
     ("a cap variable that is no number", _file, requests_mission(2), "mission.formula",
      "PLANNER_SPOT_TIMEOUT_S: expected a number > 0 (s), found 'soon'", {SPOT_SECONDS.variable: "soon"}),
