@@ -264,6 +264,32 @@ def test_ctrl_c_exits_130_and_keeps_the_run_folder_marked_interrupted(tmp_path):
     assert events[-1] == {"t": events[-1]["t"], "event": "stop", "status": "interrupted"}
 
 
+def test_ctrl_c_during_a_translation_exits_130_and_ends_the_translating_child(tmp_path):
+    """SIGINT to the controller alone, while its forked child is in Spot's translation: it must end the child."""
+    path = _file(tmp_path, requests_mission(13))
+    controller = subprocess.Popen(
+        [sys.executable, "-m", "planner_controller", "run", str(path), "--out", str(tmp_path / "runs")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_limits,
+        env={**os.environ, SPOT_SECONDS.variable: str(SAFETY_TIMEOUT_S)})
+    children = Path(f"/proc/{controller.pid}/task/{controller.pid}/children")
+    try:
+        deadline = time.monotonic() + SAFETY_TIMEOUT_S
+        while time.monotonic() < deadline and not children.read_text().split():  # wait for the fork
+            assert controller.poll() is None, controller.communicate()
+            time.sleep(0.01)  # polling a condition (the child process), not a stand-in for synchronisation
+        child = int(children.read_text().split()[0])
+        os.kill(controller.pid, signal.SIGINT)
+        _, stderr = controller.communicate(timeout=SAFETY_TIMEOUT_S)
+    finally:
+        if controller.poll() is None:
+            controller.kill()
+            controller.communicate()
+    assert controller.returncode == 130, stderr
+    assert stderr.strip().splitlines() == ["planner_controller: interrupted by the user"]
+    assert not Path(f"/proc/{child}").exists()  # killed and reaped by the controller before it exited
+    assert not (tmp_path / "runs").exists()
+
+
 def test_a_run_folder_is_0700_and_its_files_0600(di_plant, tmp_path):
     scenario = load(REPO / "scenarios" / "routes" / "01_straight.toml")
     old = os.umask(0o022)  # the usual umask, which would leave new files world-readable
