@@ -95,9 +95,11 @@ def _address_space() -> int | None:
         return None
 
 
-def _child(work: Callable[[], Any], memory: Cap, out: int) -> None:
+def _child(work: Callable[[], Any], seconds: float, memory: Cap, out: int) -> None:
     """In the forked child: cap the address space, do the work, send back ('ok', result) or ('error', exc)."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)  # Ctrl-C ends the child with the parent, silently
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)  # and so does its own alarm, should the parent be killed
+    signal.alarm(math.ceil(seconds) + 1)
     used = _address_space()
     if used is not None:
         soft, hard = resource.getrlimit(resource.RLIMIT_AS)
@@ -133,8 +135,8 @@ def run_capped(work: Callable[[], Any], seconds: Cap, memory: Cap = MEMORY) -> A
         code = 0
         try:
             os.close(read_end)
-            _child(work, memory, write_end)
-        except BaseException:  # noqa: BLE001 - whatever happens, the child must end here
+            _child(work, limit, memory, write_end)
+        except BaseException:  # whatever happens, the child must end here
             code = 1
         finally:
             os._exit(code)

@@ -213,6 +213,33 @@ def test_run_capped_hands_back_the_result_or_the_exception_of_the_child():
     assert caught.value.subject == "local"
 
 
+def _ended(pid: int) -> bool:
+    """Whether a process is gone or a zombie (an orphan's new parent may not reap it at once)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True
+
+
+def test_a_capped_child_ends_by_its_own_alarm_when_its_parent_is_killed(tmp_path):
+    code = ("import time; from planner_controller.bounded import SPOT_SECONDS, run_capped; "
+            "run_capped(lambda: time.sleep(3600), SPOT_SECONDS)")
+    parent = subprocess.Popen([sys.executable, "-c", code], preexec_fn=_limits, cwd=REPO,
+                              env={**os.environ, SPOT_SECONDS.variable: "2"})
+    children = Path(f"/proc/{parent.pid}/task/{parent.pid}/children")
+    try:
+        deadline = time.monotonic() + SAFETY_TIMEOUT_S
+        while time.monotonic() < deadline and not children.read_text().split():  # wait for the fork
+            time.sleep(0.01)  # polling a condition (the child process), not a stand-in for synchronisation
+        child = int(children.read_text().split()[0])
+    finally:
+        parent.kill()  # SIGKILL: the parent cannot end its child now
+        parent.wait()
+    while time.monotonic() < deadline and not _ended(child):  # the child's alarm (cap + 1 s) ends it
+        time.sleep(0.01)  # polling a condition (the orphan's state), not a stand-in for synchronisation
+    assert _ended(child)
+
+
 def test_every_range_admits_the_thesis_values_and_refuses_its_own_edges(tmp_path):
     thesis = {"vehicle.v_max": 1.4, "controller.alpha": 1.0, "controller.k": 1.0, "controller.kp_xy": 1.061,
               "controller.kd_z": 1.061, "controller.u_max": 4.0, "run.dt": 0.005, "environment.cell_size": 1.0}
