@@ -610,6 +610,9 @@ def problem_for(controller: str, objective: str, scenario: Scenario | None = Non
 # ---- the optimizer -----------------------------------------------------------------------------------------
 
 
+MAX_WORKERS = 256  # worker processes, each with its own plant: more would exhaust the machine, not speed it up
+
+
 @dataclass(frozen=True)
 class TuneOptions:
     seed: int = 1  # DE's Generator seed
@@ -621,8 +624,9 @@ class TuneOptions:
     def __post_init__(self) -> None:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise TuneError(f"--seed: expected an integer >= 0, found {self.seed!r}")
-        if isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1:
-            raise TuneError(f"--workers: expected an integer >= 1, found {self.workers!r}")
+        if (isinstance(self.workers, bool) or not isinstance(self.workers, int)
+                or not 1 <= self.workers <= MAX_WORKERS):
+            raise TuneError(f"--workers: expected an integer in [1, {MAX_WORKERS}], found {self.workers!r}")
         least = 2 * MIN_MEMBERS
         if self.max_evals is not None and (not isinstance(self.max_evals, int) or self.max_evals < least):
             raise TuneError(f"--max-evals: expected an integer >= {least}, found {self.max_evals!r}")

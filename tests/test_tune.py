@@ -249,7 +249,8 @@ def test_the_same_seed_gives_the_same_result_whatever_the_number_of_workers(quad
 
 @pytest.mark.parametrize(("field", "value", "message"), [
     ("seed", -1, "--seed: expected an integer >= 0, found -1"),
-    ("workers", 0, "--workers: expected an integer >= 1, found 0"),
+    ("workers", 0, "--workers: expected an integer in [1, 256], found 0"),
+    ("workers", 100_000, "--workers: expected an integer in [1, 256], found 100000"),
     ("max_evals", 9, "--max-evals: expected an integer >= 10, found 9"),
     ("tol", 0.0, "tol: expected a number > 0, found 0.0"),
 ])
@@ -311,7 +312,7 @@ def test_table_1_check_reports_both_gain_sets(tmp_path, quadrotor_fmu):
                  id="scenario without a route"),
     pytest.param(["--controller", "pd", "--fmu", "missing.fmu"], "--fmu: expected an existing FMU file",
                  id="missing fmu"),
-    pytest.param(["--controller", "pd", "--workers", "0"], "--workers: expected an integer >= 1",
+    pytest.param(["--controller", "pd", "--workers", "0"], "--workers: expected an integer in [1, 256]",
                  id="no workers"),
 ])
 def test_bad_input_is_one_line_and_exit_code_2(tmp_path, capsys, quadrotor_fmu, args, expected):
