@@ -78,10 +78,12 @@ SPOT_STATES = Cap("PLANNER_SPOT_MAX_STATES", 5000, "states", "the Büchi automat
 LOCAL_SECONDS = Cap("PLANNER_LOCAL_TIMEOUT_S", 10.0, "s", "the construction of the local specification's DFA",
                     "local")
 LOCAL_STATES = Cap("PLANNER_LOCAL_MAX_STATES", 5000, "states", "the DFA of the local specification", "local")
-PRODUCT_STATES = Cap("PLANNER_MAX_PRODUCT_STATES", 5_000_000, "states",
-                     "the product automaton (free cells x Büchi states)", "formula")
+PRODUCT_EDGES = Cap("PLANNER_MAX_PRODUCT_EDGES", 5_000_000, "edges",
+                    "the product automaton ((global request cells + 1)^2 x Büchi states)", "formula")
+FIELD_CELLS = Cap("PLANNER_MAX_FIELD_CELLS", 20_000_000, "cells", "the transition system's distance fields "
+                  "((global request cells + 1) x grid cells)", "formula")
 MEMORY = Cap("PLANNER_SPEC_MEMORY_MB", 2048, "MiB", "the memory of a formula translation or DFA construction")
-CAPS = (SPOT_SECONDS, SPOT_STATES, LOCAL_SECONDS, LOCAL_STATES, PRODUCT_STATES, MEMORY)
+CAPS = (SPOT_SECONDS, SPOT_STATES, LOCAL_SECONDS, LOCAL_STATES, PRODUCT_EDGES, FIELD_CELLS, MEMORY)
 
 _READ = 1 << 16  # bytes per read from the child's pipe
 

@@ -45,9 +45,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from planner_controller.bounded import PRODUCT_STATES, CapExceeded
+from planner_controller.bounded import FIELD_CELLS, PRODUCT_EDGES, CapExceeded
 from planner_controller.environment import (
     Box,
     Cell,
@@ -132,7 +130,7 @@ RANGES = {
     "run.hold": Range("a duration", 0.0, 3600.0, "s"),
     "requests.local.appear": Range("a time", 0.0, TIME_MAX, "s"),
     "requests.local.priority": Range("an integer", 0, 1_000_000),
-    "mission.sensor_range": Range("an integer", 1, 1000, "cells"),
+    "mission.sensor_range": Range("an integer", 1, 20, "cells"),  # a replan searches (2 range + 1)^3 cells
     "mission.cycles": Range("an integer", 1, 1_000_000),
     "planner.patience": Range("an integer", 1, 1_000_000, "replans"),
 }
@@ -555,8 +553,10 @@ def _mission(r: _Reader, data: Any, planner: Any, env: Environment, start: Cell)
     known = ", ".join(sorted(env.global_requests)) or "none"
     try:
         check_propositions(formula, env.global_requests)
-        free, states = int(np.count_nonzero(~env.blocked)), len(translate(formula).states)
-        PRODUCT_STATES.check(free * states, f"{free} x {states} = ")  # before the planner builds it
+        nodes, cells = len(env.global_request_cells()) + 1, math.prod(env.shape)  # the start and the requests
+        FIELD_CELLS.check(nodes * cells, f"{nodes} x {cells} = ")  # before the planner computes them
+        states = len(translate(formula).states)
+        PRODUCT_EDGES.check(nodes**2 * states, f"{nodes}^2 x {states} = ")  # before the planner builds it
         check_mission(env, mission, start)
         translate(f"!({formula})")  # the planner's and the verification's automaton of the negation
     except CapExceeded as exc:

@@ -25,9 +25,10 @@ from hypothesis import strategies as st
 from planner_controller import cli, runtime
 from planner_controller.bounded import (
     CAPS,
+    FIELD_CELLS,
     LOCAL_SECONDS,
     MEMORY,
-    PRODUCT_STATES,
+    PRODUCT_EDGES,
     SPOT_SECONDS,
     CapExceeded,
     run_capped,
@@ -150,9 +151,13 @@ MORE_BAD_INPUTS = [
      f"more than {MAX_FILE_BYTES} bytes", {}),
     ("a local expression over the length cap", _file, local_mission("(" * 2500 + "e" + ")" * 2500),
      "mission.local", "5001 characters, expected at most 4096", {}),
-    ("a product over its state cap", _file, requests_mission(2), "mission.formula",
-     "the product automaton (free cells x Büchi states) went past its cap of 100 states (144 x ",
-     {PRODUCT_STATES.variable: "100"}),
+    ("a product over its edge cap", _file, requests_mission(2), "mission.formula",
+     "the product automaton ((global request cells + 1)^2 x Büchi states) went past its cap of 10 edges (3^2 x ",
+     {PRODUCT_EDGES.variable: "10"}),
+    ("a grid too large for its distance fields", _file,
+     requests_mission(2).replace("shape = [8, 6, 3]", "shape = [50, 50, 40]"), "mission.formula",
+     "distance fields ((global request cells + 1) x grid cells) went past its cap of 100000 cells "
+     "(3 x 100000 = 300000 cells)", {FIELD_CELLS.variable: "1e5"}),
     ("a directory as the scenario", lambda tmp, _: tmp, "", "(file)", "a directory", {}),
     ("a cap variable that is no number", _file, requests_mission(2), "mission.formula",
      "PLANNER_SPOT_TIMEOUT_S: expected a number > 0 (s), found 'soon'", {SPOT_SECONDS.variable: "soon"}),

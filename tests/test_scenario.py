@@ -336,7 +336,7 @@ BAD_MISSIONS = [
     bad("empty formula", mission_text(mission='formula = "  "'),
         "mission.formula", "an LTL formula", "an empty string"),
     bad("sensor range 0", mission_text(mission=MISSION + "\nsensor_range = 0"),
-        "mission.sensor_range", "an integer in [1, 1000] cells", "number 0"),
+        "mission.sensor_range", "an integer in [1, 20] cells", "number 0"),
     bad("unknown mission key", mission_text(mission=MISSION + "\nhorizon = 3"),
         "mission.horizon", "one of the keys formula, local", "an unknown key"),
     bad("fallback not a boolean", mission_text(rest='[planner]\nfallback = "yes"'),
