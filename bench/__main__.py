@@ -1,6 +1,6 @@
 """Run every benchmark in turn."""
 
-from bench import fmu_step, planner, plant_roundtrip, route_run, tune
+from bench import fmu_step, input_limits, planner, plant_roundtrip, route_run, tune
 
 if __name__ == "__main__":
     fmu_step.main()
@@ -8,3 +8,4 @@ if __name__ == "__main__":
     route_run.main()
     planner.main()
     tune.main()
+    input_limits.main()
