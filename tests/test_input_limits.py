@@ -380,7 +380,7 @@ def scenario_texts(draw) -> str:
 def test_any_input_loads_or_is_a_one_line_scenario_error(text):
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "fuzz.toml"
-        path.write_text(text, errors="surrogateescape")
+        path.write_text(text, errors="surrogatepass")  # a lone surrogate: bytes that are no UTF-8
         try:
             assert isinstance(load(path), Scenario)
         except ScenarioError as exc:
