@@ -60,10 +60,13 @@ class Cap:
                               f"found {text!r}", self.subject)
         return value
 
-    def exceeded(self, found: str, subject: str = "") -> CapExceeded:
+    def shown(self) -> str:
+        """The cap in force, as a user would write it."""
         value = self.value()
-        shown = f"{int(value)}" if value == int(value) else f"{value:g}"
-        return CapExceeded(f"{self.what} went past its cap of {shown} {self.unit} ({found}); "
+        return f"{int(value)}" if value == int(value) else f"{value:g}"
+
+    def exceeded(self, found: str, subject: str = "") -> CapExceeded:
+        return CapExceeded(f"{self.what} went past its cap of {self.shown()} {self.unit} ({found}); "
                            f"set the environment variable {self.variable} to raise it", subject or self.subject)
 
     def check(self, count: int, how: str = "") -> None:

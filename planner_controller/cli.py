@@ -65,7 +65,7 @@ def limits() -> str:
     lines = [f"scenario and gains files: regular files of at most {MAX_FILE_BYTES} bytes", "ranges:"]
     lines += [f"  {key:<26} {limits.expected()}" for key, limits in RANGES.items()]
     lines.append("caps (environment variable = value in force):")
-    lines += [f"  {cap.variable}={cap.value():g}  {cap.unit} of {cap.what}" for cap in CAPS]
+    lines += [f"  {cap.variable}={cap.shown()}  {cap.unit} of {cap.what}" for cap in CAPS]
     return "\n".join(lines)
 
 

@@ -202,7 +202,7 @@ def test_the_limits_command_prints_every_range_and_every_cap_in_force(monkeypatc
     for key, limits in RANGES.items():
         assert f"{key} " in out and limits.expected() in out, key
     for cap in CAPS:
-        assert f"{cap.variable}={45 if cap is SPOT_SECONDS else cap.default:g} " in out, cap.variable
+        assert f"{cap.variable}={45 if cap is SPOT_SECONDS else int(cap.default)} " in out, cap.variable
     monkeypatch.setenv(SPOT_SECONDS.variable, "-1")
     assert cli.main(["limits"]) == 2
     assert capsys.readouterr().err.strip() == ("environment variable PLANNER_SPOT_TIMEOUT_S: expected a number > 0 "
