@@ -18,6 +18,9 @@ typedef struct {
     double r[N_REALS];   /* all variables, indexed by value reference */
     double x[N_STATES];  /* the continuous state integrated by doStep */
     double time;         /* s, the next expected communication point */
+#ifdef MODEL_MEMORY
+    MODEL_MEMORY memory; /* a model's discrete state (delay lines, noise), declared in its model.h */
+#endif
 } ModelData;
 
 /* What each value reference is: the only ones the environment may set are parameters (before

@@ -1,6 +1,6 @@
 <?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription fmiVersion="2.0" modelName="quadrotor" guid="{5c0f3f4e-8a1d-4c1b-9a53-3f1e2d7b6a01}"
-  description="Nonlinear quadrotor (Corke parameters) with transformation T and feedback-linearized attitude control; input is a world-frame acceleration command"
+  description="Nonlinear quadrotor (Corke parameters) with transformation T and feedback-linearized attitude control; input is a world-frame acceleration command. Optional, off by default: rotors with first-order motors (RotorS time constant) and Corke speed limits, a command delay and lag, mean wind with Dryden turbulence (MIL-F-8785C) through quadratic drag"
   generationTool="quadrotor-hybrid plant_fmu (hand-written C)" variableNamingConvention="flat"
   numberOfEventIndicators="0">
   <CoSimulation modelIdentifier="quadrotor" canHandleVariableCommunicationStepSize="true"
@@ -25,6 +25,9 @@
     <Unit name="N.m/rad"><BaseUnit kg="1" m="2" s="-2" rad="-1"/></Unit>
     <Unit name="s"><BaseUnit s="1"/></Unit>
     <Unit name="1"><BaseUnit /></Unit>
+    <Unit name="kg/m"><BaseUnit kg="1" m="-1"/></Unit>
+    <Unit name="N.s2/rad2"><BaseUnit kg="1" m="1" rad="-2"/></Unit>
+    <Unit name="N.m.s2/rad2"><BaseUnit kg="1" m="2" rad="-2"/></Unit>
   </UnitDefinitions>
   <LogCategories>
     <Category name="logStatusError" description="Calls that failed, and why"/>
@@ -196,6 +199,98 @@
     <ScalarVariable name="substep" valueReference="40" description="RK4 sub-step inside doStep; a step of h takes round(h/substep) sub-steps" causality="parameter" variability="fixed" initial="exact">
       <Real unit="s" start="0.001"/>
     </ScalarVariable>
+    <!-- 42 -->
+    <ScalarVariable name="rotor_dynamics" valueReference="41" description="Actuator model: 0 ideal (thrust and torques act as the attitude controller requests them), 1 four rotors (mixer, first-order motors, speed limits)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="1" start="0"/>
+    </ScalarVariable>
+    <!-- 43 -->
+    <ScalarVariable name="motor_tau" valueReference="42" description="First-order time constant of each rotor's speed, with rotor_dynamics = 1 (0: the speed follows at once); default the slower of RotorS's two motor time constants (Furrer et al., RotorS, 2016: 0.0125 s up, 0.025 s down, the PX4 Gazebo multicopters' values)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="s" start="0.025"/>
+    </ScalarVariable>
+    <!-- 44 -->
+    <ScalarVariable name="thrust_coefficient" valueReference="43" description="Rotor thrust F = b w^2 (Corke, mdl_quadrotor)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="N.s2/rad2" start="1.3234e-5"/>
+    </ScalarVariable>
+    <!-- 45 -->
+    <ScalarVariable name="torque_coefficient" valueReference="44" description="Rotor reaction torque M = k w^2 (Corke, mdl_quadrotor)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="N.m.s2/rad2" start="1.0697e-7"/>
+    </ScalarVariable>
+    <!-- 46 -->
+    <ScalarVariable name="rotor_speed_min" valueReference="45" description="Lowest rotor speed, with rotor_dynamics = 1 (Corke, mdl_quadrotor: 5 rad/s)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="rad/s" start="5.0"/>
+    </ScalarVariable>
+    <!-- 47 -->
+    <ScalarVariable name="rotor_speed_max" valueReference="46" description="Highest rotor speed, with rotor_dynamics = 1 (Corke, mdl_quadrotor: 1000 rad/s, thrust-to-weight 1.35)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="rad/s" start="1000.0"/>
+    </ScalarVariable>
+    <!-- 48 -->
+    <ScalarVariable name="command_delay" valueReference="47" description="Transport delay of the command inputs, a ring buffer of one command per RK4 sub-step: round(command_delay / substep) sub-steps, at most 2000" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="s" start="0.0"/>
+    </ScalarVariable>
+    <!-- 49 -->
+    <ScalarVariable name="command_lag" valueReference="48" description="First-order lag on the acceleration command after the delay (0: none)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="s" start="0.0"/>
+    </ScalarVariable>
+    <!-- 50 -->
+    <ScalarVariable name="wind_x" valueReference="49" description="Mean wind, x (world)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="m/s" start="0.0"/>
+    </ScalarVariable>
+    <!-- 51 -->
+    <ScalarVariable name="wind_y" valueReference="50" description="Mean wind, y" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="m/s" start="0.0"/>
+    </ScalarVariable>
+    <!-- 52 -->
+    <ScalarVariable name="wind_z" valueReference="51" description="Mean wind, z (up)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="m/s" start="0.0"/>
+    </ScalarVariable>
+    <!-- 53 -->
+    <ScalarVariable name="turb_sigma_x" valueReference="52" description="Turbulence intensity (standard deviation), x; MIL-F-8785C / MIL-HDBK-1797 Dryden longitudinal form on each axis" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="m/s" start="0.0"/>
+    </ScalarVariable>
+    <!-- 54 -->
+    <ScalarVariable name="turb_sigma_y" valueReference="53" description="Turbulence intensity, y" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="m/s" start="0.0"/>
+    </ScalarVariable>
+    <!-- 55 -->
+    <ScalarVariable name="turb_sigma_z" valueReference="54" description="Turbulence intensity, z" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="m/s" start="0.0"/>
+    </ScalarVariable>
+    <!-- 56 -->
+    <ScalarVariable name="turb_length_x" valueReference="55" description="Turbulence scale length, x (MIL-F-8785C low altitude L_u = h/(0.177 + 0.000823 h)^1.2 at its 10 ft floor)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="m" start="23.0"/>
+    </ScalarVariable>
+    <!-- 57 -->
+    <ScalarVariable name="turb_length_y" valueReference="56" description="Turbulence scale length, y (L_v = L_u)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="m" start="23.0"/>
+    </ScalarVariable>
+    <!-- 58 -->
+    <ScalarVariable name="turb_length_z" valueReference="57" description="Turbulence scale length, z (L_w = h at 10 ft)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="m" start="3.05"/>
+    </ScalarVariable>
+    <!-- 59 -->
+    <ScalarVariable name="turb_speed" valueReference="58" description="Speed at which the frozen turbulence field passes the vehicle (Taylor), normally the mean wind speed: correlation time L/turb_speed" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="m/s" start="3.0"/>
+    </ScalarVariable>
+    <!-- 60 -->
+    <ScalarVariable name="wind_seed" valueReference="59" description="Seed of the turbulence (an integer in [0, 2^53]): the same seed gives the same wind" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="1" start="0.0"/>
+    </ScalarVariable>
+    <!-- 61 -->
+    <ScalarVariable name="drag_coefficient" valueReference="60" description="Air drag F = c |w_air - v| (w_air - v) on the velocity of the air relative to the vehicle; 0 (no drag, no wind force) by default; 0.061 is 0.5 rho Cd A with rho = 1.225 kg/m3, Cd = 1, A = 0.1 m2 (our estimate for this frame)" causality="parameter" variability="fixed" initial="exact">
+      <Real unit="kg/m" start="0.0"/>
+    </ScalarVariable>
+    <!-- 62 -->
+    <ScalarVariable name="wind_vx" valueReference="61" description="Air velocity at the vehicle (mean wind plus turbulence), x" causality="output" variability="continuous" initial="calculated">
+      <Real unit="m/s"/>
+    </ScalarVariable>
+    <!-- 63 -->
+    <ScalarVariable name="wind_vy" valueReference="62" description="Air velocity at the vehicle, y" causality="output" variability="continuous" initial="calculated">
+      <Real unit="m/s"/>
+    </ScalarVariable>
+    <!-- 64 -->
+    <ScalarVariable name="wind_vz" valueReference="63" description="Air velocity at the vehicle, z" causality="output" variability="continuous" initial="calculated">
+      <Real unit="m/s"/>
+    </ScalarVariable>
   </ModelVariables>
   <ModelStructure>
     <Outputs>
@@ -214,6 +309,9 @@
       <Unknown index="17"/>
       <Unknown index="18"/>
       <Unknown index="19"/>
+      <Unknown index="62"/>
+      <Unknown index="63"/>
+      <Unknown index="64"/>
     </Outputs>
     <InitialUnknowns>
       <Unknown index="5"/>
@@ -231,6 +329,9 @@
       <Unknown index="17"/>
       <Unknown index="18"/>
       <Unknown index="19"/>
+      <Unknown index="62"/>
+      <Unknown index="63"/>
+      <Unknown index="64"/>
     </InitialUnknowns>
   </ModelStructure>
 </fmiModelDescription>
