@@ -61,6 +61,21 @@ def tracking_bound(k: float, v_max: float) -> float:
     return 2.0 * _check_positive("v_max", v_max) / _check_positive("k", k)
 
 
+def disturbed_tracking_bound(alpha: float, k: float, v_max: float, d_max: float) -> float:
+    """|r - z| <= 2 v_max / k + 4 sqrt(alpha) d_max / k^2 (m) on r'' = u_a + d with |d| <= d_max (m/s^2).
+
+    From W^2 = |e|^2 + alpha |e + 2 r_dot / k|^2: d enters e + 2 r_dot / k as (2/k) d, so
+    d(W^2)/dt gains 2 alpha (2/k) (e + 2 r_dot / k).d <= (4 sqrt(alpha) / k) W d_max, and
+    W' <= -(k/2) W + v_max + (2 sqrt(alpha) / k) d_max: W, hence |e|, stays below the ratio (MATH.md).
+    """
+    alpha = _check_positive("alpha", alpha)
+    k = _check_positive("k", k)
+    d_max = float(d_max)
+    if not (math.isfinite(d_max) and d_max >= 0.0):
+        raise InterfaceError(f"d_max must be a finite number >= 0, got {d_max!r}")
+    return tracking_bound(k, v_max) + 4.0 * math.sqrt(alpha) * d_max / k**2
+
+
 def input_bound(alpha: float, k: float, v_max: float) -> float:
     """k v_max (1 + 1/(2 alpha)): the largest |u_a| (m/s^2) of the interface while W <= 2 v_max / k.
 

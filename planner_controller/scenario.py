@@ -13,7 +13,8 @@ request names), ``sensor_range`` (cells), ``cycles``; ``[planner]`` ``fallback``
 ``start`` cell, ``v_max`` and ``v_slow`` (m/s, speeds of the kinematic model), ``yaw`` (rad);
 ``[controller]`` ``kind`` (``asr`` or ``pd``), ``u_max`` (m/s^2), ``alpha``, ``k`` (1/s), PD gains,
 ``gains`` (a TOML file of these keys, relative to the scenario; the scenario's own keys override it);
-``[plant]`` ``fmu`` (relative to the scenario; default: this repo's quadrotor), ``parameters`` (FMU
+``[plant]`` ``fmu`` (relative to the scenario; default: this repo's quadrotor), ``config`` (a named
+parameter set of the quadrotor FMU, plant_fmu/configurations.py), ``parameters`` (FMU
 parameter overrides), ``[plant.variables]`` (a name map for a foreign FMU); ``[run]`` ``duration`` (s),
 ``mode``, ``dt`` (s), ``hold`` (s).
 
@@ -74,6 +75,7 @@ from planner_controller.ltl import (
 )
 from planner_controller.planner import DEFAULT_PATIENCE, MissionSpec, check_mission
 from planner_controller.vector_field import RouteError, exit_facet
+from plant_fmu.configurations import CONFIGURATIONS
 from protocol.messages import ACC_CAP, MAX_NAME_LEN, MAX_PARAMS, PARAM_CAP, POS_CAP, TIME_MAX
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -639,14 +641,17 @@ def _load_gains(path: Path) -> dict[str, Any]:
 
 
 def _plant(r: _Reader, data: Any) -> PlantSpec:
-    p = r.table(data, "plant", ("fmu", "parameters", "variables"))
+    p = r.table(data, "plant", ("fmu", "config", "parameters", "variables"))
     fmu = r.path(p, "fmu", "plant", DEFAULT_FMU)
     if fmu != DEFAULT_FMU:  # the default FMU is built on demand by the runtime
         r.existing_file(fmu, "plant.fmu", "an existing FMU file")
     params = r.table(p.get("parameters"), "plant.parameters", None)
-    if len(params) > MAX_PARAMS:
-        raise r.error("plant.parameters", f"at most {MAX_PARAMS} parameter overrides", f"{len(params)}")
-    parameters = {}
+    parameters: dict[str, float] = {}
+    if "config" in p:  # a named parameter set; the file's own parameters win
+        parameters.update(CONFIGURATIONS[r.string(p, "config", "plant", None, tuple(CONFIGURATIONS))])
+    if len(parameters.keys() | params.keys()) > MAX_PARAMS:
+        raise r.error("plant.parameters", f"at most {MAX_PARAMS} parameter overrides (with plant.config's)",
+                      f"{len(parameters.keys() | params.keys())}")
     for name in params:
         r.name(name, f"plant.parameters.{name}", "a parameter name")
         parameters[name] = r.number(params, name, "plant.parameters", lo=-PARAM_CAP, hi=PARAM_CAP,

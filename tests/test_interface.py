@@ -13,6 +13,7 @@ from planner_controller.interface import (
     PdController,
     check_input_bound,
     clamp_norm,
+    disturbed_tracking_bound,
     input_bound,
     simulation_function,
     sufficient_bound,
@@ -263,3 +264,49 @@ def test_invalid_parameters_are_rejected(make):
 def test_both_laws_are_acceleration_laws_with_their_names():
     assert isinstance(AsrInterface(), AccelerationLaw) and AsrInterface.name == "asr"
     assert isinstance(PdController(), AccelerationLaw) and PdController.name == "pd"
+
+
+def fly_disturbed(alpha: float, k: float, v_max: float, disturbance, seconds: float = 40.0, seed: int = 0):
+    """r'' = u_a + d on an exact double integrator (no clamp), z' = v with |v| = v_max in a direction that
+    changes every 2 s at random; d = disturbance(e, r_dot). Returns the largest |e| and the last (m)."""
+    rng = np.random.default_rng(seed)
+    law = AsrInterface(alpha=alpha, k=k, u_max=1e9)
+    z, r, r_dot, h, worst = np.zeros(3), np.zeros(3), np.zeros(3), 1e-3, 0.0
+    v = np.zeros(3)
+    for n in range(int(seconds / h)):
+        if n % 2000 == 0:
+            direction = rng.normal(size=3)
+            v = v_max * direction / np.linalg.norm(direction)
+        u = law.raw_command(v, z, r, r_dot) + disturbance(r - z, r_dot)
+        r, r_dot, z = r + h * r_dot + 0.5 * h * h * u, r_dot + h * u, z + h * v
+        worst = max(worst, float(np.linalg.norm(r - z)))
+    return worst, float(np.linalg.norm(r - z))
+
+
+@pytest.mark.parametrize("alpha, k, d_max", [(1.0, 1.0, 0.3), (0.185, 1.0, 0.3), (4.0, 2.0, 1.0), (0.5, 3.0, 2.0)])
+def test_disturbed_tracking_bound_holds_against_the_worst_disturbance(alpha, k, d_max):
+    """d = d_max along e + 2 r_dot / k, the direction that makes W grow fastest (the bound's derivation)."""
+    def worst(e, r_dot):
+        q = e + 2.0 * r_dot / k
+        norm = np.linalg.norm(q)
+        return d_max * q / norm if norm > 0 else np.zeros(3)
+
+    bound = disturbed_tracking_bound(alpha, k, 0.8, d_max)
+    assert fly_disturbed(alpha, k, 0.8, worst)[0] <= bound
+    assert bound == pytest.approx(2 * 0.8 / k + 4 * math.sqrt(alpha) * d_max / k**2)
+
+
+@pytest.mark.parametrize("alpha", [0.185, 1.0, 4.0])
+def test_a_constant_disturbance_uses_a_fixed_share_of_the_disturbance_term(alpha):
+    """With v = 0 a constant d gives the steady error d / (k^2 (1 + alpha) / (4 alpha)): sqrt(alpha)/(1 + alpha)
+    of the term 4 sqrt(alpha) d / k^2, so the term is not vacuous (half of it at alpha = 1)."""
+    k, d = 1.0, np.array([0.0, 0.4, 0.0])
+    worst, steady = fly_disturbed(alpha, k, 1e-12, lambda e, r_dot: d, seconds=60.0)
+    term = disturbed_tracking_bound(alpha, k, 1e-12, 0.4)
+    assert steady == pytest.approx(term * math.sqrt(alpha) / (1 + alpha), rel=1e-3)
+    assert worst <= term
+
+
+def test_disturbed_bound_rejects_a_negative_disturbance():
+    with pytest.raises(InterfaceError, match="d_max"):
+        disturbed_tracking_bound(1.0, 1.0, 1.0, -0.1)

@@ -260,6 +260,8 @@ BAD_FILES = [
         "plant.parameters", "a table", "number 5"),
     bad("acceleration limit beyond the protocol's cap", scenario_text(rest="[controller]\nu_max = 5000.0"),
         "controller.u_max", "an acceleration in [0.01, 1000] m/s^2", "number 5000.0"),
+    bad("unknown plant configuration", scenario_text(rest='[plant]\nconfig = "stormy"'),
+        "plant.config", "one of 'ideal', 'actuated', 'wind'", "string 'stormy'"),
 ]
 
 
@@ -605,3 +607,12 @@ def test_no_value_in_any_mission_field_escapes_as_anything_but_a_one_line_scenar
     load(path)  # the base file is valid
     values = [*FUZZ_VALUES, '"GF"', '"photo U"', '"F (photo"', '"assist |"', '"(assist"', "[[9, 9, 9]]"]
     assert fuzz_rejections(path, MISSION_FUZZ_BASE, values) > 550
+
+
+def test_a_named_plant_configuration_gives_its_parameters_and_the_file_overrides_them(tmp_path):
+    from plant_fmu.configurations import WIND
+
+    path = tmp_path / "scenario.toml"
+    path.write_text(scenario_text(rest='[plant]\nconfig = "wind"\nparameters = {wind_x = -2.0, mass = 4.5}'))
+    parameters = dict(load(path).plant.parameters)
+    assert parameters == {**WIND, "wind_x": -2.0, "mass": 4.5}
