@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from planner_controller import report, report_figures
+from planner_controller import conditions, report, report_figures
 from planner_controller.batch import (
     RESULT_TIMEOUT_S,
     ExperimentInputError,
@@ -384,9 +384,54 @@ def run_experiments(out: Path | None = None, config: ExperimentConfig = FULL, wo
     outcomes = {name: study.outcomes or [] for name, study in studies.items()}
     wall = progress.elapsed()
     results = collect(plan, outcomes, tuned, tuning_note, workers, wall)
+    results["E7"] = run_e7(plan, workers, stream)
     results["figures"] = report_figures.draw(folder, results)
+    e7_figure = folder / report.FIGURES / "e7_conditions.png"
+    if conditions.draw(folder, results, e7_figure):
+        results["figures"]["E7"] = [{"file": f"{report.FIGURES}/{e7_figure.name}",
+                                     "caption": "E7: highest safe v_max, ASR / PD, per condition"}]
     report_path = report.write(folder, results)
     return ExperimentResult(folder, report_path, results, progress.elapsed(), len(results["errors"]))
+
+
+# ---- E7, the conditions map (conditions.py), after E1-E6 so that its wall time is its own ------------------
+
+
+def e7_e4_job(plan: Plan, alpha: float) -> Job:
+    """E4's mission flown again with the ASR's alpha replaced."""
+    job = plan.mission_job(SURVEILLANCE, "e7")
+    return dataclasses.replace(job, name=f"{job.name}-a{alpha:g}",
+                               controller=dataclasses.replace(job.controller, kind="asr", alpha=alpha))
+
+
+def run_e7(plan: Plan, workers: int, stream: TextIO,
+           config: conditions.ConditionsConfig | None = None) -> dict[str, Any]:
+    """Fly E7's sweeps and E4 at the thesis-implied alpha on batch.py's scheduler; results.json's "E7".
+    `config`: the grid (default: conditions.QUICK for a quick plan, else conditions.FULL)."""
+    config = config or (conditions.QUICK if plan.config.quick else conditions.FULL)
+    studies = conditions.studies(plan, config, plan.scenario(COMPARISON).controller, COMPARISON)
+    if optional_scenario(plan, SURVEILLANCE) is None:
+        studies["E7 E4"] = Study("E7 E4", all_at_once([e7_e4_job(plan, config.e4_alpha)]), 1, sequential=False)
+    progress = Progress(stream)
+    try:
+        with WorkerPool(workers) as pool:
+            scheduler = Scheduler(pool, workers, progress)
+            for study in studies.values():
+                scheduler.add(study)
+            while scheduler.step("E7"):
+                pass
+    finally:
+        progress.close()
+    found = {name: study.outcomes or [] for name, study in studies.items()}
+    e4 = None
+    for o in found.pop("E7 E4", []):
+        e4 = {"alpha": config.e4_alpha, "name": o.job.name, "error": o.error, "steady": None}
+        if o.folder is not None:
+            e4["steady"] = _steady(report.RunFolder(o.folder, plan.folder))
+            e4["run"] = report.relative(o.folder / "metrics.json", plan.folder)
+    unique = {o.job.key: o for group in found.values() for o in group}
+    ran = sum(o.folder is not None for o in unique.values()) + (e4 is not None)
+    return conditions.collect(plan.folder, found, config, e4, progress.elapsed(), ran)
 
 
 # ---- results.json -----------------------------------------------------------------------------------------
@@ -450,6 +495,8 @@ def collect(plan: Plan, outcomes: Mapping[str, list[Outcome]], tuned: Mapping[st
     for kind in ("asr", "pd"):
         e1["sweeps"][kind] = {"thesis_max_safe_v_max": THESIS_MAX_SAFE[kind],
                               **_sweep(folder, outcomes[f"E1 {kind}"], report.E1_BOUNDARY_KEYS, shown=True)}
+        e1["sweeps"][kind]["tolerant_max_safe_v_max"] = conditions.highest(
+            outcomes[f"E1 {kind}"], [conditions.tolerably_safe(o) for o in outcomes[f"E1 {kind}"]])
     results["E1"] = e1
 
     e2_rows = []
@@ -545,6 +592,12 @@ def summary(result: ExperimentResult) -> str:
         lines.append(f"  E6 double integrator: max error / bound {max(ratios):.3f}")
     if result.errors:
         lines.append(f"  {result.errors} run(s) failed (an error or a plant fault): see 'Runs that failed'")
+    e7 = r.get("E7")
+    lines.append(f"  E1-E6: {r['run_count']} runs in {r['wall_time_s']:.1f} s of wall time")
+    if e7:
+        lines.append(f"  E7: {e7['run_count']} runs in {e7['wall_time_s']:.1f} s of wall time")
+        for verdict in conditions.verdicts(r):
+            lines.append(f"  {verdict[1]}: {verdict[0]}")
     lines.append(f"wall time: {result.wall_time_s:.1f} s")
     return "\n".join(lines)
 

@@ -448,9 +448,11 @@ def _e1(md: Markdown, r: Mapping[str, Any], figures: Mapping[str, list]) -> None
            f"Route `{e1['route']}`{_route_text(e1.get('route_shape'))}, v_max on the "
            f"grid {grid[0]:g} ... {grid[-1]:g} m/s ({len(grid)} speeds), ASR and PD, the same u_max.")
     md.table(["controller", "thesis (m/s)", "ours: v_max (m/s)", "max excursion (m)", "max error (m)",
-              "next step (m/s)", "its status", "its max excursion (m)", "runs"],
+              "next step (m/s)", "its status", "its max excursion (m)", "5 cm: v_max (m/s)", "runs"],
              [[kind.upper(), f"{s['thesis_max_safe_v_max']:g}", *cells(s["boundary"], E1_BOUNDARY_KEYS),
-               *_next(s), _runs(md, s)] for kind, s in sweeps.items()])
+               *_next(s), speed(s.get("tolerant_max_safe_v_max")), _runs(md, s)] for kind, s in sweeps.items()])
+    md.add("Strict (ours: v_max): never outside the assigned cells on any 5 ms tick; 5 cm: never more than "
+           "0.05 m outside them (the thesis judged by eye from its plots).")
     md.figures(figures.get("E1", []))
     md.add("Every run of the sweep (excursion: the largest distance of r outside the assigned cells):")
     headers = ("status", "left cells", "excursion (m)", "max error (m)", "run")
@@ -668,11 +670,14 @@ def _failures(md: Markdown, r: Mapping[str, Any]) -> None:
 
 def render(results: Mapping[str, Any], links: bool = True) -> str:
     """report.md from results.json (with `links`, each row links to its run's metrics.json)."""
+    from planner_controller import conditions  # E7 and the verdicts; it builds on this module
+
     md = Markdown(links)
     figures = results.get("figures", {})
     _header(md, results)
+    conditions.render_verdicts(md, results)
     _summary(md, results)
-    for section in (_e1, _e2, _e3, _e4, _e5, _e6):
+    for section in (_e1, _e2, _e3, _e4, _e5, _e6, conditions.render):
         section(md, results, figures)
     _differences(md, results)
     _failures(md, results)

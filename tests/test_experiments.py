@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner_controller import cli, experiments, report
+from planner_controller import cli, conditions, experiments, report
 from planner_controller.scenario import ControllerSpec, ScenarioError, load
 
-SECTIONS = ("## Summary", "## E1.", "## E2.", "## E3.", "## E4.", "## E5.", "## E6.",
+SECTIONS = ("## Verdicts", "## Summary", "## E1.", "## E2.", "## E3.", "## E4.", "## E5.", "## E6.", "## E7.",
             "## Where our numbers differ from the thesis's, and why")
 TUNED_ALPHA = 2.0  # the hand-written "tuned" gains of the fixture, to see them arrive in E6's runs
 TUNED_KP = 2.5
@@ -341,3 +341,111 @@ def test_a_gains_file_loads_through_the_scenario_loader_and_a_scenario_is_not_on
     assert (spec.alpha, spec.k, spec.gains_file) == (0.5, 2.5, gains.resolve())
     with pytest.raises(ScenarioError, match="controller"):  # the tuning folder also holds scenarios
         experiments.controller_from_gains(experiments.COMPARISON, tmp_path / "probe.toml")
+
+
+# ---- E7, the conditions map ----------------------------------------------------------------------------
+
+
+def test_e7_runs_on_the_quick_grid_with_both_criteria(quick):
+    result, _ = quick
+    e7 = result.results["E7"]
+    config = conditions.QUICK
+    assert len(e7["sweeps"]) == len(config.plants) * len(config.u_maxes) * (len(config.alphas) + 1)
+    assert e7["run_count"] > 0 and e7["wall_time_s"] > 0
+    for sweep in e7["sweeps"]:
+        speeds = [run["v_max"] for run in sweep["runs"]]
+        assert speeds == list(config.grid[:len(speeds)])
+        for run in sweep["runs"]:  # each run's numbers are its own metrics.json's
+            metrics = json.loads((result.folder / run["run"]).read_text())
+            assert run["excursion_m"] == metrics["max_excursion_m"]
+            assert run["safe"] == (metrics["completed"] and not metrics["left_assigned_cells"])
+        # the sweep stops at its first run beyond the tolerance, and strict <= tolerant
+        beyond = [not (r["status"] == "goal" and r["excursion_m"] <= conditions.TOLERANCE_M)
+                  for r in sweep["runs"]]
+        assert not any(beyond[:-1])
+        strict = report.max_safe_speed(speeds, [r["safe"] for r in sweep["runs"]])
+        assert sweep["strict"] == strict
+        assert (sweep["tolerant"] or 0.0) >= (strict or 0.0)
+    text = result.report.read_text()
+    assert "thesis conditions reproduced (strict)" in text and "thesis conditions reproduced (5 cm)" in text
+    assert (result.folder / "figures" / "e7_conditions.png").is_file()
+
+
+def test_e7_plant_conditions_reach_the_plant(quick):
+    """The 0.3 s delay is in the runs' scenario files, and it makes the vehicle leave its cells by more."""
+    result, _ = quick
+    sweeps = {(s["kind"], s["path"]): s for s in result.results["E7"]["sweeps"]}
+    for kind in ("asr", "pd"):
+        ideal, delayed = sweeps[(kind, "ideal")]["runs"][0], sweeps[(kind, "delay")]["runs"][0]
+        assert ideal["v_max"] == delayed["v_max"]
+        assert delayed["excursion_m"] > ideal["excursion_m"]
+        scenario = (result.folder / delayed["run"]).parent / "scenario.toml"
+        assert "command_delay = 0.3" in scenario.read_text()
+
+
+def test_e4_at_the_thesis_alpha_has_that_alpha_s_steady_lag(quick):
+    result, _ = quick
+    e4 = result.results["E7"]["e4"]
+    assert e4["alpha"] == conditions.THESIS_ALPHA
+    steady = e4["steady"]
+    metrics = json.loads((result.folder / e4["run"]).read_text())
+    assert metrics["interface"]["alpha"] == conditions.THESIS_ALPHA
+    assert steady["predicted_lag_m"] == pytest.approx(
+        2 * conditions.THESIS_ALPHA * steady["median_speed"] / (1 + conditions.THESIS_ALPHA))
+
+
+def outcome_at(tmp_path: Path, v_max: float, excursion: float, completed: bool = True) -> experiments.Outcome:
+    folder = tmp_path / f"run-{v_max}"
+    folder.mkdir()
+    (folder / "metrics.json").write_text(json.dumps({"max_excursion_m": excursion}))
+    return experiments.Outcome(job(v_max), folder, "goal" if completed else "time_limit", None, None, completed,
+                               excursion > 0.0)
+
+
+@pytest.mark.parametrize(("excursions", "flown", "strict", "tolerant"), [
+    ([0.0, 0.01, 0.06], 3, 0.2, 0.3), ([0.0, 0.0, 0.0], 3, 0.4, 0.4), ([0.07], 1, None, None),
+    ([0.0, 0.05, 0.0], 3, 0.2, 0.4)])
+def test_a_tolerant_sweep_stops_beyond_5_cm_and_gives_both_answers(tmp_path, excursions, flown, strict, tolerant):
+    jobs = [job(v) for v in (0.2, 0.3, 0.4)]
+    steps = conditions.until_beyond_tolerance(jobs)
+    batch, outcomes = next(steps), None
+    try:
+        while True:
+            (current,) = batch
+            batch = steps.send([outcome_at(tmp_path, current.v_max, excursions[jobs.index(current)])])
+    except StopIteration as stop:
+        outcomes = stop.value
+    assert len(outcomes) == flown
+    assert conditions.highest(outcomes, [o.safe for o in outcomes]) == strict
+    assert conditions.highest(outcomes, [conditions.tolerably_safe(o) for o in outcomes]) == tolerant
+
+
+def test_a_condition_s_scenario_file_carries_its_parameters(tmp_path):
+    condition = conditions.PlantCondition("delay 0.2 s, moderate wind", "delay", 0.2, True)
+    path = conditions.scenario_file(experiments.COMPARISON, condition, tmp_path)
+    assert dict(load(path).plant.parameters) == condition.parameters()
+    assert condition.parameters()["command_delay"] == 0.2 and condition.parameters()["wind_x"] == 3.0
+
+
+def synthetic_results(asr: float, pd: float, pairs: list[tuple[float, float]]) -> dict:
+    """The parts of results.json the verdicts read: E1's answers and E7's pairs (ASR, PD) (strict)."""
+    entries = [{"alpha": 0.185, "u_max": 7.0, "plant": f"plant {i}", "wind": False,
+                "strict": {"asr": a, "pd": p, "asr_ahead": a > p}, "tolerant": {"asr": a, "pd": p,
+                                                                               "asr_ahead": a > p}}
+               for i, (a, p) in enumerate(pairs)]
+    return {"E1": {"sweeps": {"asr": {"max_safe_v_max": asr}, "pd": {"max_safe_v_max": pd}}},
+            "E2": {"rows": []}, "E3": {"rows": []}, "E4": {}, "thesis_steady_error": 0.15,
+            "E7": {"pairs": entries, "thesis_alpha": 0.185,
+                   "closest": {c: conditions.closest_to_thesis(entries, c) for c in ("strict", "tolerant")}}}
+
+
+@pytest.mark.parametrize(("asr", "pd", "pairs", "ordering", "speeds"), [
+    (1.4, 0.9, [], conditions.REPRODUCED, conditions.REPRODUCED),
+    (1.5, 0.9, [], conditions.REPRODUCED, conditions.NOT_REPRODUCED),
+    (1.1, 1.2, [(1.3, 1.1), (1.0, 1.2)], conditions.UNDER_CONDITIONS, conditions.NOT_REPRODUCED),
+    (1.1, 1.2, [(1.4, 0.9)], conditions.UNDER_CONDITIONS, conditions.UNDER_CONDITIONS),
+    (1.1, 1.2, [(1.0, 1.2)], conditions.NOT_REPRODUCED, conditions.NOT_REPRODUCED)])
+def test_verdicts_follow_the_results(asr, pd, pairs, ordering, speeds):
+    found = {claim: verdict for claim, verdict, _ in conditions.verdicts(synthetic_results(asr, pd, pairs))}
+    assert found["The ASR interface stays in its cells at higher speeds than PD (section 6.2)"] == ordering
+    assert found["ASR safe up to 1.4 m/s, PD up to 0.9 m/s (section 6.2)"] == speeds

@@ -1,0 +1,445 @@
+"""E7, the conditions map: where does the thesis's "ASR 1.4 m/s against PD 0.9 m/s" hold?
+
+The thesis states neither the interface's alpha, nor u_max, nor its plant's lag (MATH.md, "Interface of the
+approximate simulation relation"). E7 sweeps v_max on the comparison route for the ASR interface and the PD
+baseline over a grid of them, on the quadrotor FMU:
+
+- alpha: 1 (our default) and 0.185, the value the thesis's "about 0.15 m" steady error implies at E4's leg
+  speed (alpha = l / (2 |v| - l), l = 0.15 m, |v| = 0.48 m/s);
+- u_max: 4 m/s^2 (ours) and the value the paper's sufficient condition
+  k (v_max / 2)(1 + |1 - 1/alpha| + 2/sqrt(alpha)) <= u_max needs at alpha = 0.185 and the thesis's 1.4 m/s;
+- the plant's command path: ideal, a first-order lag of 0.1, 0.2, 0.3 s on the acceleration command, or a
+  transport delay of 0.1, 0.2, 0.3 s (the FMU's command_lag and command_delay, which model the thesis's
+  Simulink-over-UDP loop);
+- wind: none, or moderate (plant_fmu/configurations.py: 3 m/s mean wind with MIL-F-8785C turbulence).
+
+Each sweep goes up the speed grid until a run fails or leaves its cells by more than TOLERANCE_M, so it gives
+two answers: the strict highest safe v_max (never outside the cells on any 5 ms tick, as E1) and the tolerant
+one (never more than 5 cm outside: the thesis judged by eye from its plots, where 5 cm on a 1 m cell is a
+line's width). The verdicts at the top of the report come from these results (`verdicts`).
+
+The runs are `batch.Job`s (one scenario file per plant condition, written into the experiments folder) fed to
+batch.py's Scheduler, after E1-E6, so their wall time is measured on its own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from planner_controller import report
+from planner_controller.batch import Job, Outcome, Steps, Study
+from planner_controller.interface import sufficient_bound
+from planner_controller.scenario import ControllerSpec
+from plant_fmu.configurations import MODERATE_WIND
+
+TOLERANCE_M = 0.05  # m outside the assigned cells that the tolerant criterion allows
+THESIS_ALPHA = 0.185  # 1, from the thesis's 0.15 m steady error at 0.48 m/s (MATH.md)
+THESIS_SPEEDS = {"asr": 1.4, "pd": 0.9}  # m/s, thesis section 6.2
+THESIS_U_MAX = round(sufficient_bound(THESIS_ALPHA, 1.0, THESIS_SPEEDS["asr"]), 1)  # m/s^2, 7.0
+STEADY_MATCH_M = 0.03  # m: a steady error within this of the thesis's 0.15 m reproduces it
+
+
+@dataclass(frozen=True)
+class PlantCondition:
+    """One setting of the FMU's command path and wind."""
+
+    name: str  # as the report shows it
+    kind: str  # "ideal", "lag" or "delay"
+    seconds: float  # s, the lag's time constant or the delay (0 for ideal)
+    wind: bool  # moderate wind on
+
+    def parameters(self) -> dict[str, float]:
+        """The FMU parameter overrides of this condition."""
+        values = dict(MODERATE_WIND) if self.wind else {}
+        if self.kind == "lag":
+            values["command_lag"] = self.seconds
+        elif self.kind == "delay":
+            values["command_delay"] = self.seconds
+        return values
+
+
+def plant_conditions(path: Iterable[tuple[str, float]], winds: Iterable[bool]) -> tuple[PlantCondition, ...]:
+    """Every (command path, wind) pair, named."""
+    out = []
+    for wind in winds:
+        for kind, seconds in path:
+            label = "ideal" if kind == "ideal" else f"{kind} {seconds:g} s"
+            out.append(PlantCondition(f"{label}, {'moderate wind' if wind else 'no wind'}", kind, seconds, wind))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class ConditionsConfig:
+    """The E7 grid."""
+
+    alphas: tuple[float, ...]  # 1, the ASR's alpha values
+    u_maxes: tuple[float, ...]  # m/s^2
+    plants: tuple[PlantCondition, ...]
+    grid: tuple[float, ...]  # m/s, ascending sweep speeds
+    e4_alpha: float  # 1, E4 flown again at this alpha
+
+    def __post_init__(self) -> None:
+        for name in ("alphas", "u_maxes", "plants", "grid"):
+            if not getattr(self, name):
+                raise ValueError(f"conditions config: {name} must not be empty")
+        if any(b <= a for a, b in zip(self.grid, self.grid[1:], strict=False)):
+            raise ValueError(f"conditions config: grid must be strictly ascending, found {self.grid}")
+
+
+PATHS = (("ideal", 0.0), ("lag", 0.1), ("lag", 0.2), ("lag", 0.3), ("delay", 0.1), ("delay", 0.2), ("delay", 0.3))
+FULL = ConditionsConfig(alphas=(1.0, THESIS_ALPHA), u_maxes=(4.0, THESIS_U_MAX),
+                        plants=plant_conditions(PATHS, (False, True)),
+                        grid=tuple(round(0.1 * n, 1) for n in range(2, 31)), e4_alpha=THESIS_ALPHA)
+QUICK = ConditionsConfig(alphas=(THESIS_ALPHA,), u_maxes=(THESIS_U_MAX,),
+                         plants=plant_conditions((("ideal", 0.0), ("delay", 0.3)), (False,)),
+                         grid=(0.9, 1.5), e4_alpha=THESIS_ALPHA)
+
+
+def excursion(outcome: Outcome) -> float | None:
+    """The run's largest distance outside its assigned cells (m), from its metrics.json."""
+    if outcome.folder is None:
+        return None
+    return json.loads((outcome.folder / "metrics.json").read_text()).get("max_excursion_m")
+
+
+def tolerably_safe(outcome: Outcome, tolerance: float = TOLERANCE_M) -> bool:
+    """Completed, and never more than `tolerance` (m) outside the assigned cells."""
+    gap = excursion(outcome)
+    return outcome.completed and gap is not None and gap <= tolerance
+
+
+def until_beyond_tolerance(jobs: Iterable[Job], tolerance: float = TOLERANCE_M) -> Steps:
+    """A sweep in ascending speed that stops at its first run that is unsafe even with the tolerance (it
+    decides both the strict and the tolerant highest safe speed)."""
+    outcomes: list[Outcome] = []
+    for job in jobs:
+        (outcome,) = yield [job]
+        outcomes.append(outcome)
+        if not tolerably_safe(outcome, tolerance):
+            break
+    return outcomes
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """One E7 sweep: a controller on a plant condition."""
+
+    kind: str  # "asr" or "pd"
+    alpha: float | None  # 1, None for PD
+    u_max: float  # m/s^2
+    plant: PlantCondition
+
+    @property
+    def name(self) -> str:
+        gains = f"alpha={self.alpha:g} " if self.alpha is not None else ""
+        return f"E7 {self.kind} {gains}u_max={self.u_max:g} {self.plant.name}"
+
+
+def scenario_file(base: Path, plant: PlantCondition, folder: Path) -> Path:
+    """The base scenario with the plant condition's parameters in a [plant] section, in folder."""
+    text = base.read_text()
+    if "[plant]" in text:
+        raise ValueError(f"{base}: E7 adds its own [plant] section, the file must not have one")
+    params = plant.parameters()
+    body = ", ".join(f"{key} = {json.dumps(value)}" for key, value in params.items())
+    slug = plant.name.replace(", ", "-").replace(" ", "").replace(".", "p")
+    path = folder / f"{base.stem}-{slug}.toml"
+    path.write_text(text + (f"\n# E7: {plant.name}\n[plant]\nparameters = {{{body}}}\n" if params else ""))
+    return path
+
+
+def sweeps(config: ConditionsConfig) -> list[Sweep]:
+    """Every sweep of the grid: the ASR at each alpha, PD (alpha does not enter it)."""
+    out = []
+    for plant in config.plants:
+        for u_max in config.u_maxes:
+            out.extend(Sweep("asr", alpha, u_max, plant) for alpha in config.alphas)
+            out.append(Sweep("pd", None, u_max, plant))
+    return out
+
+
+def studies(plan: Any, config: ConditionsConfig, base: ControllerSpec, route: Path) -> dict[str, Study]:
+    """E7's studies (plan: experiments.Plan, whose route_job makes the jobs)."""
+    folder = plan.folder / "e7-scenarios"
+    folder.mkdir(parents=True, exist_ok=True)
+    files = {plant: scenario_file(route, plant, folder) for plant in config.plants}
+    out = {}
+    for sweep in sweeps(config):
+        changes: dict[str, Any] = {"kind": sweep.kind, "u_max": sweep.u_max}
+        if sweep.alpha is not None:
+            changes["alpha"] = sweep.alpha
+        controller = dataclasses.replace(base, **changes)
+        tag = f"-u{sweep.u_max:g}-{files[sweep.plant].stem.split('-', 1)[1]}"
+        if sweep.alpha is not None:
+            tag = f"-a{sweep.alpha:g}{tag}"
+        jobs = [plan.route_job(files[sweep.plant], v, controller, "e7", tag) for v in config.grid]
+        out[sweep.name] = Study(sweep.name, until_beyond_tolerance(jobs), len(jobs), sequential=True)
+    return out
+
+
+# ---- results ----------------------------------------------------------------------------------------------
+
+
+def highest(outcomes: Sequence[Outcome], safe: Sequence[bool]) -> float | None:
+    return report.max_safe_speed([o.job.v_max for o in outcomes], safe)
+
+
+def collect_sweeps(folder: Path, found: Mapping[str, list[Outcome]], config: ConditionsConfig) -> list[dict]:
+    """One entry per sweep: its condition, the strict and tolerant highest safe v_max, the runs."""
+    rows = []
+    for sweep in sweeps(config):
+        outcomes = found.get(sweep.name) or []
+        runs = [{"v_max": o.job.v_max, "status": o.status, "excursion_m": excursion(o), "safe": o.safe,
+                 "run": report.relative(o.folder / "metrics.json", folder) if o.folder else None,
+                 "name": o.job.name} for o in outcomes]
+        rows.append({"kind": sweep.kind, "alpha": sweep.alpha, "u_max": sweep.u_max,
+                     "plant": sweep.plant.name, "path": sweep.plant.kind, "seconds": sweep.plant.seconds,
+                     "wind": sweep.plant.wind,
+                     "strict": highest(outcomes, [o.safe for o in outcomes]),
+                     "tolerant": highest(outcomes, [tolerably_safe(o) for o in outcomes]),
+                     "end_of_grid": bool(outcomes) and tolerably_safe(outcomes[-1]), "runs": runs})
+    return rows
+
+
+def pairs(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Each ASR sweep beside the PD sweep of the same u_max and plant: the ASR's margin over PD."""
+    pd = {(r["u_max"], r["plant"]): r for r in rows if r["kind"] == "pd"}
+    out = []
+    for r in rows:
+        other = pd.get((r["u_max"], r["plant"]))
+        if r["kind"] != "asr" or other is None:
+            continue
+        entry = {"alpha": r["alpha"], "u_max": r["u_max"], "plant": r["plant"], "wind": r["wind"]}
+        for criterion in ("strict", "tolerant"):
+            asr, base = r[criterion], other[criterion]
+            entry[criterion] = {"asr": asr, "pd": base,
+                                "asr_ahead": asr is not None and (base is None or asr > base + 1e-9)}
+        out.append(entry)
+    return out
+
+
+def closest_to_thesis(entries: Sequence[Mapping[str, Any]], criterion: str) -> dict[str, Any] | None:
+    """The condition whose (ASR, PD) is nearest the thesis's (1.4, 0.9) m/s (sum of the two distances)."""
+    def distance(e: Mapping[str, Any]) -> float:
+        c = e[criterion]
+        if c["asr"] is None or c["pd"] is None:
+            return math.inf
+        return abs(c["asr"] - THESIS_SPEEDS["asr"]) + abs(c["pd"] - THESIS_SPEEDS["pd"])
+
+    best = min(entries, key=distance, default=None)
+    if best is None or not math.isfinite(distance(best)):
+        return None
+    return {**best, "criterion": criterion, "distance": distance(best),
+            "exact": distance(best) < 1e-9}
+
+
+def collect(folder: Path, found: Mapping[str, list[Outcome]], config: ConditionsConfig,
+            e4: dict[str, Any] | None, wall_time: float, run_count: int) -> dict[str, Any]:
+    """results.json's "E7"."""
+    rows = collect_sweeps(folder, found, config)
+    entries = pairs(rows)
+    return {"tolerance_m": TOLERANCE_M, "thesis_alpha": THESIS_ALPHA, "thesis_u_max": THESIS_U_MAX,
+            "alphas": list(config.alphas), "u_maxes": list(config.u_maxes), "grid": list(config.grid),
+            "plants": [p.name for p in config.plants], "sweeps": rows, "pairs": entries,
+            "closest": {c: closest_to_thesis(entries, c) for c in ("strict", "tolerant")},
+            "e4": e4, "wall_time_s": wall_time, "run_count": run_count}
+
+
+# ---- the verdicts -----------------------------------------------------------------------------------------
+
+REPRODUCED = "reproduced"
+UNDER_CONDITIONS = "reproduced under stated conditions"
+NOT_REPRODUCED = "not reproduced"
+
+
+def _label(criterion: str) -> str:
+    return "5 cm" if criterion == "tolerant" else "strict"
+
+
+def _condition_text(e: Mapping[str, Any]) -> str:
+    return f"α = {e['alpha']:g}, u_max = {e['u_max']:g} m/s², {e['plant']}"
+
+
+def _ordering_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
+    e1 = r["E1"]["sweeps"]
+    asr, pd = e1["asr"]["max_safe_v_max"], e1["pd"]["max_safe_v_max"]
+    if asr is not None and (pd is None or asr > pd):
+        return REPRODUCED, f"E1 gives ASR {report.speed(asr)} m/s against PD {report.speed(pd)} m/s"
+    e7 = r.get("E7")
+    ahead = {c: [e for e in e7["pairs"] if e[c]["asr_ahead"]] for c in ("strict", "tolerant")} if e7 else {}
+    if e7 and (ahead["strict"] or ahead["tolerant"]):
+        criterion = "strict" if ahead["strict"] else "tolerant"
+        listed = ahead[criterion]
+        shown = "; ".join(f"{_condition_text(e)} (ASR {report.speed(e[criterion]['asr'])}, PD "
+                          f"{report.speed(e[criterion]['pd'])})" for e in listed[:4])
+        more = f", and {len(listed) - 4} more" if len(listed) > 4 else ""
+        return UNDER_CONDITIONS, (f"on our defaults E1 gives ASR {report.speed(asr)} against PD "
+                                  f"{report.speed(pd)} m/s; the ASR is ahead ({_label(criterion)} criterion) in "
+                                  f"{len(listed)} of {len(e7['pairs'])} E7 conditions: {shown}{more}")
+    why = "E7 was not run" if not e7 else f"in none of E7's {len(e7['pairs'])} conditions either"
+    return NOT_REPRODUCED, f"E1 gives ASR {report.speed(asr)} against PD {report.speed(pd)} m/s; {why}"
+
+
+def _speeds_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
+    e1 = r["E1"]["sweeps"]
+    asr, pd = e1["asr"]["max_safe_v_max"], e1["pd"]["max_safe_v_max"]
+    if (asr, pd) == (THESIS_SPEEDS["asr"], THESIS_SPEEDS["pd"]):
+        return REPRODUCED, "E1 gives exactly 1.4 and 0.9 m/s"
+    e7 = r.get("E7")
+    best = (e7 or {}).get("closest", {})
+    exact = [best[c] for c in ("strict", "tolerant") if best.get(c) and best[c]["exact"]]
+    if exact:
+        e = exact[0]
+        return UNDER_CONDITIONS, f"exactly 1.4 and 0.9 m/s ({_label(e['criterion'])} criterion) at {_condition_text(e)}"
+    near = [best[c] for c in ("strict", "tolerant") if best.get(c)]
+    if not near:
+        return NOT_REPRODUCED, "no E7 condition gave both speeds"
+    e = min(near, key=lambda x: x["distance"])
+    c = e[e["criterion"]]
+    return NOT_REPRODUCED, (f"the closest is ASR {report.speed(c['asr'])} and PD {report.speed(c['pd'])} m/s "
+                            f"({_label(e['criterion'])} criterion) at {_condition_text(e)}")
+
+
+def _steady_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
+    thesis = r["thesis_steady_error"]
+    ours = (r["E4"].get("steady") or {}).get("median_m")
+    at = ((r.get("E7") or {}).get("e4") or {}).get("steady") or {}
+    if ours is not None and abs(ours - thesis) <= STEADY_MATCH_M:
+        return REPRODUCED, f"{ours:.3f} m against about {thesis:g} m"
+    alpha = (r.get("E7") or {}).get("thesis_alpha")
+    if at.get("median_m") is not None and abs(at["median_m"] - thesis) <= STEADY_MATCH_M:
+        return UNDER_CONDITIONS, (f"{at['median_m']:.3f} m at α = {alpha:g} (α = 1: {report.fmt(ours)} m), "
+                                  f"against about {thesis:g} m")
+    shown = f"; at α = {alpha:g}: {report.fmt(at.get('median_m'))} m" if at else ""
+    return NOT_REPRODUCED, f"{report.fmt(ours)} m at α = 1{shown}, against about {thesis:g} m"
+
+
+def _bound_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
+    counted, failed = report.flown(r["E2"]["rows"])
+    violated = sum(bool(row["values"].get("bound_violated")) for row in counted)
+    if counted and not violated:
+        return REPRODUCED, f"the bound 2 v_max/k held in all {len(counted)} E2 runs"
+    return NOT_REPRODUCED, f"violated in {violated} of {len(counted)} E2 runs"
+
+
+def _e3_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
+    by_kind = {row["values"].get("controller"): row["values"] for row in r["E3"]["rows"] if row["run"]}
+    asr, pd = by_kind.get("asr", {}), by_kind.get("pd", {})
+    if asr.get("completed") and pd.get("collided"):
+        return REPRODUCED, "the ASR reaches the goal, PD collides"
+    return NOT_REPRODUCED, (f"ASR reaches the goal: {report.fmt(asr.get('completed'))}, PD collides: "
+                            f"{report.fmt(pd.get('collided'))}")
+
+
+def verdicts(r: Mapping[str, Any]) -> list[tuple[str, str, str]]:
+    """(claim, verdict, reason) per thesis claim, from results.json."""
+    return [
+        ("The ASR interface stays in its cells at higher speeds than PD (section 6.2)", *_ordering_verdict(r)),
+        ("ASR safe up to 1.4 m/s, PD up to 0.9 m/s (section 6.2)", *_speeds_verdict(r)),
+        ("The tracking error stays within 2 v_max/k (figures 40-42)", *_bound_verdict(r)),
+        ("At 0.8 m/s in the narrow passage the ASR gets through, PD collides (figures 35-36)", *_e3_verdict(r)),
+        ("The steady error after turns is about 0.15 m (section 6.3)", *_steady_verdict(r)),
+    ]
+
+
+# ---- the report's parts -----------------------------------------------------------------------------------
+
+CRITERIA = f"""\
+**Criteria.** *Strict*: the run reached its goal and the vehicle was never outside its assigned cells, on
+any 5 ms tick (E1's). *5 cm*: the run reached its goal and the vehicle was never more than {TOLERANCE_M:g} m
+outside them (the thesis judged by eye from its plots). A sweep's answer is the highest grid speed at which
+the run, and the run at every lower speed, met the criterion."""
+
+
+def render_verdicts(md: Any, r: Mapping[str, Any]) -> None:
+    """The verdict per thesis claim, at the top of the report (md: report.Markdown)."""
+    md.add("## Verdicts", "", "Per claim of the thesis, from this run's results (E1-E7):")
+    md.table(["thesis claim", "verdict", "why"], verdicts(r))
+
+
+def _cell(e: Mapping[str, Any] | None, criterion: str) -> str:
+    if e is None:
+        return "n/a"
+    c = e[criterion]
+    mark = " (ASR ahead)" if c["asr_ahead"] else ""
+    return f"{report.speed(c['asr'])} / {report.speed(c['pd'])}{mark}"
+
+
+def render(md: Any, r: Mapping[str, Any], figures: Mapping[str, list]) -> None:
+    """The E7 section (md: report.Markdown)."""
+    e7 = r.get("E7")
+    if not e7:
+        return
+    md.add("## E7. Where the thesis's ordering holds: the conditions map", "",
+           f"The comparison route, ASR against PD, over α ∈ {{{', '.join(f'{a:g}' for a in e7['alphas'])}}}, "
+           f"u_max ∈ {{{', '.join(f'{u:g}' for u in e7['u_maxes'])}}} m/s² ({e7['thesis_u_max']:g} is what the "
+           f"paper's sufficient condition needs at α = {e7['thesis_alpha']:g} and 1.4 m/s), and "
+           f"{len(e7['plants'])} plant conditions (command lag or delay, wind); v_max on "
+           f"{e7['grid'][0]:g} ... {e7['grid'][-1]:g} m/s. {e7['run_count']} runs, {e7['wall_time_s']:.0f} s "
+           "of wall time.", "")
+    md.add(CRITERIA, "")
+    rows = []
+    for criterion in ("strict", "tolerant"):
+        e = e7["closest"].get(criterion)
+        label = _label(criterion)
+        if e is None:
+            rows.append([f"thesis conditions reproduced ({label})", "none found", "", ""])
+            continue
+        c = e[criterion]
+        found = "exactly" if e["exact"] else "closest found"
+        rows.append([f"thesis conditions reproduced ({label})", f"{found}: {_condition_text(e)}",
+                     report.speed(c["asr"]), report.speed(c["pd"])])
+    md.table(["", "conditions", "ASR (m/s)", "PD (m/s)"], rows)
+    md.figures(figures.get("E7", []))
+    md.add("Highest safe v_max, ASR / PD (m/s), strict and 5 cm:")
+    md.table(["α", "u_max (m/s²)", "plant", "strict: ASR / PD", "5 cm: ASR / PD"],
+             [[f"{e['alpha']:g}", f"{e['u_max']:g}", e["plant"], _cell(e, "strict"), _cell(e, "tolerant")]
+              for e in e7["pairs"]])
+    e4 = e7.get("e4")
+    if e4 and e4.get("steady"):
+        s = e4["steady"]
+        md.add(f"**E4 at α = {e4['alpha']:g}.** The surveillance mission flown again with α = {e4['alpha']:g}: "
+               f"steady error after turns {report.fmt(s.get('median_m'))} m at |v| = "
+               f"{report.fmt(s.get('median_speed'))} m/s (the interface's own lag there: "
+               f"{report.fmt(s.get('predicted_lag_m'))} m), against the thesis's about "
+               f"{r['thesis_steady_error']:g} m; run `{e4['name']}`.", "")
+
+
+def draw(folder: Path, r: Mapping[str, Any], path: Path) -> bool:
+    """The map: per alpha, for each (plant, u_max) the ASR's strict margin over PD; False if no E7."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    e7 = r.get("E7")
+    if not e7 or not e7["pairs"]:
+        return False
+    alphas, plants, u_maxes = e7["alphas"], e7["plants"], e7["u_maxes"]
+    fig, axes = plt.subplots(1, len(alphas), figsize=(4.2 * len(alphas) + 1.5, 0.45 * len(plants) + 2.0),
+                             squeeze=False)
+    for ax, alpha in zip(axes[0], alphas, strict=True):
+        margin = [[math.nan] * len(u_maxes) for _ in plants]
+        for e in e7["pairs"]:
+            if e["alpha"] != alpha:
+                continue
+            i, j = plants.index(e["plant"]), u_maxes.index(e["u_max"])
+            c = e["strict"]
+            margin[i][j] = (c["asr"] or 0.0) - (c["pd"] or 0.0)
+            t = e["tolerant"]
+            ax.text(j, i, f"{_cell(e, 'strict').split(' (')[0]}\n5 cm: {report.speed(t['asr'])} / "
+                    f"{report.speed(t['pd'])}", ha="center", va="center", fontsize=7)
+        image = ax.imshow(margin, cmap="RdBu", vmin=-1.0, vmax=1.0, aspect="auto")
+        ax.set_xticks(range(len(u_maxes)), [f"u_max {u:g}" for u in u_maxes])
+        ax.set_yticks(range(len(plants)), plants, fontsize=7)
+        ax.set_title(f"α = {alpha:g}: ASR / PD strict (blue: ASR ahead)", fontsize=9)
+    fig.colorbar(image, ax=axes[0].tolist(), label="ASR - PD, strict (m/s)")
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return True
