@@ -32,9 +32,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from planner_controller import report
 from planner_controller.batch import Job, Outcome, Steps, Study
-from planner_controller.interface import sufficient_bound
+from planner_controller.controller import ExitStatus
+from planner_controller.interface import disturbed_tracking_bound, sufficient_bound
 from planner_controller.scenario import ControllerSpec
 from plant_fmu.configurations import MODERATE_WIND
 
@@ -43,6 +46,8 @@ THESIS_ALPHA = 0.185  # 1, from the thesis's 0.15 m steady error at 0.48 m/s (MA
 THESIS_SPEEDS = {"asr": 1.4, "pd": 0.9}  # m/s, thesis section 6.2
 THESIS_U_MAX = round(sufficient_bound(THESIS_ALPHA, 1.0, THESIS_SPEEDS["asr"]), 1)  # m/s^2, 7.0
 STEADY_MATCH_M = 0.03  # m: a steady error within this of the thesis's 0.15 m reproduces it
+RETRIES = 2  # times a faulted run is flown again
+RETRY_STEP_S = 1e-3  # s added to a retried run's time limit
 
 
 @dataclass(frozen=True)
@@ -92,12 +97,15 @@ class ConditionsConfig:
             raise ValueError(f"conditions config: grid must be strictly ascending, found {self.grid}")
 
 
+# m/s: E1's 0.1 m/s steps where the answers fall (0.6 ... 2.0), coarser below and above, to spare runs
+GRID = (0.2, 0.4, *(round(0.1 * n, 1) for n in range(6, 21)), 2.2, 2.5, 3.0)
 PATHS = (("ideal", 0.0), ("lag", 0.1), ("lag", 0.2), ("lag", 0.3), ("delay", 0.1), ("delay", 0.2), ("delay", 0.3))
 FULL = ConditionsConfig(alphas=(1.0, THESIS_ALPHA), u_maxes=(4.0, THESIS_U_MAX),
                         plants=plant_conditions(PATHS, (False, True)),
-                        grid=tuple(round(0.1 * n, 1) for n in range(2, 31)), e4_alpha=THESIS_ALPHA)
+                        grid=GRID, e4_alpha=THESIS_ALPHA)
 QUICK = ConditionsConfig(alphas=(THESIS_ALPHA,), u_maxes=(THESIS_U_MAX,),
-                         plants=plant_conditions((("ideal", 0.0), ("delay", 0.3)), (False,)),
+                         plants=(*plant_conditions((("ideal", 0.0), ("delay", 0.3)), (False,)),
+                                 *plant_conditions((("ideal", 0.0),), (True,))),
                          grid=(0.9, 1.5), e4_alpha=THESIS_ALPHA)
 
 
@@ -114,12 +122,26 @@ def tolerably_safe(outcome: Outcome, tolerance: float = TOLERANCE_M) -> bool:
     return outcome.completed and gap is not None and gap <= tolerance
 
 
+def faulted(outcome: Outcome) -> bool:
+    """The run says nothing about safety: it raised, or its plant failed or stopped answering."""
+    return outcome.error is not None or outcome.fault is not None or outcome.status in (
+        ExitStatus.PLANT_LOST.value, ExitStatus.PLANT_ERROR.value)
+
+
 def until_beyond_tolerance(jobs: Iterable[Job], tolerance: float = TOLERANCE_M) -> Steps:
     """A sweep in ascending speed that stops at its first run that is unsafe even with the tolerance (it
-    decides both the strict and the tolerant highest safe speed)."""
+    decides both the strict and the tolerant highest safe speed).
+
+    A run that faulted (a plant that stopped answering on a loaded machine) is flown again, up to RETRIES
+    times, each with its time limit RETRY_STEP_S longer: the scheduler flies each distinct run once, and a
+    lockstep run that reaches its goal is the same run whatever its time limit.
+    """
     outcomes: list[Outcome] = []
     for job in jobs:
-        (outcome,) = yield [job]
+        for attempt in range(RETRIES + 1):
+            (outcome,) = yield [dataclasses.replace(job, duration=job.duration + attempt * RETRY_STEP_S)]
+            if not faulted(outcome):
+                break
         outcomes.append(outcome)
         if not tolerably_safe(outcome, tolerance):
             break
@@ -190,20 +212,49 @@ def highest(outcomes: Sequence[Outcome], safe: Sequence[bool]) -> float | None:
     return report.max_safe_speed([o.job.v_max for o in outcomes], safe)
 
 
+MASS_KG = 4.0  # kg, the quadrotor FMU's mass (Corke), for the wind's disturbance acceleration
+
+
+def wind_d_max(peak_speed: float, wind: Mapping[str, float] = MODERATE_WIND) -> float:
+    """An estimate of max |d| (m/s^2) under `wind`: the drag (c/m) |w - v|^2 with |w| at the mean plus three
+    turbulence standard deviations and |v| at the run's peak speed (m/s). Turbulence is Gaussian, so this
+    is a 3-sigma value, not a hard bound."""
+    mean = math.sqrt(sum(wind[f"wind_{a}"] ** 2 for a in "xyz"))
+    sigma = math.sqrt(sum(wind[f"turb_sigma_{a}"] ** 2 for a in "xyz"))
+    return wind["drag_coefficient"] / MASS_KG * (mean + 3.0 * sigma + peak_speed) ** 2
+
+
+def run_entry(folder: Path, o: Outcome, wind: bool) -> dict[str, Any]:
+    """What E7 keeps of a run; for the ASR in wind, its error against the bound with the disturbance term."""
+    entry: dict[str, Any] = {"v_max": o.job.v_max, "status": o.status, "excursion_m": excursion(o),
+                             "safe": o.safe, "name": o.job.name,
+                             "folder": report.relative(o.folder / "metrics.json", folder) if o.folder else None}
+    if o.folder is None or not (wind and o.job.controller.kind == "asr"):
+        return entry
+    run = report.RunFolder(o.folder, folder)
+    trace = run.trace()
+    peak = float(max(np.linalg.norm(np.column_stack([trace[f"rdot_{a}"] for a in "xyz"]), axis=1), default=0.0))
+    d_max = wind_d_max(peak)
+    c = o.job.controller
+    entry.update({"max_error_m": run.metric("max_tracking_error_m"), "d_max": d_max,
+                  "bound_m": 2.0 * o.job.v_max / c.k,
+                  "disturbed_bound_m": disturbed_tracking_bound(c.alpha, c.k, o.job.v_max, d_max)})
+    return entry
+
+
 def collect_sweeps(folder: Path, found: Mapping[str, list[Outcome]], config: ConditionsConfig) -> list[dict]:
     """One entry per sweep: its condition, the strict and tolerant highest safe v_max, the runs."""
     rows = []
     for sweep in sweeps(config):
         outcomes = found.get(sweep.name) or []
-        runs = [{"v_max": o.job.v_max, "status": o.status, "excursion_m": excursion(o), "safe": o.safe,
-                 "run": report.relative(o.folder / "metrics.json", folder) if o.folder else None,
-                 "name": o.job.name} for o in outcomes]
+        runs = [run_entry(folder, o, sweep.plant.wind) for o in outcomes]
         rows.append({"kind": sweep.kind, "alpha": sweep.alpha, "u_max": sweep.u_max,
                      "plant": sweep.plant.name, "path": sweep.plant.kind, "seconds": sweep.plant.seconds,
                      "wind": sweep.plant.wind,
                      "strict": highest(outcomes, [o.safe for o in outcomes]),
                      "tolerant": highest(outcomes, [tolerably_safe(o) for o in outcomes]),
-                     "end_of_grid": bool(outcomes) and tolerably_safe(outcomes[-1]), "runs": runs})
+                     "end_of_grid": bool(outcomes) and tolerably_safe(outcomes[-1]),
+                     "faulted": bool(outcomes) and faulted(outcomes[-1]), "runs": runs})
     return rows
 
 
@@ -215,7 +266,8 @@ def pairs(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
         other = pd.get((r["u_max"], r["plant"]))
         if r["kind"] != "asr" or other is None:
             continue
-        entry = {"alpha": r["alpha"], "u_max": r["u_max"], "plant": r["plant"], "wind": r["wind"]}
+        entry = {"alpha": r["alpha"], "u_max": r["u_max"], "plant": r["plant"], "wind": r["wind"],
+                 "faulted": {"asr": r["faulted"], "pd": other["faulted"]}}
         for criterion in ("strict", "tolerant"):
             asr, base = r[criterion], other[criterion]
             entry[criterion] = {"asr": asr, "pd": base,
@@ -337,6 +389,28 @@ def _e3_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
                             f"{report.fmt(pd.get('collided'))}")
 
 
+def _mission_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
+    e4 = r["E4"]
+    if not (e4.get("row") and e4["row"]["run"]):
+        return NOT_REPRODUCED, f"the mission was not flown ({e4.get('skipped') or 'no run'})"
+    v = e4["row"]["values"]
+    if v.get("mission_consistent") and not v.get("bound_violated"):
+        return REPRODUCED, (f"every visit sequence is consistent with the formula ({report.fmt(v.get('cycles'))} "
+                            "cycles) and the bound held")
+    return NOT_REPRODUCED, (f"consistent: {report.fmt(v.get('mission_consistent'))}, bound violated: "
+                            f"{report.fmt(v.get('bound_violated'))}")
+
+
+def _fine_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
+    e5 = r["E5"]
+    if not (e5.get("row") and e5["row"]["run"]):
+        return NOT_REPRODUCED, f"the fine area was not flown ({e5.get('skipped') or 'no run'})"
+    modes = [switch["mode"] for switch in e5["mode_switches"]]
+    if "fine_resolution" in modes and modes[-1] == "receding_horizon":
+        return REPRODUCED, "modes: " + " -> ".join(["receding_horizon", *modes])
+    return NOT_REPRODUCED, "modes: " + " -> ".join(["receding_horizon", *modes])
+
+
 def verdicts(r: Mapping[str, Any]) -> list[tuple[str, str, str]]:
     """(claim, verdict, reason) per thesis claim, from results.json."""
     return [
@@ -345,6 +419,8 @@ def verdicts(r: Mapping[str, Any]) -> list[tuple[str, str, str]]:
         ("The tracking error stays within 2 v_max/k (figures 40-42)", *_bound_verdict(r)),
         ("At 0.8 m/s in the narrow passage the ASR gets through, PD collides (figures 35-36)", *_e3_verdict(r)),
         ("The steady error after turns is about 0.15 m (section 6.3)", *_steady_verdict(r)),
+        ("The surveillance mission's trajectory satisfies formula 8 (figures 37-39)", *_mission_verdict(r)),
+        ("The vehicle flies through the fine-resolution area and back (figure 43)", *_fine_verdict(r)),
     ]
 
 
@@ -366,9 +442,10 @@ def render_verdicts(md: Any, r: Mapping[str, Any]) -> None:
 def _cell(e: Mapping[str, Any] | None, criterion: str) -> str:
     if e is None:
         return "n/a"
-    c = e[criterion]
+    c, faults = e[criterion], e.get("faulted", {})
     mark = " (ASR ahead)" if c["asr_ahead"] else ""
-    return f"{report.speed(c['asr'])} / {report.speed(c['pd'])}{mark}"
+    asr, pd = (("≥ " if faults.get(kind) else "") + report.speed(c[kind]) for kind in ("asr", "pd"))
+    return f"{asr} / {pd}{mark}"
 
 
 def render(md: Any, r: Mapping[str, Any], figures: Mapping[str, list]) -> None:
@@ -397,10 +474,12 @@ def render(md: Any, r: Mapping[str, Any], figures: Mapping[str, list]) -> None:
                      report.speed(c["asr"]), report.speed(c["pd"])])
     md.table(["", "conditions", "ASR (m/s)", "PD (m/s)"], rows)
     md.figures(figures.get("E7", []))
-    md.add("Highest safe v_max, ASR / PD (m/s), strict and 5 cm:")
+    md.add("Highest safe v_max, ASR / PD (m/s), strict and 5 cm (≥: the sweep ended on a run whose plant "
+           f"failed {RETRIES + 1} times, so the answer is a lower bound):")
     md.table(["α", "u_max (m/s²)", "plant", "strict: ASR / PD", "5 cm: ASR / PD"],
              [[f"{e['alpha']:g}", f"{e['u_max']:g}", e["plant"], _cell(e, "strict"), _cell(e, "tolerant")]
               for e in e7["pairs"]])
+    _render_wind_bound(md, e7)
     e4 = e7.get("e4")
     if e4 and e4.get("steady"):
         s = e4["steady"]
@@ -409,6 +488,30 @@ def render(md: Any, r: Mapping[str, Any], figures: Mapping[str, list]) -> None:
                f"{report.fmt(s.get('median_speed'))} m/s (the interface's own lag there: "
                f"{report.fmt(s.get('predicted_lag_m'))} m), against the thesis's about "
                f"{r['thesis_steady_error']:g} m; run `{e4['name']}`.", "")
+
+
+def _render_wind_bound(md: Any, e7: Mapping[str, Any]) -> None:
+    """The ASR's tracking error in wind against 2 v_max/k and against 2 v_max/k + 4 sqrt(alpha) d_max/k^2."""
+    rows = []
+    for sweep in e7["sweeps"]:
+        measured = [run for run in sweep["runs"] if run.get("disturbed_bound_m")]
+        if not measured:
+            continue
+        worst = max(measured, key=lambda run: run["max_error_m"] / run["disturbed_bound_m"])
+        rows.append([f"{sweep['alpha']:g}", f"{sweep['u_max']:g}", sweep["plant"], str(len(measured)),
+                     str(sum(run["max_error_m"] > run["bound_m"] for run in measured)),
+                     str(sum(run["max_error_m"] > run["disturbed_bound_m"] for run in measured)),
+                     f"{worst['max_error_m'] / worst['disturbed_bound_m']:.2f} at {worst['v_max']:g} m/s "
+                     f"(d_max {worst['d_max']:.3f} m/s²)"])
+    if not rows:
+        return
+    md.add("**The bound in wind.** The ASR's largest tracking error in each wind sweep against 2 v_max/k and "
+           "against the bound with the disturbance term, 2 v_max/k + 4 √α d_max/k² (interface.py, MATH.md). "
+           "d_max is (c/m)(|w̄| + 3|σ| + peak |r'|)², the drag at three turbulence standard deviations "
+           "(`wind_d_max`), so a 3-sigma estimate, not a hard bound; on the quadrotor the attitude loop's lag "
+           "(and any command lag or delay) is outside both bounds' assumptions.")
+    md.table(["α", "u_max (m/s²)", "plant", "runs", "error > 2 v_max/k", "error > disturbed bound",
+              "worst error / disturbed bound"], rows)
 
 
 def draw(folder: Path, r: Mapping[str, Any], path: Path) -> bool:

@@ -428,7 +428,7 @@ def run_e7(plan: Plan, workers: int, stream: TextIO,
         e4 = {"alpha": config.e4_alpha, "name": o.job.name, "error": o.error, "steady": None}
         if o.folder is not None:
             e4["steady"] = _steady(report.RunFolder(o.folder, plan.folder))
-            e4["run"] = report.relative(o.folder / "metrics.json", plan.folder)
+            e4["folder"] = report.relative(o.folder / "metrics.json", plan.folder)  # no table links it
     unique = {o.job.key: o for group in found.values() for o in group}
     ran = sum(o.folder is not None for o in unique.values()) + (e4 is not None)
     return conditions.collect(plan.folder, found, config, e4, progress.elapsed(), ran)

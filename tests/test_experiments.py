@@ -63,9 +63,12 @@ def test_report_exists_with_every_section_and_figure(quick):
     for name in figures:
         assert (result.folder / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
         assert f"]({name})" in text, name
-    last = progress.strip().splitlines()[-1].split("] ")[1].split(" runs")[0]
-    done, total = (int(x) for x in last.split("/"))
-    assert done == total == result.results["run_count"] > 0
+    lines = progress.strip().splitlines()  # E1-E6's progress bar, then E7's (its note is "E7")
+    for rows, count in (([x for x in lines if not x.endswith("E7")], result.results["run_count"]),
+                        ([x for x in lines if x.endswith("E7")], result.results["E7"]["run_count"])):
+        last = rows[-1].split("] ")[1].split(" runs")[0]
+        done, total = (int(x) for x in last.split("/"))
+        assert done == total == count > 0
 
 
 def test_every_table_row_matches_its_runs_metrics(quick):
@@ -356,7 +359,7 @@ def test_e7_runs_on_the_quick_grid_with_both_criteria(quick):
         speeds = [run["v_max"] for run in sweep["runs"]]
         assert speeds == list(config.grid[:len(speeds)])
         for run in sweep["runs"]:  # each run's numbers are its own metrics.json's
-            metrics = json.loads((result.folder / run["run"]).read_text())
+            metrics = json.loads((result.folder / run["folder"]).read_text())
             assert run["excursion_m"] == metrics["max_excursion_m"]
             assert run["safe"] == (metrics["completed"] and not metrics["left_assigned_cells"])
         # the sweep stops at its first run beyond the tolerance, and strict <= tolerant
@@ -374,13 +377,36 @@ def test_e7_runs_on_the_quick_grid_with_both_criteria(quick):
 def test_e7_plant_conditions_reach_the_plant(quick):
     """The 0.3 s delay is in the runs' scenario files, and it makes the vehicle leave its cells by more."""
     result, _ = quick
-    sweeps = {(s["kind"], s["path"]): s for s in result.results["E7"]["sweeps"]}
+    sweeps = {(s["kind"], s["plant"]): s for s in result.results["E7"]["sweeps"]}
     for kind in ("asr", "pd"):
-        ideal, delayed = sweeps[(kind, "ideal")]["runs"][0], sweeps[(kind, "delay")]["runs"][0]
-        assert ideal["v_max"] == delayed["v_max"]
-        assert delayed["excursion_m"] > ideal["excursion_m"]
-        scenario = (result.folder / delayed["run"]).parent / "scenario.toml"
+        ideal = sweeps[(kind, "ideal, no wind")]["runs"][0]
+        delayed = sweeps[(kind, "delay 0.3 s, no wind")]["runs"][0]
+        windy = sweeps[(kind, "ideal, moderate wind")]["runs"][0]
+        assert ideal["v_max"] == delayed["v_max"] == windy["v_max"]
+        scenario = (result.folder / delayed["folder"]).parent / "scenario.toml"
         assert "command_delay = 0.3" in scenario.read_text()
+        error = {name: json.loads((result.folder / r["folder"]).read_text())["max_tracking_error_m"]
+                 for name, r in (("ideal", ideal), ("delayed", delayed), ("windy", windy))}
+        assert error["delayed"] > error["ideal"]  # 0.3 s late, the vehicle falls further behind z
+        assert error["windy"] != error["ideal"]  # the wind moved the vehicle
+
+
+def test_e7_measures_the_asr_in_wind_against_the_disturbed_bound(quick):
+    result, _ = quick
+    (sweep,) = [s for s in result.results["E7"]["sweeps"] if s["kind"] == "asr" and s["wind"]]
+    for run in sweep["runs"]:
+        metrics = json.loads((result.folder / run["folder"]).read_text())
+        assert run["max_error_m"] == metrics["max_tracking_error_m"]
+        assert run["bound_m"] == pytest.approx(2 * run["v_max"])  # k = 1
+        alpha = metrics["interface"]["alpha"]
+        assert run["disturbed_bound_m"] == pytest.approx(run["bound_m"] + 4 * alpha**0.5 * run["d_max"])
+    assert "**The bound in wind.**" in result.report.read_text()
+
+
+def test_the_wind_disturbance_estimate_is_the_drag_at_three_sigma():
+    wind = {"drag_coefficient": 0.08, "wind_x": 3.0, "wind_y": 4.0, "wind_z": 0.0, "turb_sigma_x": 0.0,
+            "turb_sigma_y": 0.6, "turb_sigma_z": 0.8}
+    assert conditions.wind_d_max(1.0, wind) == pytest.approx(0.08 / 4.0 * (5.0 + 3.0 * 1.0 + 1.0) ** 2)
 
 
 def test_e4_at_the_thesis_alpha_has_that_alpha_s_steady_lag(quick):
@@ -388,7 +414,7 @@ def test_e4_at_the_thesis_alpha_has_that_alpha_s_steady_lag(quick):
     e4 = result.results["E7"]["e4"]
     assert e4["alpha"] == conditions.THESIS_ALPHA
     steady = e4["steady"]
-    metrics = json.loads((result.folder / e4["run"]).read_text())
+    metrics = json.loads((result.folder / e4["folder"]).read_text())
     assert metrics["interface"]["alpha"] == conditions.THESIS_ALPHA
     assert steady["predicted_lag_m"] == pytest.approx(
         2 * conditions.THESIS_ALPHA * steady["median_speed"] / (1 + conditions.THESIS_ALPHA))
@@ -434,7 +460,7 @@ def synthetic_results(asr: float, pd: float, pairs: list[tuple[float, float]]) -
                                                                                "asr_ahead": a > p}}
                for i, (a, p) in enumerate(pairs)]
     return {"E1": {"sweeps": {"asr": {"max_safe_v_max": asr}, "pd": {"max_safe_v_max": pd}}},
-            "E2": {"rows": []}, "E3": {"rows": []}, "E4": {}, "thesis_steady_error": 0.15,
+            "E2": {"rows": []}, "E3": {"rows": []}, "E4": {}, "E5": {}, "thesis_steady_error": 0.15,
             "E7": {"pairs": entries, "thesis_alpha": 0.185,
                    "closest": {c: conditions.closest_to_thesis(entries, c) for c in ("strict", "tolerant")}}}
 
@@ -449,3 +475,25 @@ def test_verdicts_follow_the_results(asr, pd, pairs, ordering, speeds):
     found = {claim: verdict for claim, verdict, _ in conditions.verdicts(synthetic_results(asr, pd, pairs))}
     assert found["The ASR interface stays in its cells at higher speeds than PD (section 6.2)"] == ordering
     assert found["ASR safe up to 1.4 m/s, PD up to 0.9 m/s (section 6.2)"] == speeds
+
+
+def test_a_faulted_run_is_flown_again_and_then_counts(tmp_path):
+    """A plant that stopped answering says nothing about safety: the run is retried (time limit 1 ms longer,
+    so the scheduler sees a new run), and the sweep goes on from its answer."""
+    jobs = [job(v) for v in (0.2, 0.3)]
+    steps = conditions.until_beyond_tolerance(jobs)
+    (first,) = next(steps)
+    lost = experiments.Outcome(first, None, "plant_lost", "no answer for 1 s", None, False, None)
+    (again,) = steps.send([lost])
+    assert again.v_max == 0.2 and again.duration == pytest.approx(first.duration + conditions.RETRY_STEP_S)
+    (second,) = steps.send([outcome_at(tmp_path, 0.2, 0.0)])
+    assert second.v_max == 0.3
+    current, asked = second, 0
+    try:
+        while True:  # the 0.3 m/s run keeps failing: RETRIES more times, then the sweep ends there
+            (current,) = steps.send([experiments.Outcome(current, None, "plant_lost", "lost", None, False, None)])
+            asked += 1
+    except StopIteration as stop:
+        outcomes = stop.value
+    assert asked == conditions.RETRIES
+    assert [o.status for o in outcomes] == ["goal", "plant_lost"]
