@@ -41,7 +41,7 @@ from planner_controller.interface import disturbed_tracking_bound, sufficient_bo
 from planner_controller.scenario import ControllerSpec
 from plant_fmu.configurations import MODERATE_WIND
 
-TOLERANCE_M = 0.05  # m outside the assigned cells that the tolerant criterion allows
+TOLERANCE_M = report.TOLERANCE_M  # m outside the assigned cells that the tolerant criterion allows
 THESIS_ALPHA = 0.185  # 1, from the thesis's 0.15 m steady error at 0.48 m/s (MATH.md)
 THESIS_SPEEDS = {"asr": 1.4, "pd": 0.9}  # m/s, thesis section 6.2
 THESIS_U_MAX = round(sufficient_bound(THESIS_ALPHA, 1.0, THESIS_SPEEDS["asr"]), 1)  # m/s^2, 7.0
@@ -430,7 +430,8 @@ CRITERIA = f"""\
 **Criteria.** *Strict*: the run reached its goal and the vehicle was never outside its assigned cells, on
 any 5 ms tick (E1's). *5 cm*: the run reached its goal and the vehicle was never more than {TOLERANCE_M:g} m
 outside them (the thesis judged by eye from its plots). A sweep's answer is the highest grid speed at which
-the run, and the run at every lower speed, met the criterion."""
+the run, and the run at every lower speed, met the criterion. (E6's sweeps stop at their first strictly
+unsafe speed, so they have no 5 cm answer.)"""
 
 
 def render_verdicts(md: Any, r: Mapping[str, Any]) -> None:

@@ -23,6 +23,7 @@ import numpy as np  # noqa: E402
 from planner_controller.runlog import dump_json, read_trace  # noqa: E402
 
 SETTLE_S = 2.0  # s after a turn before the error counts as steady
+TOLERANCE_M = 0.05  # m outside the assigned cells that the 5 cm safety criterion allows (E1, E7)
 MOVING_FRACTION = 0.5  # of the field's speed along a leg (0.8 v_max): slower ticks are hovering, not a leg
 REPORT = "report.md"
 RESULTS = "results.json"
@@ -452,7 +453,7 @@ def _e1(md: Markdown, r: Mapping[str, Any], figures: Mapping[str, list]) -> None
              [[kind.upper(), f"{s['thesis_max_safe_v_max']:g}", *cells(s["boundary"], E1_BOUNDARY_KEYS),
                *_next(s), speed(s.get("tolerant_max_safe_v_max")), _runs(md, s)] for kind, s in sweeps.items()])
     md.add("Strict (ours: v_max): never outside the assigned cells on any 5 ms tick; 5 cm: never more than "
-           "0.05 m outside them (the thesis judged by eye from its plots).")
+           f"{TOLERANCE_M:g} m outside them (the thesis judged by eye from its plots).")
     md.figures(figures.get("E1", []))
     md.add("Every run of the sweep (excursion: the largest distance of r outside the assigned cells):")
     headers = ("status", "left cells", "excursion (m)", "max error (m)", "run")

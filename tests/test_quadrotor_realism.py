@@ -153,3 +153,17 @@ def test_turbulence_has_the_stated_intensity_and_correlation_time(quadrotor_fmu)
 def test_impossible_realism_parameters_are_refused_with_a_message(quadrotor_fmu, name, value):
     with Plant(quadrotor_fmu) as plant, pytest.raises(FmuCallError, match=name.split("_x")[0]):
         plant.reset(parameters={name: value})
+
+
+def test_a_snapshot_holds_the_delay_line_and_the_turbulence(quadrotor_fmu):
+    """fmi2GetFMUstate copies the model's memory too: rewinding replays the same delayed commands and wind."""
+    with Plant(quadrotor_fmu) as plant:
+        plant.reset(parameters={**TURBULENT, "wind_seed": 5.0, "command_delay": 0.05}, initial=HOVER)
+        for n in range(20):
+            plant.step(n * DT, DT, (0.5 * math.sin(n / 5), 0.2, 0.0))
+        snapshot = plant.save()
+        first = [plant.step((20 + n) * DT, DT, (0.0, -0.4, 0.1)) for n in range(40)]
+        plant.restore(snapshot)
+        again = [plant.step((20 + n) * DT, DT, (0.0, -0.4, 0.1)) for n in range(40)]
+        plant.free_snapshot(snapshot)
+    assert first == again
