@@ -287,8 +287,9 @@ def closest_to_thesis(entries: Sequence[Mapping[str, Any]], criterion: str) -> d
     best = min(entries, key=distance, default=None)
     if best is None or not math.isfinite(distance(best)):
         return None
-    return {**best, "criterion": criterion, "distance": distance(best),
-            "exact": distance(best) < 1e-9}
+    ties = [e for e in entries if abs(distance(e) - distance(best)) < 1e-9]
+    return {**best, "criterion": criterion, "distance": distance(best), "exact": distance(best) < 1e-9,
+            "also": [{k: e[k] for k in ("alpha", "u_max", "plant", criterion)} for e in ties if e is not best]}
 
 
 def collect(folder: Path, found: Mapping[str, list[Outcome]], config: ConditionsConfig,
@@ -354,8 +355,10 @@ def _speeds_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
         return NOT_REPRODUCED, "no E7 condition gave both speeds"
     e = min(near, key=lambda x: x["distance"])
     c = e[e["criterion"]]
-    return NOT_REPRODUCED, (f"the closest is ASR {report.speed(c['asr'])} and PD {report.speed(c['pd'])} m/s "
-                            f"({_label(e['criterion'])} criterion) at {_condition_text(e)}")
+    also = f" (and {len(e['also'])} more as close)" if e.get("also") else ""
+    return NOT_REPRODUCED, (f"no condition gives both; the closest is ASR {report.speed(c['asr'])} and PD "
+                            f"{report.speed(c['pd'])} m/s ({_label(e['criterion'])} criterion) at "
+                            f"{_condition_text(e)}{also}")
 
 
 def _steady_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
@@ -469,10 +472,12 @@ def render(md: Any, r: Mapping[str, Any], figures: Mapping[str, list]) -> None:
         if e is None:
             rows.append([f"thesis conditions reproduced ({label})", "none found", "", ""])
             continue
-        c = e[criterion]
         found = "exactly" if e["exact"] else "closest found"
-        rows.append([f"thesis conditions reproduced ({label})", f"{found}: {_condition_text(e)}",
-                     report.speed(c["asr"]), report.speed(c["pd"])])
+        for i, same in enumerate([e, *e.get("also", [])]):
+            c = same[criterion]
+            rows.append([f"thesis conditions reproduced ({label})" if i == 0 else "",
+                         f"{found if i == 0 else 'as close'}: {_condition_text(same)}",
+                         report.speed(c["asr"]), report.speed(c["pd"])])
     md.table(["", "conditions", "ASR (m/s)", "PD (m/s)"], rows)
     md.figures(figures.get("E7", []))
     md.add("Highest safe v_max, ASR / PD (m/s), strict and 5 cm (≥: the sweep ended on a run whose plant "

@@ -10,13 +10,19 @@ and velocity of the vehicle; e = r - z the tracking error. All vectors are world
 Both laws clamp the norm of u_a to u_max, scaling the whole vector, so the commanded direction is kept
 (clipping each axis would bend it, and the transformation T turns that direction into the tilt).
 
-Default alpha = 1. With it the interface is u_a = (k/2) v - (k^2/2) e - k r_dot: a second-order loop with
-natural frequency k/sqrt(2) and damping ratio sqrt(alpha / (1 + alpha)) = 1/sqrt(2). Its input bound
-k v_max (1 + 1/(2 alpha)) = 1.5 k v_max is 2.1 m/s^2 at the thesis's fastest v_max = 1.4 m/s and k = 1,
-inside u_max = 4 m/s^2 with margin, and at alpha = 1 the paper's sufficient condition gives the same value,
-so the two checks agree. A larger alpha lowers the input bound but lets the steady lag
-2 alpha v_max / (k (1 + alpha)) approach the full 2 v_max / k and widens the disturbance term
-4 sqrt(alpha) d_max / k^2; alpha must stay >= 0.27 for the tight bound to hold at 1.4 m/s.
+Default alpha = 0.185, the value the thesis's own numbers imply: at constant v the interface lags z by
+2 alpha |v| / (k (1 + alpha)), and the thesis's steady error of about 0.15 m at its mission's leg speed of
+0.48 m/s gives alpha = l / (2 |v| - l) = 0.185 (MATH.md). The experiments bear it out (E7 of
+docs/results/report.md): with it the surveillance mission's steady error is 0.150 m, the ASR stays in its
+cells on the comparison route up to the thesis's 1.4 m/s (alpha = 1: 1.1), ahead of PD (1.2), and it is
+ahead of PD in 26 of E7's 28 plant conditions (alpha = 1: 12), wind among them: its stiffer position gain
+k^2 (1 + alpha) / (4 alpha) = 1.6 k^2 holds off the drag that at alpha = 1 (0.5 k^2) pushes the vehicle out
+of its cells at any speed. Under a 0.3 s command lag alpha = 1 does better (1.3 against 0.9).
+The price is the input bound k v_max (1 + 1/(2 alpha)) = 3.7 k v_max: within u_max = 4 m/s^2 only up to
+v_max = 1.08 m/s at k = 1, and the paper's sufficient condition needs u_max of about 5 v_max (7.0 m/s^2 at
+1.4 m/s). Above that the clamp can act and 2 v_max / k is not a theorem even on a double integrator; on the
+quadrotor it is not one anyway (thesis section 5.2), and in E7 raising u_max from 4 to 7 m/s^2 changed no
+highest safe speed. The damping ratio is sqrt(alpha / (1 + alpha)) = 0.40 (0.71 at alpha = 1).
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
-DEFAULT_ALPHA = 1.0  # dimensionless; see the module docstring
+DEFAULT_ALPHA = 0.185  # dimensionless, the thesis-implied value; see the module docstring
 DEFAULT_K = 1.0  # 1/s, time scale of the interface (the thesis has k = 1)
 DEFAULT_U_MAX = 4.0  # m/s^2, acceleration limit of MATH.md
 

@@ -95,7 +95,7 @@ def closed_loop_rk4(law: AsrInterface, v: np.ndarray, state: np.ndarray, dt: flo
     return state + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-@pytest.mark.parametrize("alpha", [0.5, DEFAULT_ALPHA, 4.0])
+@pytest.mark.parametrize("alpha", [DEFAULT_ALPHA, 0.5, 1.0, 4.0])
 @pytest.mark.parametrize("k", [1.0, 2.0])
 @pytest.mark.parametrize("v_max", [0.3, 1.4])
 def test_simulation_function_decays_above_the_bound_against_the_worst_velocity(alpha, k, v_max):
@@ -105,6 +105,8 @@ def test_simulation_function_decays_above_the_bound_against_the_worst_velocity(a
     bound = tracking_bound(k, v_max)
     rng = np.random.default_rng(int(100 * alpha + 10 * k + v_max))
     state = np.concatenate([np.zeros(3), rng.normal(size=3) * 4 * bound, rng.normal(size=3) * 2 * v_max])
+    if simulation_function(state[3:6], state[6:9], alpha, k) <= 2 * bound:  # start well above the bound
+        state[3:6] *= 4 * bound / np.linalg.norm(state[3:6])
     w0 = simulation_function(state[3:6], state[6:9], alpha, k)
     assert w0 > 2 * bound
     w_previous = w0
@@ -178,12 +180,19 @@ def test_bound_values():
     assert tracking_bound(2.0, 0.9) == pytest.approx(0.9)
 
 
-@pytest.mark.parametrize("v_max", [0.3, 0.6, 0.9, 1.2, 1.4])
-def test_default_alpha_satisfies_both_input_bounds_up_to_the_thesis_speed(v_max):
+@pytest.mark.parametrize("v_max", [0.3, 0.6, 0.9, 1.0, 1.08])
+def test_default_alpha_satisfies_the_tight_input_bound_up_to_1_08_m_s(v_max):
+    """alpha = 0.185: k v_max (1 + 1/(2 alpha)) = 3.70 v_max <= u_max = 4 m/s^2 up to 1.08 m/s."""
     report = AsrInterface().check(v_max)
-    assert report.alpha == DEFAULT_ALPHA and report.k == 1.0 and report.u_max == 4.0
-    assert report.tight_holds and report.sufficient_holds
+    assert report.alpha == DEFAULT_ALPHA == 0.185 and report.k == 1.0 and report.u_max == 4.0
+    assert report.tight_holds
     assert report.tracking_bound == pytest.approx(2 * v_max)
+
+
+def test_default_alpha_needs_about_5_v_max_for_the_paper_s_condition_at_the_thesis_speed():
+    assert not AsrInterface().check(1.1).tight_holds
+    assert sufficient_bound(DEFAULT_ALPHA, 1.0, 1.4) == pytest.approx(7.04, abs=0.01)
+    assert check_input_bound(DEFAULT_ALPHA, 1.0, 1.4, 7.1).sufficient_holds
 
 
 def test_alpha_below_0_27_breaks_the_bound_at_the_thesis_speed():
@@ -192,7 +201,7 @@ def test_alpha_below_0_27_breaks_the_bound_at_the_thesis_speed():
 
 
 def test_bound_report_for_a_violated_bound():
-    report = check_input_bound(DEFAULT_ALPHA, 2.0, 1.4, 4.0)
+    report = check_input_bound(1.0, 2.0, 1.4, 4.0)
     assert report.tight_bound == pytest.approx(4.2)
     assert not report.tight_holds and not report.sufficient_holds
     assert "EXCEEDS" in report.summary() and "\n" not in report.summary()
