@@ -319,11 +319,18 @@ def _condition_text(e: Mapping[str, Any]) -> str:
     return f"α = {e['alpha']:g}, u_max = {e['u_max']:g} m/s², {e['plant']}"
 
 
+def defaults_text(r: Mapping[str, Any]) -> str:
+    """Our defaults, as the E2 runs (flown with them) record them: "α = 0.185, k = 1"."""
+    flown = [row["interface"] for row in r["E2"]["rows"] if row.get("interface")]
+    return f"α = {flown[0]['alpha']:g}, k = {flown[0]['k']:g}" if flown else "our defaults"
+
+
 def _ordering_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
     e1 = r["E1"]["sweeps"]
     asr, pd = e1["asr"]["max_safe_v_max"], e1["pd"]["max_safe_v_max"]
     if asr is not None and (pd is None or asr > pd):
-        return REPRODUCED, f"E1 gives ASR {report.speed(asr)} m/s against PD {report.speed(pd)} m/s"
+        return REPRODUCED, (f"E1 ({defaults_text(r)}) gives ASR {report.speed(asr)} m/s against PD "
+                            f"{report.speed(pd)} m/s")
     e7 = r.get("E7")
     ahead = {c: [e for e in e7["pairs"] if e[c]["asr_ahead"]] for c in ("strict", "tolerant")} if e7 else {}
     if e7 and (ahead["strict"] or ahead["tolerant"]):
@@ -332,11 +339,12 @@ def _ordering_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
         shown = "; ".join(f"{_condition_text(e)} (ASR {report.speed(e[criterion]['asr'])}, PD "
                           f"{report.speed(e[criterion]['pd'])})" for e in listed[:4])
         more = f", and {len(listed) - 4} more" if len(listed) > 4 else ""
-        return UNDER_CONDITIONS, (f"on our defaults E1 gives ASR {report.speed(asr)} against PD "
+        return UNDER_CONDITIONS, (f"E1 ({defaults_text(r)}) gives ASR {report.speed(asr)} against PD "
                                   f"{report.speed(pd)} m/s; the ASR is ahead ({_label(criterion)} criterion) in "
                                   f"{len(listed)} of {len(e7['pairs'])} E7 conditions: {shown}{more}")
     why = "E7 was not run" if not e7 else f"in none of E7's {len(e7['pairs'])} conditions either"
-    return NOT_REPRODUCED, f"E1 gives ASR {report.speed(asr)} against PD {report.speed(pd)} m/s; {why}"
+    return NOT_REPRODUCED, (f"E1 ({defaults_text(r)}) gives ASR {report.speed(asr)} against PD "
+                            f"{report.speed(pd)} m/s; {why}")
 
 
 def _speeds_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
@@ -366,13 +374,13 @@ def _steady_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
     ours = (r["E4"].get("steady") or {}).get("median_m")
     at = ((r.get("E7") or {}).get("e4") or {}).get("steady") or {}
     if ours is not None and abs(ours - thesis) <= STEADY_MATCH_M:
-        return REPRODUCED, f"{ours:.3f} m against about {thesis:g} m"
+        return REPRODUCED, f"E4 ({defaults_text(r)}): {ours:.3f} m against about {thesis:g} m"
     alpha = (r.get("E7") or {}).get("thesis_alpha")
     if at.get("median_m") is not None and abs(at["median_m"] - thesis) <= STEADY_MATCH_M:
-        return UNDER_CONDITIONS, (f"{at['median_m']:.3f} m at α = {alpha:g} (α = 1: {report.fmt(ours)} m), "
-                                  f"against about {thesis:g} m")
+        return UNDER_CONDITIONS, (f"{at['median_m']:.3f} m at α = {alpha:g} (E4, {defaults_text(r)}: "
+                                  f"{report.fmt(ours)} m), against about {thesis:g} m")
     shown = f"; at α = {alpha:g}: {report.fmt(at.get('median_m'))} m" if at else ""
-    return NOT_REPRODUCED, f"{report.fmt(ours)} m at α = 1{shown}, against about {thesis:g} m"
+    return NOT_REPRODUCED, f"E4 ({defaults_text(r)}): {report.fmt(ours)} m{shown}, against about {thesis:g} m"
 
 
 def _bound_verdict(r: Mapping[str, Any]) -> tuple[str, str]:

@@ -20,6 +20,7 @@ import matplotlib
 matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 
+from planner_controller.interface import DEFAULT_ALPHA  # noqa: E402
 from planner_controller.runlog import dump_json, read_trace  # noqa: E402
 
 SETTLE_S = 2.0  # s after a turn before the error counts as steady
@@ -274,9 +275,9 @@ CONVENTIONS = """\
 - **Plants**: the quadrotor FMU (Corke's parameters, m = 4 kg, feedback-linearized attitude loop, |u_a| <= 4
   m/s², tilt <= 35°, thrust <= 2 m g) for E1-E6, and the double-integrator FMU (r'' = u_a) for the second
   half of E6.
-- **Gains**: the ASR interface with α = 1 and k = 1 (the thesis's form; it does not give α), PD with the
-  thesis's Table 1, unless a table says otherwise.
-"""
+- **Gains**: the ASR interface with α = {alpha} (the value the thesis's 0.15 m steady error implies; it does
+  not state α) and k = 1 (the thesis's form), PD with the thesis's Table 1, unless a table says otherwise.
+""".format(alpha=f"{DEFAULT_ALPHA:g}")
 
 PUBLISHED = """\
 > This is the committed copy of a full run's report. The run folders it was computed from are not committed;
@@ -300,13 +301,14 @@ flown.
 
 LAG_NOTE = """\
 The ASR interface lags z on a straight leg by 2 α |v| / (k (1 + α)) even on the double integrator, so the
-steady error grows with the speed: the thesis's 0.15 m is the lag of |v| = 0.15 m/s at α = k = 1.
+steady error grows with the speed: the thesis's 0.15 m at its mission's |v| = 0.48 m/s is that lag at
+α = 0.185 and k = 1 (at α = k = 1 it would be |v| = 0.15 m/s).
 """
 
 E6_INTRO = """\
 The comparison route again, with the interface's time scale k in {ks} 1/s: the bound 2 v_max / k tightens as
 k grows, and the input bound k v_max (1 + 1/(2 α)) grows. Each sweep climbs the E1 grid and stops at its
-first unsafe speed. *Defaults*: α = 1 (k = 1 is E1's ASR sweep, reused). *Tuned*: the gains of `python -m
+first unsafe speed. *Defaults*: α = {alpha} (k = 1 is E1's ASR sweep, reused). *Tuned*: the gains of `python -m
 planner_controller tune --controller asr|pd --objective {objective}`, run by this command: the tuned α at
 every k and at the tuned k, and PD with its tuned gains.
 """
@@ -318,9 +320,11 @@ over the routes divided by the bound must stay below 1.
 """
 
 DIFFERENCES = """\
-- **The gains.** The thesis's interface has k = 1 and gives no α; we use α = 1. With them the interface is a
-  slow loop (natural frequency k/√2 = 0.71 rad/s, damping 0.71) that lags z on every leg by 2 α |v| / (k (1
-  + α)) = |v| = 0.8 v_max even on a double integrator, and the lag has to turn with z at every corner. The
+- **The gains.** The thesis's interface has k = 1 and gives no α; we use the α = 0.185 its steady error
+  implies (E7 flies α = 1 beside it). At α = 1 the interface is a slow loop (natural frequency k/√2 = 0.71
+  rad/s, damping 0.71) that lags z on every leg by 2 α |v| / (k (1 + α)) = |v| = 0.8 v_max even on a double
+  integrator, and the lag has to turn with z at every corner; at α = 0.185 the lag is 0.31 |v| and the
+  damping 0.40, at the price of the input bound 3.7 k v_max, above u_max = 4 m/s² beyond 1.08 m/s. The
   PD baseline of Table 1 feeds the kinematic model's velocity forward (kd (v - r')), so on a straight leg it
   has no steady error; it overshoots at the turns instead. A larger k shrinks both the lag and the bound 2
   v_max / k; above the dotted curves of E6 the input bound k v_max (1 + 1/(2 α)) exceeds u_max, the clamp
@@ -587,7 +591,7 @@ def _e6(md: Markdown, r: Mapping[str, Any], figures: Mapping[str, list]) -> None
     tuning = e6["tuning"]
     md.add("## E6. Beyond the thesis", "",
            "### The highest safe v_max against the time scale k (quadrotor)", "")
-    _paragraph(md, E6_INTRO.format(ks=_join(e6["k"]), objective=tuning["objective"]))
+    _paragraph(md, E6_INTRO.format(ks=_join(e6["k"]), objective=tuning["objective"], alpha=f"{DEFAULT_ALPHA:g}"))
     _tuning(md, tuning)
     asr = sorted((s for s in e6["sweeps"] if s["kind"] == "asr"), key=lambda s: (s["gains"], s["k"]))
     tuned_k = ((tuning.get("asr") or {}).get("controller") or {}).get("k")
@@ -645,13 +649,13 @@ def _findings(r: Mapping[str, Any]) -> list[str]:
         found.append(f"- **E4**: our steady error after turns is {steady['median_m']:.3f} m at |v| = "
                      f"{steady['median_speed']:.3f} m/s; the interface's own lag at that speed is "
                      f"{fmt(steady['predicted_lag_m'])} m. The thesis does not say at which v_max it flew "
-                     "the mission; its 0.15 m is the lag of |v| = 0.15 m/s at α = k = 1.")
+                     "the mission; its 0.15 m is the lag of its |v| = 0.48 m/s at α = 0.185.")
     defaults = sorted((x for x in r["E6"]["sweeps"] if x["kind"] == "asr" and x["gains"] == "defaults"),
                       key=lambda x: x["k"])
     if len(defaults) > 1:
         at_k = [f"{'at least ' if x['end_of_grid'] else ''}{speed(x['max_safe_v_max'])} m/s at k = {x['k']:g}"
                 for x in defaults]
-        found.append("- **E6**: the time scale is the knob the thesis left at 1: with α = 1 the ASR's "
+        found.append(f"- **E6**: the time scale is the knob the thesis left at 1: with α = {DEFAULT_ALPHA:g} the ASR's "
                      f"highest safe v_max is {', '.join(at_k)} (PD with Table 1: {speed(pd)} m/s).")
     return found
 
