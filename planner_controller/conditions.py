@@ -539,8 +539,8 @@ def draw(folder: Path, r: Mapping[str, Any], path: Path) -> bool:
     if not e7 or not e7["pairs"]:
         return False
     alphas, plants, u_maxes = e7["alphas"], e7["plants"], e7["u_maxes"]
-    fig, axes = plt.subplots(1, len(alphas), figsize=(4.2 * len(alphas) + 1.5, 0.45 * len(plants) + 2.0),
-                             squeeze=False)
+    fig, axes = plt.subplots(1, len(alphas), figsize=(4.2 * len(alphas) + 3.0, 0.45 * len(plants) + 2.0),
+                             squeeze=False, sharey=True)
     for ax, alpha in zip(axes[0], alphas, strict=True):
         margin = [[math.nan] * len(u_maxes) for _ in plants]
         for e in e7["pairs"]:
@@ -554,7 +554,10 @@ def draw(folder: Path, r: Mapping[str, Any], path: Path) -> bool:
                     f"{report.speed(t['pd'])}", ha="center", va="center", fontsize=7)
         image = ax.imshow(margin, cmap="RdBu", vmin=-1.0, vmax=1.0, aspect="auto")
         ax.set_xticks(range(len(u_maxes)), [f"u_max {u:g}" for u in u_maxes])
-        ax.set_yticks(range(len(plants)), plants, fontsize=7)
+        if ax is axes[0][0]:  # the rows are shared
+            ax.set_yticks(range(len(plants)), plants, fontsize=7)
+        else:
+            ax.tick_params(labelleft=False)
         ax.set_title(f"α = {alpha:g}: ASR / PD strict (blue: ASR ahead)", fontsize=9)
     fig.colorbar(image, ax=axes[0].tolist(), label="ASR - PD, strict (m/s)")
     fig.savefig(path, dpi=110, bbox_inches="tight")
