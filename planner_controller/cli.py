@@ -15,6 +15,7 @@ from pathlib import Path
 from planner_controller.bounded import CapExceeded
 from planner_controller.controller import ExitStatus
 from planner_controller.scenario import ScenarioError, load
+from protocol.auth import KeyFileError, load_key
 
 EXIT_OK, EXIT_INCOMPLETE, EXIT_BAD_INPUT, EXIT_FAULT = 0, 1, 2, 3
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command Ctrl-C stopped
@@ -37,6 +38,9 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--plant", type=plant_address, metavar="HOST:PORT",
                      help="use a running plant (`make plant`) instead of starting one")
     run.add_argument("--out", type=Path, default=Path("runs"), help="where run folders go (default: runs/)")
+    run.add_argument("--key", type=Path, metavar="FILE",
+                     help="link key, a 32-byte file of mode 0600 (the plant's --key); default: a fresh key for a "
+                          "plant started here, none (unauthenticated, with a warning) for --plant")
     replay = sub.add_parser("replay", help="re-send a run's recorded commands to a plant, open loop")
     replay.add_argument("run_dir", type=Path)
     replay.add_argument("--fmu", type=Path, help="plant FMU (default: the one the run used)")
@@ -110,9 +114,14 @@ def main(argv: list[str] | None = None) -> int:
             if args.fmu is not None and not args.fmu.is_file():
                 print(f"{args.fmu}: --fmu: expected an existing FMU file, found no such file", file=sys.stderr)
                 return EXIT_BAD_INPUT
+            try:
+                key = load_key(args.key) if args.key is not None else None
+            except KeyFileError as exc:
+                print(str(exc), file=sys.stderr)
+                return EXIT_BAD_INPUT
             scenario = load(args.scenario)
             try:
-                result = runtime.run_route(scenario, args.out, args.mode, args.fmu, args.plant)
+                result = runtime.run_route(scenario, args.out, args.mode, args.fmu, args.plant, key=key)
             except OSError as exc:  # e.g. a run folder that cannot be made
                 print(f"planner_controller: {exc}", file=sys.stderr)
                 return EXIT_BAD_INPUT

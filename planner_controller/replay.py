@@ -25,6 +25,7 @@ from planner_controller.runlog import (
     read_messages,
 )
 from planner_controller.runtime import PlantProcess, RunError
+from protocol.auth import LinkAuth, new_key
 from protocol.client import PlantClient
 from protocol.codec import decode
 from protocol.errors import DecodeError, PlantClosed, PlantLost
@@ -75,11 +76,11 @@ def replay(run_dir: Path, fmu: Path | None = None) -> tuple[Path, dict[str, Any]
         raise ReplayError(f"{fmu}: FMU file not found")
     same_fmu = fmu.resolve() == Path(session["fmu"]).resolve()
     variables = session.get("variables", {}) if same_fmu else {}
-    process = PlantProcess(fmu, "lockstep", variables)
+    process = PlantProcess(fmu, "lockstep", variables, key=new_key())
     address = process.start()
     replayed: list[State] = []
     try:
-        with UdpEndpoint() as transport:
+        with UdpEndpoint(auth=LinkAuth(process.key)) as transport:
             client = PlantClient(transport, address)
             sid = new_session_id()
             ack = client.hello(Hello(sid, "lockstep", session["dt"], session["pos0"], session["vel0"],

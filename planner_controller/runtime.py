@@ -9,6 +9,7 @@ metrics.json says how it ended.
 from __future__ import annotations
 
 import gc
+import os
 import re
 import select
 import subprocess
@@ -31,9 +32,10 @@ from planner_controller.planner_thread import PlannerThread
 from planner_controller.runlog import SESSION_FILE, RunLog, dump_json, new_run_dir, read_trace
 from planner_controller.scenario import Scenario
 from planner_controller.vector_field import Cell, cell_center, cell_of
-from protocol.client import LOST_S, PlantClient
-from protocol.errors import PlantClosed, PlantLost, ProtocolError
-from protocol.messages import Command, Hello, HelloAck, Mode, State, StateFlags, new_session_id
+from protocol.auth import LinkAuth, new_key
+from protocol.client import HELLO_TIMEOUT_S, LOST_S, PlantClient
+from protocol.errors import DropReason, PlantBusy, PlantClosed, PlantLost, ProtocolError
+from protocol.messages import Command, Hello, HelloAck, Mode, State, StateFlags, new_session_id, seq_window
 from protocol.transport import Address, UdpEndpoint
 
 PLANT_START_TIMEOUT_S = 20.0  # s for the plant process to load its FMU and bind
@@ -55,25 +57,39 @@ class PlantProcess:
     """A `python -m plant_fmu` child process on a free port.
 
     Its stdout and stderr are drained by two threads for as long as it runs (a plant serving a long sweep
-    prints a line per session, and a full pipe would stop it); the last lines of each are kept.
+    prints a line per session, and a full pipe would stop it); the last lines of each are kept. Its stdin is a
+    pipe that this process holds open: the link `key` goes down it (never on the command line, which any
+    local user can read in /proc), and its end of file when this process dies, however it dies, stops the
+    plant (`--exit-with-parent`; on Linux the kernel's parent-death signal as well).
     """
 
     fmu: Path
     mode: str
     variables: Mapping[str, str] = field(default_factory=dict)
-    idle_timeout: float = 10.0  # s; the child exits by itself if this process dies
+    idle_timeout: float = 10.0  # s; the child exits by itself once idle this long
+    key: bytes | None = field(default=None, repr=False)  # link key (protocol.auth); None: unauthenticated
     proc: subprocess.Popen | None = None
     address: Address | None = None
     _out: deque = field(default_factory=lambda: deque(maxlen=20), repr=False)
     _err: deque = field(default_factory=lambda: deque(maxlen=20), repr=False)
     _drains: list = field(default_factory=list, repr=False)
+    _lifeline: int | None = field(default=None, repr=False)  # our end of the plant's stdin pipe
 
     def start(self) -> Address:
         command = [sys.executable, "-m", "plant_fmu", "--fmu", str(self.fmu), "--port", "0", "--mode", self.mode,
-                   "--idle-timeout", str(self.idle_timeout)]
+                   "--idle-timeout", str(self.idle_timeout), "--exit-with-parent"]
+        if self.key is not None:
+            command.append("--key-stdin")
         for contract, name in self.variables.items():
             command += ["--map", f"{contract}={name}"]
-        self.proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        their_end, self._lifeline = os.pipe()  # not inheritable: no other child holds the plant's lifeline
+        try:
+            self.proc = subprocess.Popen(command, stdin=their_end, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                         text=True)
+        finally:
+            os.close(their_end)
+        if self.key is not None:
+            os.write(self._lifeline, self.key)  # 32 bytes: a pipe takes them without blocking
         ready, _, _ = select.select([self.proc.stdout], [], [], PLANT_START_TIMEOUT_S)
         line = self.proc.stdout.readline().strip() if ready else ""
         for stream, tail in ((self.proc.stdout, self._out), (self.proc.stderr, self._err)):
@@ -110,6 +126,9 @@ class PlantProcess:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+        if self._lifeline is not None:
+            os.close(self._lifeline)
+            self._lifeline = None
         for drain in self._drains:
             drain.join(PLANT_STOP_TIMEOUT_S)
         for stream in (proc.stdout, proc.stderr):
@@ -119,16 +138,21 @@ class PlantProcess:
 
 
 @contextmanager
-def plant_session(scenario: Scenario, mode: str, fmu: Path | None = None,
-                  plant: Address | None = None) -> Iterator[tuple[PlantClient, HelloAck, Hello]]:
-    """A plant (started here unless `plant` is given), a client and an open session; closed on exit."""
+def plant_session(scenario: Scenario, mode: str, fmu: Path | None = None, plant: Address | None = None,
+                  key: bytes | None = None) -> Iterator[tuple[PlantClient, HelloAck, Hello]]:
+    """A plant (started here unless `plant` is given), a client and an open session; closed on exit.
+
+    key: the link key. A plant started here always gets one (a fresh one unless `key` is given), handed over
+    its stdin. A running plant without `key` is an unauthenticated link: a warning on stderr says so.
+    """
     process = None
     if plant is None:
         fmu_path = fmu or scenario.plant.fmu
         if not fmu_path.is_file():
             raise BadInput(f"{fmu_path}: FMU file not found (run `make fmu` to build this repo's FMUs)")
-        process = PlantProcess(fmu_path, mode, scenario.plant.variables)
+        process = PlantProcess(fmu_path, mode, scenario.plant.variables, key=new_key() if key is None else key)
         plant = process.start()
+        key = process.key
     transport: UdpEndpoint | None = None
     session = new_session_id()
     start = cell_center(scenario.vehicle.start, scenario.environment.cell_size)
@@ -136,15 +160,22 @@ def plant_session(scenario: Scenario, mode: str, fmu: Path | None = None,
                   dict(scenario.plant.parameters))
     try:
         try:
-            transport = UdpEndpoint()
+            transport = UdpEndpoint(auth=None if key is None else LinkAuth(key))
             client = PlantClient(transport, plant)
             ack = client.hello(hello)
         except PlantClosed as exc:
             raise BadInput(f"plant refused the session: {exc.reason}") from None
+        except PlantBusy as exc:
+            raise RunError(f"plant at udp://{plant[0]}:{plant[1]} is busy: {exc}") from None
         except PlantLost:
-            raise RunError(f"no plant answered at udp://{plant[0]}:{plant[1]}") from None
+            hint = "one started with another key or none" if key else "one started with --key drops unsigned HELLOs"
+            raise RunError(f"no plant answered at udp://{plant[0]}:{plant[1]} within {HELLO_TIMEOUT_S:g} s "
+                           f"({hint})") from None
         except ProtocolError as exc:  # e.g. a plant host name that does not resolve
             raise BadInput(f"cannot talk to a plant at {plant[0]}:{plant[1]}: {exc}") from None
+        if key is None:
+            print(f"planner_controller: WARNING: unauthenticated link to udp://{plant[0]}:{plant[1]} (no --key): "
+                  "any local process can steer or end this run", file=sys.stderr, flush=True)
         try:
             yield client, ack, hello
         finally:
@@ -297,22 +328,31 @@ class FlightRun:
 
     def _realtime(self, client: PlantClient, thread: PlannerThread) -> None:
         transport = client.transport
+        dropped = transport.counters.dropped
         version = 0
         dt = self.scenario.run.dt
+        window = seq_window(Mode.REALTIME, dt)
         r, r_dot, att = self.initial()
         state: State | None = None
+        last_seq = -1  # seq of `state`; the plant's first STATE is seq 0
         heard = time.monotonic()
         t0 = heard
         k = 0
         while self.status is ExitStatus.RUNNING:
             deadline = t0 + k * dt
-            while True:  # take every STATE until this tick's deadline; keep the newest
+            while True:  # take every STATE until this tick's deadline; keep the newest within the window
                 got = transport.recv_until(deadline)
                 if got is None:
                     break
                 msg = got[0]
-                if isinstance(msg, State) and (state is None or msg.seq > state.seq):
-                    state, heard = msg, time.monotonic()
+                if not isinstance(msg, State):
+                    dropped[DropReason.UNEXPECTED] += 1
+                elif msg.seq <= last_seq:
+                    dropped[DropReason.STALE] += 1
+                elif msg.seq - last_seq > window:  # one forged seq must not hide every genuine STATE after it
+                    dropped[DropReason.SEQ_JUMP] += 1
+                else:
+                    state, heard, last_seq = msg, time.monotonic(), msg.seq
                     self.log.message(msg)
             now = time.monotonic()
             self.lateness.append(now - deadline)
@@ -354,11 +394,11 @@ def make_planner(scenario: Scenario):
 
 
 def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path | None = None,
-              plant: Address | None = None, figures: bool = True) -> RunResult:
+              plant: Address | None = None, figures: bool = True, key: bytes | None = None) -> RunResult:
     """Fly the scenario's route; returns how it ended. The run folder is written whatever happens.
 
     plant: a running plant to use (otherwise one is started and stopped here); figures: write the PNGs
-    (sweeps skip them).
+    (sweeps skip them); key: the link key (see plant_session).
     """
     mode = mode or scenario.run.mode
     folder = new_run_dir(out, scenario.name)
@@ -366,12 +406,14 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
     wall_start = time.monotonic()
     run: FlightRun | None = None
     ack: HelloAck | None = None
+    link: PlantClient | None = None
     status, fault = ExitStatus.RUNNING, None
     log.event(0.0, "start", scenario=scenario.name, mode=mode, controller=scenario.controller.kind,
               v_max=scenario.vehicle.v_max, route=list(scenario.route) if scenario.route else None,
               mission=scenario.mission.formula if scenario.mission else None)
     try:
-        with plant_session(scenario, mode, fmu, plant) as (client, ack, hello):
+        with plant_session(scenario, mode, fmu, plant, key) as (client, ack, hello):
+            link = client
             dump_json(folder / SESSION_FILE, {
                 "fmu": (fmu or scenario.plant.fmu).resolve(), "model_name": ack.model_name, "guid": ack.guid,
                 "mode": mode, "dt": hello.dt, "pos0": hello.pos0, "vel0": hello.vel0, "yaw0": hello.yaw0,
@@ -402,15 +444,32 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
             log.event(sim_time, "fault", status=status.value, message=fault)
         log.event(sim_time, "stop", status=status.value)
         log.close()
-        summary = write_metrics(scenario, folder, status, mode, ack, run, time.monotonic() - wall_start)
+        summary = write_metrics(scenario, folder, status, mode, ack, run, time.monotonic() - wall_start, link)
     if figures:
         write_plots(scenario, folder, run.assigned if run else set(scenario.route or ()))
     return RunResult(folder, status, summary, fault)
 
 
+def link_metrics(client: PlantClient) -> dict[str, Any]:
+    """The controller's side of the link: datagrams sent, resent and received, drops by reason, the resend
+    timer at the end of the run."""
+    counters, timer = client.transport.counters, client.timer
+    return {
+        "authenticated": client.transport.auth is not None,
+        "sent": counters.sent,
+        "resent": counters.resent,
+        "received": counters.received,
+        "dropped": {reason.value: n for reason, n in sorted(counters.dropped.items(), key=lambda item: item[0].value)},
+        "dropped_total": counters.total_dropped,
+        "rto_ms": timer.rto * 1000.0,
+        "srtt_ms": None if timer.srtt is None else timer.srtt * 1000.0,
+    }
+
+
 def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: str, ack: HelloAck | None,
-                  run: FlightRun | None, wall_time: float) -> dict[str, Any]:
-    """metrics.json from the trace on disk, so it describes exactly what was recorded."""
+                  run: FlightRun | None, wall_time: float, link: PlantClient | None = None) -> dict[str, Any]:
+    """metrics.json from the trace on disk, so it describes exactly what was recorded; `link`: the client
+    whose counters go under "link"."""
     trace = read_trace(folder / "trace.csv")
     z = np.column_stack([trace["z_x"], trace["z_y"], trace["z_z"]])
     r = np.column_stack([trace["r_x"], trace["r_y"], trace["r_z"]])
@@ -440,6 +499,7 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
         "failsafe_ticks": run.failsafe_ticks if run else 0,
         "control_compute_p50_ms": metrics.percentile_ms(run.compute, 50) if run else None,
         "control_compute_p99_ms": metrics.percentile_ms(run.compute, 99) if run else None,
+        "link": link_metrics(link) if link is not None else None,
     }
     if run is not None:
         data.update(run.planner.verification())

@@ -1,28 +1,88 @@
 """The plant process: `python -m plant_fmu --fmu PATH --port N [--mode lockstep|realtime] [--bind 127.0.0.1]
-[--idle-timeout S] [--spin-s S] [--map CONTRACT=FMU_NAME]`.
+[--idle-timeout S] [--spin-s S] [--map CONTRACT=FMU_NAME] [--key FILE | --key-stdin] [--exit-with-parent]`.
 
 With --port 0 the OS picks a free port. Once bound, the process prints one line
 `plant_fmu: serving <model> (<mode>) on udp://HOST:PORT` to stdout, which is how a parent process learns the
-port. Exit codes: 0 after SIGINT, SIGTERM or the idle timeout; 2 for a bad FMU, a missing variable or a port
-in use. On exit it prints one line with its sessions, failsafe entries, datagram counters (sent, received,
-dropped by reason) and realtime lateness.
+port. Exit codes: 0 after SIGINT, SIGTERM, the idle timeout or its parent's exit; 2 for a bad FMU, a missing
+variable, a port in use or a bad key. On exit it prints one line with its sessions, failsafe entries,
+datagram counters (sent, received, dropped by reason) and realtime lateness.
+
+The link key (protocol.auth): --key FILE reads it from a 0600 file; --key-stdin from the first KEY_SIZE bytes
+on stdin, which is how a controller hands the key it generated to the plant it starts: a pipe only the two
+processes hold, never a command line or an environment variable that `ps` or /proc shows to other users.
+Without a key the plant accepts unsigned datagrams from anyone and says so on stderr.
+
+--exit-with-parent (for a plant started by a controller, stdin a pipe from it): the plant stops when its
+parent dies, whichever way it dies. On Linux the kernel signals it (prctl PR_SET_PDEATHSIG; the handler
+checks that the parent is really gone, since the signal also comes when only the thread that started the
+plant ends); everywhere, the end of file on stdin, which the kernel gives once the parent's end of the pipe is
+closed, does the same.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import logging
+import os
+import select
 import signal
 import sys
+import threading
+import time
 from pathlib import Path
 
 from plant_fmu.plant import Plant, PlantError
-from plant_fmu.server import IDLE_TIMEOUT_S, PlantServer
+from plant_fmu.server import IDLE_TIMEOUT_S, PlantServer, StopReason
+from protocol.auth import KEY_SIZE, KeyFileError, LinkAuth, load_key
 from protocol.errors import TransportError
 from protocol.messages import Mode
 from protocol.transport import DEFAULT_SPIN_S, UdpEndpoint
 
 DEFAULT_FMU = Path(__file__).resolve().parent.parent / "build" / "fmu" / "quadrotor.fmu"
+KEY_STDIN_TIMEOUT_S = 10.0  # s to wait for the key on stdin
+PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
+PARENT_DEATH_SIGNAL = signal.SIGHUP  # what the kernel sends when the parent dies (SIGTERM is for stop())
+_log = logging.getLogger("plant_fmu")
+
+
+def read_key_from_stdin() -> bytes:
+    """KEY_SIZE bytes from stdin; KeyFileError if they do not come within KEY_STDIN_TIMEOUT_S or end early."""
+    key = b""
+    deadline = time.monotonic() + KEY_STDIN_TIMEOUT_S
+    while len(key) < KEY_SIZE:
+        ready, _, _ = select.select([sys.stdin.fileno()], [], [], max(deadline - time.monotonic(), 0.0))
+        chunk = os.read(sys.stdin.fileno(), KEY_SIZE - len(key)) if ready else None
+        if not chunk:
+            why = "before the end of stdin" if ready else f"within {KEY_STDIN_TIMEOUT_S:g} s"
+            raise KeyFileError(f"stdin: --key-stdin: expected {KEY_SIZE} key bytes, found {len(key)} {why}")
+        key += chunk
+    return key
+
+
+def exit_with_parent(server: PlantServer) -> None:
+    """Stop `server` when the process that started this one dies (see the module docstring)."""
+    parent = os.getppid()
+
+    def parent_gone(*_: object) -> None:
+        if os.getppid() != parent:
+            server.stop(StopReason.PARENT)
+
+    if sys.platform.startswith("linux"):
+        signal.signal(PARENT_DEATH_SIGNAL, parent_gone)
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(PARENT_DEATH_SIGNAL), 0, 0, 0)
+
+    def watch_stdin() -> None:
+        fd = sys.stdin.fileno()
+        while True:
+            try:
+                if not os.read(fd, 4096):
+                    break
+            except OSError:
+                break
+        server.stop(StopReason.PARENT)
+
+    threading.Thread(target=watch_stdin, name="parent-pipe", daemon=True).start()
 
 
 def parse_map(items: list[str]) -> dict[str, str]:
@@ -48,11 +108,23 @@ def main(argv: list[str] | None = None) -> int:
                              "never; see protocol.transport.UdpEndpoint)")
     parser.add_argument("--map", action="append", default=[], metavar="CONTRACT=FMU_NAME",
                         help="bind a contract variable to another FMU variable name (repeatable)")
+    keys = parser.add_mutually_exclusive_group()
+    keys.add_argument("--key", type=Path, metavar="FILE",
+                      help=f"link key: a {KEY_SIZE}-byte file of mode 0600; datagrams must be signed with it")
+    keys.add_argument("--key-stdin", action="store_true",
+                      help=f"read the link key as the first {KEY_SIZE} bytes of stdin (from a parent process)")
+    parser.add_argument("--exit-with-parent", action="store_true",
+                        help="stop when the parent process dies (stdin must be a pipe from it)")
     args = parser.parse_args(argv)
     if not args.spin_s >= 0.0:
         parser.error(f"--spin-s must be >= 0, found {args.spin_s}")
     # the endpoint warns about a non-loopback bind through logging: one line on stderr, named for this process
     logging.basicConfig(format="plant_fmu: %(levelname)s: %(message)s", level=logging.WARNING)
+    try:
+        key = load_key(args.key) if args.key else read_key_from_stdin() if args.key_stdin else None
+    except KeyFileError as exc:
+        print(f"plant_fmu: {exc}", file=sys.stderr)
+        return 2
 
     try:
         plant = Plant(args.fmu, variables=parse_map(args.map))
@@ -60,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"plant_fmu: {exc}", file=sys.stderr)
         return 2
     try:
-        transport = UdpEndpoint(args.bind, args.port, spin_s=args.spin_s)
+        transport = UdpEndpoint(args.bind, args.port, spin_s=args.spin_s, auth=key and LinkAuth(key))
     except TransportError as exc:
         plant.close()
         print(f"plant_fmu: cannot bind udp://{args.bind}:{args.port}: {exc.detail}", file=sys.stderr)
@@ -68,6 +140,10 @@ def main(argv: list[str] | None = None) -> int:
     server = PlantServer(plant, transport, Mode(args.mode), idle_timeout=args.idle_timeout)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: server.stop())
+    if args.exit_with_parent:
+        exit_with_parent(server)
+    if key is None:
+        _log.warning("unauthenticated link (no --key): any local process can open, take over or steer a session")
     host, port = transport.address
     print(f"plant_fmu: serving {plant.model_name} ({args.mode}) on udp://{host}:{port}", flush=True)
     try:

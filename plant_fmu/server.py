@@ -5,14 +5,17 @@ applied, and HELLO_ACK answers. From then on only datagrams from that peer with 
 rest are dropped and counted (WRONG_PEER, WRONG_SESSION). A resent HELLO of the current session is answered
 with the same HELLO_ACK and no reset. BYE ends the session. A session that has been silent for LEASE_S
 seconds (the client gives up after 1 s) may be taken over by a new HELLO, so a controller that died without
-BYE does not lock the plant.
+BYE does not lock the plant; a HELLO that comes sooner is answered BUSY with the owner's age and silence.
+With a key on the transport, only signed datagrams get this far: a take-over needs the key.
 
 Lockstep: exactly one doStep per new COMMAND k, answered by STATE k; a duplicate COMMAND k is answered by
-resending the same STATE; an older k is dropped (STALE).
+resending the same STATE; an older k is dropped (STALE), and one beyond k + 1 too (SEQ_JUMP, see
+protocol.messages.seq_window), so one forged COMMAND cannot push the session past every genuine one.
 
 Realtime: the plant steps on absolute deadlines t0 + n*dt of its wall clock, holding the last command, and
-sends STATE n after every step. With no COMMAND for FAILSAFE_S it hovers and sets the FAILSAFE flag, until
-commands resume. Hover brakes the vehicle to rest where it is, altitude first (see hover_command): u_a =
+sends STATE n after every step; a COMMAND more than seq_window ahead of the last is dropped (SEQ_JUMP). With
+no COMMAND for FAILSAFE_S it hovers and sets the FAILSAFE flag, until commands resume. Hover brakes the
+vehicle to rest where it is, altitude first (see hover_command): u_a =
 -v / FAILSAFE_TAU_S, its norm capped at FAILSAFE_ACCEL_MAX (u_a = 0 alone would keep the velocity it had, so a
 climbing or cruising vehicle would fly on). Only a COMMAND keeps failsafe away; a resent HELLO does not. Each
 step's lateness behind its deadline is recorded.
@@ -30,13 +33,24 @@ import numpy as np
 
 from plant_fmu.plant import InitialState, Plant, PlantError, PlantState
 from protocol.errors import DropReason, InvalidMessage
-from protocol.messages import Bye, Command, Hello, HelloAck, Message, Mode, State, StateFlags
+from protocol.messages import (
+    LEASE_S,
+    Busy,
+    Bye,
+    Command,
+    Hello,
+    HelloAck,
+    Message,
+    Mode,
+    State,
+    StateFlags,
+    seq_window,
+)
 from protocol.transport import Address, Transport
 
 FAILSAFE_S = 0.25  # s without a COMMAND before a realtime plant hovers
 FAILSAFE_TAU_S = 0.25  # s, time constant of the hover's velocity decay
 FAILSAFE_ACCEL_MAX = 3.0  # m/s^2, largest hover braking command (a tilt of about 17 degrees)
-LEASE_S = 1.0  # s of silence after which another HELLO may take the session over
 IDLE_TIMEOUT_S = 30.0  # s without any valid datagram before the process exits
 POLL_S = 0.1  # s, longest wait between checks of the stop flag
 _FAILSAFE = int(StateFlags.FAILSAFE)  # as a plain int: building an IntFlag for every STATE costs 0.4 us
@@ -60,6 +74,7 @@ def hover_command(vel: tuple[float, float, float]) -> tuple[float, float, float]
 class StopReason(Enum):
     SIGNAL = "signal"
     IDLE = "idle timeout"
+    PARENT = "parent exited"  # the process that started the plant is gone (plant_fmu.__main__ --exit-with-parent)
 
 
 @dataclass
@@ -83,6 +98,7 @@ class Session:
     hello: Hello
     ack: HelloAck
     dt: float  # s
+    window: int  # seq_window of the session's mode and dt
     steps: int = 0  # doSteps taken
     last_seq: int = -1  # lockstep: seq of the last COMMAND stepped
     last_state: State | None = None  # lockstep: its answer, resent for a duplicate
@@ -109,10 +125,12 @@ class PlantServer:
         self.sessions_served = 0
         self.failsafe_entries = 0
         self._stop = False
+        self._stop_reason = StopReason.SIGNAL
         self._last_valid = time.monotonic()
 
-    def stop(self) -> None:
-        """Ask the loop to end (safe from a signal handler)."""
+    def stop(self, reason: StopReason = StopReason.SIGNAL) -> None:
+        """Ask the loop to end (safe from a signal handler or another thread)."""
+        self._stop_reason = reason
         self._stop = True
 
     # ---- the loop ----
@@ -132,7 +150,7 @@ class PlantServer:
                     got = self.transport.recv_until(min(now + POLL_S, self._last_valid + self.idle_timeout))
                     if got is not None:
                         self._handle(*got)
-            return StopReason.SIGNAL
+            return self._stop_reason
         finally:
             if self.session is not None:
                 self._send(Bye(self.session.id, "plant shutting down"), self.session.peer)
@@ -208,6 +226,7 @@ class PlantServer:
                 return
             if now - session.last_heard < LEASE_S:
                 dropped[DropReason.WRONG_PEER if sender != session.peer else DropReason.WRONG_SESSION] += 1
+                self._send(Busy(hello.session, now - session.t0, now - session.last_heard), sender)
                 return
             self.log(f"plant_fmu: session {session.id:#018x} silent for {now - session.last_heard:.1f} s, replaced")
             self.session = None
@@ -224,13 +243,17 @@ class PlantServer:
         ack = HelloAck(session=hello.session, model_name=self.plant.model_name, guid=self.plant.guid,
                        fmi_version=self.plant.fmi_version, variables=self.plant.binding.variables,
                        mode=self.mode, dt=hello.dt)
-        session = Session(id=hello.session, peer=sender, hello=hello, ack=ack, dt=hello.dt, vel=hello.vel0,
-                          last_heard=now, last_command=now, t0=now)
+        session = Session(id=hello.session, peer=sender, hello=hello, ack=ack, dt=hello.dt,
+                          window=seq_window(self.mode, hello.dt), vel=hello.vel0, last_heard=now, last_command=now,
+                          t0=now)
         self.session = session
         self.sessions_served += 1
         self._send(ack, sender)
 
     def _command(self, session: Session, cmd: Command, now: float) -> None:
+        if cmd.seq > session.last_seq + session.window:
+            self.transport.counters.dropped[DropReason.SEQ_JUMP] += 1
+            return
         if self.mode is Mode.REALTIME:
             if cmd.seq > session.last_seq:
                 session.last_command = now

@@ -1,19 +1,23 @@
 """Wire protocol shared by the controller and the plant: messages, codec, transports and the client."""
 
-from protocol.client import HELLO_TIMEOUT_S, LOST_S, RESEND_S, PlantClient
+from protocol.auth import KEY_SIZE, TAG_SIZE, KeyFileError, LinkAuth, load_key, new_key
+from protocol.client import HELLO_TIMEOUT_S, LOST_S, RESEND_S, RTO_MAX_S, RTO_MIN_S, PlantClient, RetransmitTimer
 from protocol.codec import MAX_DATAGRAM, PROTOCOL_VERSION, decode, encode
 from protocol.errors import (
     DecodeError,
     DropReason,
     EncodeError,
     InvalidMessage,
+    PlantBusy,
     PlantClosed,
     PlantLost,
     ProtocolError,
     TransportError,
 )
 from protocol.messages import (
+    LEASE_S,
     MESSAGE_TYPES,
+    Busy,
     Bye,
     Command,
     Hello,
@@ -23,17 +27,24 @@ from protocol.messages import (
     State,
     StateFlags,
     new_session_id,
+    seq_window,
 )
 from protocol.transport import Address, Counters, InProcessTransport, Transport, UdpEndpoint, is_loopback
 
 __all__ = [
     "HELLO_TIMEOUT_S",
+    "KEY_SIZE",
+    "LEASE_S",
     "LOST_S",
     "MAX_DATAGRAM",
     "MESSAGE_TYPES",
     "PROTOCOL_VERSION",
     "RESEND_S",
+    "RTO_MAX_S",
+    "RTO_MIN_S",
+    "TAG_SIZE",
     "Address",
+    "Busy",
     "Bye",
     "Command",
     "Counters",
@@ -44,12 +55,16 @@ __all__ = [
     "HelloAck",
     "InProcessTransport",
     "InvalidMessage",
+    "KeyFileError",
+    "LinkAuth",
     "Message",
     "Mode",
+    "PlantBusy",
     "PlantClient",
     "PlantClosed",
     "PlantLost",
     "ProtocolError",
+    "RetransmitTimer",
     "State",
     "StateFlags",
     "Transport",
@@ -58,5 +73,8 @@ __all__ = [
     "decode",
     "encode",
     "is_loopback",
+    "load_key",
+    "new_key",
     "new_session_id",
+    "seq_window",
 ]

@@ -27,7 +27,7 @@ class DropReason(Enum):
     # Message level.
     NOT_A_MAP = "not_a_map"  # the top-level object is not a map
     UNKNOWN_VERSION = "unknown_version"  # protocol version missing or not PROTOCOL_VERSION
-    UNKNOWN_TYPE = "unknown_type"  # type code missing or not one of the five messages
+    UNKNOWN_TYPE = "unknown_type"  # type code missing or not one of the six messages
     MISSING_FIELD = "missing_field"  # a field of the message type is absent
     EXTRA_FIELD = "extra_field"  # a key that is not a field of the message type
     # Field level.
@@ -38,12 +38,18 @@ class DropReason(Enum):
     MAGNITUDE = "magnitude"  # a finite float beyond its field's cap
     INT_RANGE = "int_range"  # an integer outside its field's range (e.g. seq >= 2**63)
     BAD_VALUE = "bad_value"  # a string or flag value that is not allowed (unknown mode, unknown flag bit)
+    # Authentication (protocol.auth), with a key.
+    UNSIGNED = "unsigned"  # a datagram without a signature, where signatures are required
+    BAD_TAG = "bad_tag"  # a signature whose tag is not the one the key gives
+    REPLAY = "replay"  # a signed datagram whose stamp is not above the last accepted from its link
+    STALE_STAMP = "stale_stamp"  # the first datagram of a link, with a stamp far from the receiver's clock
     # Filtering by receivers.
     WRONG_SESSION = "wrong_session"  # a valid message for another session
     WRONG_PEER = "wrong_peer"  # a datagram from an address other than the expected peer
     STALE = "stale"  # a valid message with an older (or otherwise unwanted) sequence number
     DUPLICATE = "duplicate"  # a valid message repeating a sequence number already handled
     UNEXPECTED = "unexpected"  # a valid message of a type the receiver does not take in its current state
+    SEQ_JUMP = "seq_jump"  # a COMMAND or STATE whose seq is ahead of the last one by more than the window
 
 
 class ProtocolError(Exception):
@@ -91,6 +97,17 @@ class PlantLost(ProtocolError):
         super().__init__(f"plant lost: no answer to {what} after {waited_s:.3f} s")
         self.what = what
         self.waited_s = waited_s  # s, from the first send to giving up
+
+
+class PlantBusy(ProtocolError):
+    """The plant answered every HELLO with BUSY: another controller holds its session."""
+
+    def __init__(self, owner_age_s: float, owner_silent_s: float, waited_s: float) -> None:
+        super().__init__(f"plant busy: another controller's session, open {owner_age_s:.1f} s and last heard "
+                         f"{owner_silent_s:.1f} s ago, held it for the {waited_s:.1f} s this HELLO waited")
+        self.owner_age_s = owner_age_s  # s since the owner's session opened
+        self.owner_silent_s = owner_silent_s  # s since the plant last heard the owner
+        self.waited_s = waited_s  # s, from the first HELLO to giving up
 
 
 class PlantClosed(ProtocolError):

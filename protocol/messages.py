@@ -1,4 +1,4 @@
-"""The five wire messages, as frozen dataclasses validated on construction.
+"""The six wire messages, as frozen dataclasses validated on construction.
 
 Field lists follow DESIGN.md "Wire protocol". Every message carries the session id; the protocol version
 and the type code are added by the codec. Vectors are tuples of three floats, so messages are hashable
@@ -39,6 +39,9 @@ MAX_PARAMS = 32  # parameter overrides in one HELLO
 MAX_VARIABLES = 64  # bound variable names in one HELLO_ACK
 MAX_NAME_LEN = 64  # characters of a parameter or variable name
 MAX_TEXT_LEN = 200  # characters of a model name, guid, FMI version or BYE reason
+LEASE_S = 1.0  # s of silence after which a plant lets a new HELLO take its session over
+SEQ_WINDOW_S = 1.0  # s of steps a realtime seq may run ahead of the last one accepted (see seq_window)
+AGE_MAX = 1e9  # s, |owner age| and |owner silence| in a BUSY
 _EXACT_INT = 2**53  # largest int magnitude a float64 holds exactly
 _FLAGS_LIMIT = 2**32  # flags is a 32-bit field on the wire
 
@@ -64,6 +67,16 @@ _KNOWN_FLAGS = sum(int(flag) for flag in StateFlags)  # every defined bit
 def new_session_id() -> int:
     """A fresh random 64-bit unsigned session id from the OS's cryptographic source."""
     return secrets.randbits(64)
+
+
+def seq_window(mode: Mode, dt: float) -> int:
+    """How far (in seq) a COMMAND or STATE may run ahead of the last one accepted; a datagram further ahead is
+    dropped (SEQ_JUMP), so one forged seq cannot push the receiver past every genuine one. Lockstep: 1, the
+    controller sends COMMAND k + 1 only after STATE k. Realtime: SEQ_WINDOW_S of steps at `dt`, as lost
+    datagrams leave gaps; a peer silent for longer has been given up (LOST_S)."""
+    if mode is Mode.LOCKSTEP:
+        return 1
+    return max(1, math.ceil(SEQ_WINDOW_S / dt))
 
 
 _CONTAINERS = (tuple, list, dict)
@@ -358,5 +371,22 @@ class Bye:
         _set(self, "reason", _text("reason", reason, MAX_TEXT_LEN))
 
 
-Message = Hello | HelloAck | Command | State | Bye
-MESSAGE_TYPES: tuple[type[Message], ...] = (Hello, HelloAck, Command, State, Bye)
+@dataclass(frozen=True, slots=True, init=False)
+class Busy:
+    """Plant -> controller: a HELLO refused because another controller holds the session. The HELLO's
+    sender may resend it; the plant takes it once the owner has been silent for LEASE_S."""
+
+    TYPE_CODE: ClassVar[str] = "BUSY"
+
+    session: int  # the refused HELLO's session id
+    owner_age: float  # s since the owner's session opened
+    owner_silent: float  # s since the plant last heard the owner
+
+    def __init__(self, session: int, owner_age: float, owner_silent: float) -> None:
+        _set(self, "session", _uint("session", session, SESSION_LIMIT))
+        _set(self, "owner_age", _real("owner_age", owner_age, 0.0, AGE_MAX))
+        _set(self, "owner_silent", _real("owner_silent", owner_silent, 0.0, AGE_MAX))
+
+
+Message = Hello | HelloAck | Command | State | Bye | Busy
+MESSAGE_TYPES: tuple[type[Message], ...] = (Hello, HelloAck, Command, State, Bye, Busy)

@@ -4,6 +4,10 @@ Both decode what they receive through `protocol.codec.decode`, drop what fails o
 peer and session filters, count every drop by `DropReason`, and never raise for a bad datagram. An
 endpoint belongs to one thread at a time (a server loop, or a client).
 
+With `auth` (a `protocol.auth.LinkAuth`), every message sent is signed and every datagram received must
+carry a valid signature: the peer filter comes first, then the signature (UNSIGNED, BAD_TAG, REPLAY,
+STALE_STAMP), then decoding. Without it the endpoint neither signs nor accepts signatures.
+
 Timeouts are absolute deadlines on `time.monotonic()`; `recv(timeout)` is `recv_until(now + timeout)`,
 and a receive that drops a datagram keeps waiting until the same deadline.
 """
@@ -25,6 +29,7 @@ from time import monotonic
 from types import TracebackType
 from typing import Self, TypeVar
 
+from protocol.auth import LinkAuth
 from protocol.codec import MAX_DATAGRAM, decode, encode
 from protocol.errors import DecodeError, DropReason, TransportError
 from protocol.messages import Message
@@ -81,7 +86,9 @@ def _by_value(item: tuple[DropReason, int]) -> str:
 class Transport(ABC):
     """The interface of both transports, and the filtering and counting they share."""
 
-    def __init__(self) -> None:
+    def __init__(self, auth: LinkAuth | None = None) -> None:
+        self.auth = auth  # signs what is sent and checks what is received; None: an unauthenticated link
+        self.clock: Callable[[], float] = monotonic  # the clock of recv_until's deadlines
         self.counters = Counters()
         self.expect_session: int | None = None  # when set, messages of other sessions are dropped
         self._expect_peer: Address | None = None
@@ -101,16 +108,21 @@ class Transport(ABC):
         self._expect_peer = None if peer is None else self._normalize(peer)
 
     def send(self, msg: Message, addr: Address) -> None:
-        """Encode `msg` and send it to `addr`. Raises EncodeError or TransportError."""
-        self.send_raw(encode(msg), addr)
+        """Encode `msg` and send it to `addr`, signed with a key. Raises EncodeError or TransportError."""
+        self.send_encoded(encode(msg), addr)
+
+    def send_encoded(self, body: bytes, addr: Address) -> None:
+        """Send the codec's datagram `body`, signed afresh with a key (so a resend has its own stamp)."""
+        auth = self.auth
+        self.send_raw(body if auth is None else auth.sign(body), addr)
 
     @abstractmethod
     def send_raw(self, data: bytes, addr: Address) -> None:
-        """Send an already encoded datagram (a resend, or a test's garbage). Raises TransportError."""
+        """Send these bytes as they are, never signed (a test's garbage or forgery). Raises TransportError."""
 
     def recv(self, timeout: float) -> tuple[Message, Address] | None:
         """The next valid message and its sender within `timeout` seconds, or None."""
-        return self.recv_until(monotonic() + timeout)
+        return self.recv_until(self.clock() + timeout)
 
     @abstractmethod
     def recv_until(self, deadline: float) -> tuple[Message, Address] | None:
@@ -133,6 +145,8 @@ class Transport(ABC):
             self.counters.dropped[DropReason.WRONG_PEER] += 1
             return None
         try:
+            if self.auth is not None:
+                data = self.auth.open(data)
             msg = decode(data, self.expect_session)
         except DecodeError as exc:
             self.counters.dropped[exc.reason] += 1
@@ -163,13 +177,13 @@ def _socket_call(call: str, fn: Callable[..., _T], *args: object) -> _T | None:
 class UdpEndpoint(Transport):
     """A UDP/IPv4 socket bound to (bind_host, port); port 0 picks a free port, read it from `address`.
 
-    Binding an address that is not loopback is allowed and logs a warning: the protocol has no
-    authentication, so anyone who can reach the port can drive the session.
+    Binding an address that is not loopback is allowed and logs a warning: anyone who can reach the port can
+    send to it (and, without `auth`, drive the session).
     """
 
     def __init__(self, bind_host: str = "127.0.0.1", port: int = 0, *, rcvbuf: int = DEFAULT_RCVBUF,
-                 spin_s: float = DEFAULT_SPIN_S) -> None:
-        super().__init__()
+                 spin_s: float = DEFAULT_SPIN_S, auth: LinkAuth | None = None) -> None:
+        super().__init__(auth)
         if not spin_s >= 0.0:
             raise ValueError(f"spin_s must be >= 0 s, got {spin_s}")
         self.spin_s = spin_s  # s, see recv_until
@@ -276,18 +290,19 @@ class InProcessTransport(Transport):
     Thread-safe between the two ends (each end in its own thread).
     """
 
-    def __init__(self, address: Address) -> None:
-        super().__init__()
+    def __init__(self, address: Address, auth: LinkAuth | None = None) -> None:
+        super().__init__(auth)
         self._address = address
         self._inbox: queue.SimpleQueue[tuple[bytes, Address]] = queue.SimpleQueue()
         self._peer: InProcessTransport | None = None
         self._closed = False
 
     @classmethod
-    def pair(cls) -> tuple[InProcessTransport, InProcessTransport]:
-        """Two connected ends, with unique addresses ("inprocess", n) and ("inprocess", n + 1)."""
+    def pair(cls, key: bytes | None = None) -> tuple[InProcessTransport, InProcessTransport]:
+        """Two connected ends, with unique addresses ("inprocess", n) and ("inprocess", n + 1); with `key`,
+        both sign and check under it."""
         n = next(_inprocess_ids)
-        first, second = cls(("inprocess", 2 * n)), cls(("inprocess", 2 * n + 1))
+        first, second = (cls(("inprocess", 2 * n + i), None if key is None else LinkAuth(key)) for i in (0, 1))
         first._peer, second._peer = second, first
         return first, second
 

@@ -30,12 +30,16 @@ import pytest
 
 from plant_fmu.server import FAILSAFE_ACCEL_MAX, FAILSAFE_TAU_S, hover_command
 from protocol import (
+    LOST_S,
+    RTO_MAX_S,
+    Busy,
     Bye,
     Command,
     DecodeError,
     DropReason,
     Hello,
     HelloAck,
+    LinkAuth,
     PlantClient,
     PlantClosed,
     PlantLost,
@@ -44,12 +48,14 @@ from protocol import (
     UdpEndpoint,
     decode,
     encode,
+    new_key,
     new_session_id,
 )
 
 DT = 0.005  # s
 START = (0.0, 0.0, 2.0)  # m, where the lockstep runs start
 WAIT_S = 20.0  # s, generous bound on any wait for an event that must happen (a line, an answer, an exit)
+EXACT = {"rto_min_s": 5.0}  # client options for a test that counts datagrams: no answer is ever late enough to resend
 CLEAN_STEPS = 2000
 
 READY = re.compile(r"^plant_fmu: serving (?P<model>\S+) \((?P<mode>\w+)\) on udp://(?P<host>[0-9.]+):(?P<port>\d+)$")
@@ -88,11 +94,18 @@ class ExitReport:
 
 
 class Served:
-    """One `python -m plant_fmu` child process, started on a free port."""
+    """One `python -m plant_fmu` child process, started on a free port; with `key`, handed over its stdin."""
 
-    def __init__(self, fmu: Path, mode: str = "lockstep", *extra: str) -> None:
+    def __init__(self, fmu: Path, mode: str = "lockstep", *extra: str, key: bytes | None = None) -> None:
         command = [sys.executable, "-m", "plant_fmu", "--fmu", str(fmu), "--port", "0", "--mode", mode, *extra]
-        self.proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        if key is not None:
+            command.append("--key-stdin")
+        self.proc = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True)
+        if key is not None:
+            self.proc.stdin.buffer.write(key)
+        self.proc.stdin.close()
+        self.proc.stdin = None  # communicate() must not flush it
         ready, _, _ = select.select([self.proc.stdout], [], [], WAIT_S)
         line = self.proc.stdout.readline().strip() if ready else ""
         match = READY.match(line)
@@ -136,8 +149,8 @@ class Served:
 
 
 @contextmanager
-def served(fmu: Path, mode: str = "lockstep", *extra: str) -> Iterator[Served]:
-    plant = Served(fmu, mode, *extra)
+def served(fmu: Path, mode: str = "lockstep", *extra: str, key: bytes | None = None) -> Iterator[Served]:
+    plant = Served(fmu, mode, *extra, key=key)
     try:
         yield plant
     finally:
@@ -146,9 +159,9 @@ def served(fmu: Path, mode: str = "lockstep", *extra: str) -> Iterator[Served]:
 
 
 @contextmanager
-def connected(address: tuple[str, int], **client_options: float) -> Iterator[PlantClient]:
-    """A client on its own endpoint, talking to `address`."""
-    with UdpEndpoint() as endpoint:
+def connected(address: tuple[str, int], key: bytes | None = None, **client_options: float) -> Iterator[PlantClient]:
+    """A client on its own endpoint, talking to `address`, signing with `key` if given."""
+    with UdpEndpoint(auth=None if key is None else LinkAuth(key)) as endpoint:
         yield PlantClient(endpoint, address, **client_options)
 
 
@@ -372,6 +385,14 @@ def fuzz_datagrams(rng: random.Random, session: int, n: int) -> list[bytes]:
     return [one() for _ in range(n)]
 
 
+def valid_or_none(data: bytes):
+    """The message in `data`, or None if it is not one."""
+    try:
+        return decode(data)
+    except DecodeError:
+        return None
+
+
 def reason_at_plant(data: bytes) -> DropReason:
     """Why the plant must drop `data` sent from a peer that holds no session."""
     try:
@@ -402,18 +423,23 @@ def test_fuzzed_plant_keeps_the_clean_trajectory_and_counts_every_datagram(quadr
         command_resends = client.transport.counters.resent - hello_resends
         assert plant.wait() == 0
         farewell = next_message(client.transport)
-        leaked = attacker.recv(0.0)
+        leaked = []
+        while (got := attacker.recv(0.0)) is not None:
+            leaked.append(got[0])
 
     assert trajectory(states) == trajectory(clean_run[:FUZZ_STEPS])
     assert isinstance(farewell, Bye) and farewell.session == session
-    assert leaked is None  # the plant never answered the attacker
+    # the plant answered the attacker only to refuse each of its valid HELLOs: BUSY, with the owner's age
+    hellos = [msg for msg in map(valid_or_none, garbage) if isinstance(msg, Hello)]
+    assert hellos and [type(msg) for msg in leaked] == [Busy] * len(hellos)
+    assert [msg.session for msg in leaked] == [msg.session for msg in hellos]
     report = plant.report()
     assert report.reason == "idle timeout"
     expected[DropReason.DUPLICATE] += command_resends  # a client resend is answered, not stepped
     assert report.dropped == +expected
     valid_garbage = expected[DropReason.WRONG_PEER]
     assert report.received == 1 + hello_resends + FUZZ_STEPS + command_resends + valid_garbage
-    assert report.sent == 1 + hello_resends + FUZZ_STEPS + command_resends + 1  # the last one: BYE on exit
+    assert report.sent == 1 + hello_resends + FUZZ_STEPS + command_resends + len(hellos) + 1  # last: BYE on exit
     assert report.sessions == 1
 
 
@@ -422,7 +448,7 @@ def test_fuzzed_plant_keeps_the_clean_trajectory_and_counts_every_datagram(quadr
 
 def test_duplicate_command_gets_the_same_state_and_a_stale_one_is_dropped(quadrotor_fmu, clean_run):
     session = new_session_id()
-    with served(quadrotor_fmu) as plant, connected(plant.address) as client:
+    with served(quadrotor_fmu) as plant, connected(plant.address, **EXACT) as client:
         endpoint = client.transport
         client.hello(hello(session))
         first = fly(client, 0, 2)
@@ -578,14 +604,17 @@ def test_killed_plant_makes_step_raise_plant_lost(quadrotor_fmu):
         assert plant.wait() == -signal.SIGKILL
         with pytest.raises(PlantLost) as lost:
             client.step(command(session, 5))
-    assert 1.0 <= lost.value.waited_s < 1.5
-    assert client.transport.counters.resent >= 40  # it kept resending every 20 ms
+    # event order, not speed: it gave up only after LOST_S, having resent with a timeout that backed off to its
+    # ceiling (the exact schedule on an injected clock: tests/test_transport.py)
+    assert lost.value.waited_s >= LOST_S
+    assert client.transport.counters.resent >= 1
+    assert client.timer.rto == RTO_MAX_S
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signal_exits_zero_with_a_bye_and_the_counters(quadrotor_fmu, sig):
-    session = new_session_id()
-    with served(quadrotor_fmu) as plant, connected(plant.address) as client:
+    session, key = new_session_id(), new_key()
+    with served(quadrotor_fmu, key=key) as plant, connected(plant.address, key, **EXACT) as client:
         client.hello(hello(session))
         fly(client, 0, 10)
         assert plant.stop(sig) == 0
@@ -636,7 +665,7 @@ def test_port_in_use_exits_2_with_one_line(quadrotor_fmu):
 
 
 def test_non_loopback_bind_prints_a_warning(quadrotor_fmu):
-    with served(quadrotor_fmu, "lockstep", "--bind", "0.0.0.0") as plant:
+    with served(quadrotor_fmu, "lockstep", "--bind", "0.0.0.0", key=new_key()) as plant:
         assert plant.address[0] == "0.0.0.0"
         assert plant.stop() == 0
     lines = plant.stderr.strip().splitlines()
@@ -644,11 +673,18 @@ def test_non_loopback_bind_prints_a_warning(quadrotor_fmu):
     assert lines[0].startswith("plant_fmu: WARNING: ") and "non-loopback address 0.0.0.0" in lines[0]
 
 
-def test_loopback_bind_prints_no_warning(quadrotor_fmu):
-    with served(quadrotor_fmu) as plant:
+def test_loopback_bind_with_a_key_prints_no_warning(quadrotor_fmu):
+    with served(quadrotor_fmu, key=new_key()) as plant:
         assert plant.address[0] == "127.0.0.1"
         assert plant.stop() == 0
     assert plant.stderr == ""
+
+
+def test_a_plant_without_a_key_says_so_at_start_up(quadrotor_fmu):
+    with served(quadrotor_fmu) as plant:
+        assert plant.stop() == 0
+    assert plant.stderr.splitlines() == [
+        "plant_fmu: WARNING: unauthenticated link (no --key): any local process can open, take over or steer a session"]
 
 
 def test_idle_timeout_ends_the_session_and_exits_zero(quadrotor_fmu):

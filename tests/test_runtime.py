@@ -17,6 +17,7 @@ from planner_controller import replay, runtime
 from planner_controller.controller import ExitStatus
 from planner_controller.runlog import read_trace
 from planner_controller.scenario import load
+from protocol import LOST_S, new_key
 
 REPO = Path(__file__).resolve().parent.parent
 ROUTES = sorted((REPO / "scenarios" / "routes").glob("[0-9][0-9]_*.toml"))
@@ -104,13 +105,23 @@ def test_realtime_run_completes_and_records_lateness(tmp_path):
     assert m["ticks"] == pytest.approx(1000, abs=2)
 
 
+def key_file(folder: Path) -> tuple[Path, bytes]:
+    """A fresh link key in a 0600 file."""
+    key = new_key()
+    path = folder / "link.key"
+    path.write_bytes(key)
+    path.chmod(0o600)
+    return path, key
+
+
 def test_killing_the_plant_is_a_fault_with_partial_results(quadrotor_fmu, tmp_path):
-    plant = runtime.PlantProcess(quadrotor_fmu, "lockstep")
+    path, key = key_file(tmp_path)
+    plant = runtime.PlantProcess(quadrotor_fmu, "lockstep", key=key)
     host, port = plant.start()
     out = tmp_path / "runs"
     controller = subprocess.Popen(
         [sys.executable, "-m", "planner_controller", "run", str(route("spiral")), "--plant", f"{host}:{port}",
-         "--out", str(out)],
+         "--out", str(out), "--key", str(path)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60.0
@@ -129,12 +140,15 @@ def test_killing_the_plant_is_a_fault_with_partial_results(quadrotor_fmu, tmp_pa
             controller.communicate()
     assert controller.returncode == 3
     lines = stderr.strip().splitlines()
-    assert len(lines) == 1 and "plant lost" in lines[0]
+    assert len(lines) == 1 and "plant lost: no answer to COMMAND" in lines[0]
+    # event order, not speed: the controller gave up only after LOST_S without an answer (that it gives up at
+    # LOST_S of its clock is tests/test_transport.py's test on an injected clock)
     waited = float(lines[0].split("after ")[1].split(" s")[0])
-    assert waited <= 2.0
+    assert waited >= LOST_S
     folder = traces[0].parent
     metrics = json.loads((folder / "metrics.json").read_text())
     assert metrics["completed"] is False and metrics["status"] == "plant_lost"
+    assert metrics["link"]["authenticated"] is True and metrics["link"]["resent"] >= 1
     assert len(read_trace(folder / "trace.csv")["t"]) > 0
     events = [json.loads(line) for line in (folder / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "fault" for e in events)

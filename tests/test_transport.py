@@ -17,6 +17,8 @@ import pytest
 from protocol import (
     LOST_S,
     RESEND_S,
+    RTO_MAX_S,
+    Busy,
     Bye,
     Command,
     DropReason,
@@ -26,10 +28,12 @@ from protocol import (
     InProcessTransport,
     Message,
     Mode,
+    PlantBusy,
     PlantClient,
     PlantClosed,
     PlantLost,
     ProtocolError,
+    RetransmitTimer,
     State,
     Transport,
     TransportError,
@@ -359,19 +363,94 @@ def test_states_of_other_seqs_and_sessions_are_dropped_and_counted(link: tuple[T
     assert (dropped[DropReason.STALE], dropped[DropReason.WRONG_SESSION], dropped[DropReason.UNEXPECTED]) == (5, 5, 5)
 
 
-@pytest.mark.parametrize("kind", sorted(TRANSPORTS))
-def test_silent_plant_raises_plant_lost_within_1_5_s(kind: str) -> None:
-    near, plant = TRANSPORTS[kind]()  # nobody serves `plant`
-    with near, plant:
-        client = PlantClient(near, plant.address)
-        client.session = SESSION  # as if hello() had succeeded before the plant died
-        start = time.monotonic()
-        with pytest.raises(PlantLost) as info:
-            client.step(commands(1)[0])
-        elapsed = time.monotonic() - start
-    assert info.value.waited_s >= LOST_S
-    assert elapsed < 1.5
-    assert near.counters.resent >= 1
+class SilentLink(Transport):
+    """A link on an injected clock to a plant that never answers: a receive moves the clock to its deadline
+    and finds nothing; every send is recorded with its time. The client's timing, without the wall clock."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.now = 0.0  # s
+        self.clock = lambda: self.now
+        self.sent_at: list[float] = []  # s, the clock at each send
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return ("silent", 0)
+
+    def send_raw(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.sent_at.append(self.now)
+        self.counters.sent += 1
+
+    def recv_until(self, deadline: float) -> None:
+        self.now = max(self.now, deadline)
+        return None
+
+    def close(self) -> None:
+        pass
+
+
+def backoff_schedule(first_rto: float, give_up: float) -> list[float]:
+    """Send times of a request never answered: at 0, then each timeout twice the last, up to RTO_MAX_S."""
+    times, rto = [0.0], first_rto
+    while times[-1] + rto < give_up:
+        times.append(times[-1] + rto)
+        rto = min(2.0 * rto, RTO_MAX_S)
+    return times
+
+
+def test_silent_plant_raises_plant_lost_at_lost_s_after_backed_off_resends() -> None:
+    link = SilentLink()
+    client = PlantClient(link, ("plant", 1))
+    client.session = SESSION  # as if hello() had succeeded before the plant died
+    with pytest.raises(PlantLost) as info:
+        client.step(commands(1)[0])
+    assert info.value.waited_s == LOST_S  # on its own clock: not a moment early, not a moment late
+    assert link.sent_at == pytest.approx(backoff_schedule(RESEND_S, LOST_S))
+    assert link.counters.resent == len(link.sent_at) - 1 >= 5
+    assert client.timer.rto == RTO_MAX_S
+
+
+def test_a_busy_only_hello_ends_in_plant_busy_after_its_timeout(link: tuple[Transport, Transport]) -> None:
+    near, plant = link
+    client = PlantClient(near, plant.address)
+
+    def busy(msg: Message, times: int) -> list[Message]:
+        return [Busy(msg.session, 12.5, 0.25)]
+
+    with responding(plant, busy) as seen, pytest.raises(PlantBusy) as info:
+        client.hello(HELLO, timeout=0.2)
+    assert (info.value.owner_age_s, info.value.owner_silent_s) == (12.5, 0.25)
+    assert info.value.waited_s >= 0.2
+    assert seen[("Hello", None)] >= 2  # BUSY does not end the wait: the HELLO is resent
+    assert "busy" in str(info.value) and "12.5 s" in str(info.value)
+
+
+def test_the_resend_timeout_follows_rfc_6298() -> None:
+    timer = RetransmitTimer(rto=0.02, min_s=0.0005, max_s=0.2)
+    timer.sample(0.004)  # first sample: SRTT = R, RTTVAR = R/2, RTO = SRTT + 4 RTTVAR
+    assert (timer.srtt, timer.rttvar, timer.rto) == pytest.approx((0.004, 0.002, 0.012))
+    timer.sample(0.002)  # RTTVAR = 3/4 * 0.002 + 1/4 * |0.004 - 0.002|; SRTT = 7/8 * 0.004 + 1/8 * 0.002
+    assert (timer.srtt, timer.rttvar) == pytest.approx((0.00375, 0.002))
+    assert timer.rto == pytest.approx(0.01175)
+    for _ in range(200):  # a steady round trip: the variation decays and the RTO settles on it
+        timer.sample(0.001)
+    assert timer.rto == pytest.approx(0.001, rel=1e-3)
+    for _ in range(200):  # a round trip below the floor: the floor holds
+        timer.sample(0.0001)
+    assert timer.rto == 0.0005
+    for expected in (0.001, 0.002, 0.004):
+        timer.backoff()
+        assert timer.rto == pytest.approx(expected)
+    for _ in range(10):
+        timer.backoff()
+    assert timer.rto == 0.2  # the ceiling
+    timer.sample(0.0001)  # a fresh sample ends the backoff
+    assert timer.rto < 0.2
+
+
+def test_resend_timer_refuses_a_floor_above_its_ceiling() -> None:
+    with pytest.raises(ValueError, match="min_s"):
+        RetransmitTimer(min_s=0.3, max_s=0.2)
 
 
 def test_hello_without_answer_raises_plant_lost_after_its_timeout(link: tuple[Transport, Transport]) -> None:
