@@ -1,6 +1,6 @@
 """Run every benchmark in turn."""
 
-from bench import fmu_step, input_limits, planner, plant_roundtrip, route_run, tune
+from bench import fmu_step, input_limits, link, planner, plant_roundtrip, route_run, tune
 
 if __name__ == "__main__":
     fmu_step.main()
@@ -9,3 +9,4 @@ if __name__ == "__main__":
     planner.main()
     tune.main()
     input_limits.main()
+    link.main()

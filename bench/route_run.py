@@ -16,6 +16,7 @@ from pathlib import Path
 from planner_controller import runtime
 from planner_controller.scenario import load
 from plant_fmu import build
+from protocol import new_key
 
 REPO = Path(__file__).resolve().parent.parent
 SCENARIO = REPO / "scenarios" / "routes" / "comparison.toml"
@@ -29,13 +30,13 @@ def main() -> dict[str, float]:
     scenario = dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, duration=SIM_SECONDS,
                                                                       hold=SIM_SECONDS + 1.0))
     fmu = build.build("quadrotor")
-    process = runtime.PlantProcess(fmu, "lockstep")
+    process = runtime.PlantProcess(fmu, "lockstep", key=new_key())
     started = time.monotonic()
     address = process.start()
     startup = time.monotonic() - started
     try:
         with tempfile.TemporaryDirectory() as out:
-            result = runtime.run_route(scenario, Path(out), plant=address, figures=False)
+            result = runtime.run_route(scenario, Path(out), plant=address, figures=False, key=process.key)
     finally:
         process.stop()
     m = result.metrics

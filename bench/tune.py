@@ -29,6 +29,7 @@ from planner_controller.scenario import PD_TABLE_1
 from plant_fmu import build
 from plant_fmu.plant import Plant
 from plant_fmu.server import PlantServer
+from protocol.auth import LinkAuth, new_key
 from protocol.client import PlantClient
 from protocol.messages import Command, Hello, Mode, new_session_id
 from protocol.transport import InProcessTransport, UdpEndpoint
@@ -85,9 +86,9 @@ def in_process_server(fmu: Path, dt: float) -> Iterator[ClientStepper]:
 
 @contextmanager
 def plant_process(fmu: Path, dt: float) -> Iterator[ClientStepper]:
-    process = runtime.PlantProcess(fmu, "lockstep")
+    process = runtime.PlantProcess(fmu, "lockstep", key=new_key())
     address = process.start()
-    endpoint = UdpEndpoint()
+    endpoint = UdpEndpoint(auth=LinkAuth(process.key))
     stepper = ClientStepper(PlantClient(endpoint, address), dt)
     try:
         yield stepper

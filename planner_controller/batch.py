@@ -24,6 +24,7 @@ from typing import TextIO
 from planner_controller import runtime
 from planner_controller.controller import ExitStatus
 from planner_controller.scenario import ControllerSpec, Scenario, load
+from protocol.auth import new_key
 
 LOCKSTEP = "lockstep"
 RESULT_TIMEOUT_S = 0.5  # s between checks on the workers while waiting for a result
@@ -123,9 +124,13 @@ class WorkerPlants:
             self.discard(fmu)
             entry = None
         if entry is None:
-            process = runtime.PlantProcess(fmu, LOCKSTEP, idle_timeout=self.IDLE_TIMEOUT_S)
+            process = runtime.PlantProcess(fmu, LOCKSTEP, idle_timeout=self.IDLE_TIMEOUT_S, key=new_key())
             entry = self._plants[fmu] = (process, process.start())
         return entry[1]
+
+    def key(self, fmu: Path) -> bytes | None:
+        """The link key of the plant for `fmu` (after `address`)."""
+        return self._plants[fmu][0].key
 
     def used(self, fmu: Path) -> None:
         """Note that the plant of `fmu` just finished a run."""
@@ -147,7 +152,8 @@ def run_job(job: Job, plants: WorkerPlants) -> Outcome:
     try:
         scenario = scenario_for(job)
         address = plants.address(job.fmu)
-        result = runtime.run_route(scenario, job.out, mode=LOCKSTEP, plant=address, figures=job.figures)
+        result = runtime.run_route(scenario, job.out, mode=LOCKSTEP, plant=address, figures=job.figures,
+                                   key=plants.key(job.fmu))
     except Exception as exc:  # one broken run must not end a batch of hundreds: the report shows its message
         return Outcome(job, None, "error", None, f"{type(exc).__name__}: {exc}".splitlines()[0], False, None)
     if result.status in (ExitStatus.PLANT_LOST, ExitStatus.PLANT_ERROR):

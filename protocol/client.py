@@ -22,7 +22,9 @@ from protocol.transport import Address, Transport
 
 RESEND_S = 0.020  # s, the retransmission timeout before any round trip has been measured
 RTO_MIN_S = 0.0005  # s, floor of the retransmission timeout (a lockstep round trip on loopback: ~0.1 ms)
-RTO_MAX_S = 0.2  # s, ceiling of the retransmission timeout, backoff included
+# s, ceiling of the retransmission timeout, backoff included: low enough for ~20 tries within LOST_S, so that
+# a link losing 30 % each way (a round trip failing 51 % of the time) is given up once in 0.51**20 ~ 1e6 steps
+RTO_MAX_S = 0.05
 LOST_S = 1.0  # s, give up on a COMMAND after this long without its STATE
 HELLO_TIMEOUT_S = LEASE_S + 2.0  # s, default give-up time of hello(): past the plant's take-over wait
 

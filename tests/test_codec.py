@@ -349,7 +349,8 @@ MALFORMED = [
 def test_malformed_cases_cover_every_decoding_reason() -> None:
     filtering = {DropReason.WRONG_SESSION, DropReason.WRONG_PEER, DropReason.STALE}
     filtering |= {DropReason.DUPLICATE, DropReason.UNEXPECTED, DropReason.SEQ_JUMP}
-    filtering |= {DropReason.UNSIGNED, DropReason.BAD_TAG, DropReason.REPLAY, DropReason.STALE_STAMP}  # tests/test_auth.py
+    # the signature's reasons are tests/test_auth.py's
+    filtering |= {DropReason.UNSIGNED, DropReason.BAD_TAG, DropReason.REPLAY, DropReason.STALE_STAMP}
     assert {reason for _, _, reason in MALFORMED} == set(DropReason) - filtering
 
 

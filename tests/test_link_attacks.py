@@ -488,8 +488,9 @@ def test_metrics_json_has_the_controllers_link_counters(tmp_path, quadrotor_fmu)
     link = json.loads((result.folder / "metrics.json").read_text())["link"]
     assert link["authenticated"] is True
     ticks = result.metrics["ticks"]
-    # a STATE per tick and the HELLO_ACK, and the plant's answers to resends, dropped as stale once one was in
-    assert link["received"] == ticks + 1 + link["dropped"].get("stale", 0)
+    # a STATE per tick and the HELLO_ACK, and the plant's answers to resends (dropped once one was in)
+    late = link["dropped"].get("stale", 0) + link["dropped"].get("unexpected", 0)
+    assert link["received"] == ticks + 1 + late
     assert link["sent"] == 1 + ticks + link["resent"] + 1  # the HELLO, a COMMAND per tick, resends, the BYE
     assert link["dropped_total"] == sum(link["dropped"].values())
     assert link["rto_ms"] >= 0.5 and link["srtt_ms"] > 0.0
