@@ -14,6 +14,9 @@ HOST ?= 127.0.0.1
 SCENARIO ?= scenarios/surveillance.toml
 OUT ?= runs
 FMU_ARG = $(if $(filter command line environment,$(origin FMU)),--fmu $(FMU))
+# the link key file (32 bytes, mode 0600) for plant, controller and run; `make key KEY=FILE` makes one
+KEY ?=
+KEY_ARG = $(if $(KEY),--key $(KEY))
 MODE_ARG = $(if $(filter command line environment,$(origin MODE)),--mode $(MODE))
 CONTROLLER ?= pd
 OBJECTIVE ?= ramp
@@ -23,7 +26,7 @@ TUNE_SCENARIO = $(if $(filter command line environment,$(origin SCENARIO)),$(SCE
 TUNE_ARGS = $(if $(SEED),--seed $(SEED)) $(if $(WORKERS),--workers $(WORKERS))
 TUNE_ARGS += $(if $(MAX_EVALS),--max-evals $(MAX_EVALS))
 
-.PHONY: install fmu plant controller run replay experiments tune test lint bench clean
+.PHONY: install fmu plant controller run replay experiments tune test lint bench clean key
 
 install: $(STAMP) $(FMUS)
 
@@ -41,15 +44,15 @@ fmu: $(STAMP)
 
 # the plant process alone, serving FMU on PORT (for `make controller`)
 plant: install
-	$(PY) -m plant_fmu --fmu $(FMU) --port $(PORT) --mode $(MODE) --bind $(HOST)
+	$(PY) -m plant_fmu --fmu $(FMU) --port $(PORT) --mode $(MODE) --bind $(HOST) $(KEY_ARG)
 
 # the controller alone, against a plant started by `make plant`
 controller: install
-	$(PY) -m planner_controller run $(SCENARIO) --plant $(HOST):$(PORT) --out $(OUT) $(MODE_ARG)
+	$(PY) -m planner_controller run $(SCENARIO) --plant $(HOST):$(PORT) --out $(OUT) $(MODE_ARG) $(KEY_ARG)
 
 # both processes: the controller starts its own plant and stops it afterwards
 run: install
-	$(PY) -m planner_controller run $(SCENARIO) --out $(OUT) $(FMU_ARG) $(MODE_ARG)
+	$(PY) -m planner_controller run $(SCENARIO) --out $(OUT) $(FMU_ARG) $(MODE_ARG) $(KEY_ARG)
 
 replay: install
 	@test -n "$(RUN)" || { echo "make replay: set RUN=runs/<run folder>"; exit 2; }
@@ -72,6 +75,12 @@ lint: $(STAMP)
 
 bench: install
 	$(PY) -m bench
+
+# a fresh link key: 32 random bytes in a new file of mode 0600
+key:
+	@test -n "$(KEY)" || { echo "make key: set KEY=<file to create>"; exit 2; }
+	@test ! -e "$(KEY)" || { echo "make key: $(KEY) exists; remove it first"; exit 2; }
+	(umask 077 && head -c 32 /dev/urandom > "$(KEY)")
 
 clean:
 	rm -rf build runs .pytest_cache .ruff_cache .hypothesis

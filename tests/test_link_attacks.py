@@ -494,3 +494,21 @@ def test_metrics_json_has_the_controllers_link_counters(tmp_path, quadrotor_fmu)
     assert link["sent"] == 1 + ticks + link["resent"] + 1  # the HELLO, a COMMAND per tick, resends, the BYE
     assert link["dropped_total"] == sum(link["dropped"].values())
     assert link["rto_ms"] >= 0.5 and link["srtt_ms"] > 0.0
+
+
+def test_a_controller_restarted_after_a_crash_gets_its_plant_back(quadrotor_fmu):
+    key = new_key()
+    with plant_process(quadrotor_fmu, "lockstep", key) as process:
+        crashed = new_session_id()
+        with UdpEndpoint(auth=LinkAuth(key)) as endpoint:  # flies, then dies without BYE
+            client = PlantClient(endpoint, process.address)
+            client.hello(hello_for(crashed))
+            for cmd in seeded_commands(crashed, 10):
+                client.step(cmd)
+        session = new_session_id()
+        with UdpEndpoint(auth=LinkAuth(key)) as endpoint:  # at once: BUSY until the old session's lease ends
+            ack = PlantClient(endpoint, process.address).hello(hello_for(session))
+            busy_answers = endpoint.counters.received - 1
+    assert ack.session == session
+    assert busy_answers >= 1  # it was told BUSY first, and kept asking within its HELLO timeout
+    assert "replaced" in process.output  # the plant says it replaced the silent session
