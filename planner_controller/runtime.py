@@ -89,7 +89,8 @@ class PlantProcess:
         finally:
             os.close(their_end)
         if self.key is not None:
-            os.write(self._lifeline, self.key)  # 32 bytes: a pipe takes them without blocking
+            with suppress(BrokenPipeError):  # a plant that exited at once: its ready line says why, below
+                os.write(self._lifeline, self.key)  # 32 bytes: a pipe takes them without blocking
         ready, _, _ = select.select([self.proc.stdout], [], [], PLANT_START_TIMEOUT_S)
         line = self.proc.stdout.readline().strip() if ready else ""
         for stream, tail in ((self.proc.stdout, self._out), (self.proc.stderr, self._err)):
@@ -406,14 +407,14 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
     wall_start = time.monotonic()
     run: FlightRun | None = None
     ack: HelloAck | None = None
-    link: PlantClient | None = None
+    wire: PlantClient | None = None  # the client over the wire protocol, whose counters go into metrics.json
     status, fault = ExitStatus.RUNNING, None
     log.event(0.0, "start", scenario=scenario.name, mode=mode, controller=scenario.controller.kind,
               v_max=scenario.vehicle.v_max, route=list(scenario.route) if scenario.route else None,
               mission=scenario.mission.formula if scenario.mission else None)
     try:
         with plant_session(scenario, mode, fmu, plant, key) as (client, ack, hello):
-            link = client
+            wire = client
             dump_json(folder / SESSION_FILE, {
                 "fmu": (fmu or scenario.plant.fmu).resolve(), "model_name": ack.model_name, "guid": ack.guid,
                 "mode": mode, "dt": hello.dt, "pos0": hello.pos0, "vel0": hello.vel0, "yaw0": hello.yaw0,
@@ -444,7 +445,7 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
             log.event(sim_time, "fault", status=status.value, message=fault)
         log.event(sim_time, "stop", status=status.value)
         log.close()
-        summary = write_metrics(scenario, folder, status, mode, ack, run, time.monotonic() - wall_start, link)
+        summary = write_metrics(scenario, folder, status, mode, ack, run, time.monotonic() - wall_start, wire)
     if figures:
         write_plots(scenario, folder, run.assigned if run else set(scenario.route or ()))
     return RunResult(folder, status, summary, fault)
@@ -467,8 +468,8 @@ def link_metrics(client: PlantClient) -> dict[str, Any]:
 
 
 def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: str, ack: HelloAck | None,
-                  run: FlightRun | None, wall_time: float, link: PlantClient | None = None) -> dict[str, Any]:
-    """metrics.json from the trace on disk, so it describes exactly what was recorded; `link`: the client
+                  run: FlightRun | None, wall_time: float, wire: PlantClient | None = None) -> dict[str, Any]:
+    """metrics.json from the trace on disk, so it describes exactly what was recorded; `wire`: the client
     whose counters go under "link"."""
     trace = read_trace(folder / "trace.csv")
     z = np.column_stack([trace["z_x"], trace["z_y"], trace["z_z"]])
@@ -499,7 +500,7 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
         "failsafe_ticks": run.failsafe_ticks if run else 0,
         "control_compute_p50_ms": metrics.percentile_ms(run.compute, 50) if run else None,
         "control_compute_p99_ms": metrics.percentile_ms(run.compute, 99) if run else None,
-        "link": link_metrics(link) if link is not None else None,
+        "link": link_metrics(wire) if wire is not None else None,
     }
     if run is not None:
         data.update(run.planner.verification())

@@ -40,6 +40,7 @@ from planner_controller.controller import ExitStatus
 from planner_controller.scenario import Scenario, load
 from protocol import (
     LEASE_S,
+    Bye,
     Command,
     DropReason,
     Hello,
@@ -171,6 +172,14 @@ def test_a_forged_command_is_dropped_and_the_lockstep_run_is_bit_identical(
     assert trace_bytes(result) == clean_lockstep
 
 
+def assert_flew_its_route(result) -> None:
+    """A realtime run that ended without a fault, never left its cells and never collided. (Whether it reached
+    the goal in time depends on the machine's load: realtime runs on the wall clock.)"""
+    assert result.fault is None and result.status in (ExitStatus.GOAL, ExitStatus.TIMEOUT), result.fault
+    assert not result.metrics["collided"] and not result.metrics["left_assigned_cells"]
+    assert result.metrics["ticks"] > 200
+
+
 @pytest.mark.parametrize(("key", "reason"), [(False, DropReason.SEQ_JUMP), (True, DropReason.UNSIGNED)])
 def test_a_forged_state_with_seq_2_62_does_not_blind_a_realtime_controller(quadrotor_fmu, tmp_path, key, reason):
     def state_far_ahead(data: bytes) -> list[tuple[str, bytes]]:
@@ -181,8 +190,7 @@ def test_a_forged_state_with_seq_2_62_does_not_blind_a_realtime_controller(quadr
     tamper = Once(TO_CONTROLLER, "STATE", 100, state_far_ahead)
     result, _, _ = run_through(tamper, quadrotor_fmu, tmp_path, new_key() if key else None, mode="realtime")
     assert tamper.done
-    assert result.status is ExitStatus.GOAL, result.fault  # it kept taking the real STATEs to the goal
-    assert not result.metrics["collided"]
+    assert_flew_its_route(result)  # it kept taking the real STATEs: blinded, it would give the plant up
     assert controller_drops(result)[reason] == 1
 
 
@@ -199,8 +207,7 @@ def test_193_forged_commands_do_not_steer_a_realtime_vehicle_with_a_key(quadroto
     tamper = Once(TO_PLANT, "COMMAND", 100, dive)
     result, drops, proxy = run_through(tamper, quadrotor_fmu, tmp_path, new_key(), mode="realtime")
     assert tamper.done and proxy.injected[TO_PLANT] == 193
-    assert result.status is ExitStatus.GOAL, result.fault
-    assert not result.metrics["collided"]
+    assert_flew_its_route(result)  # a second of -20 m/s^2 would have put it into the ground
     assert drops[DropReason.UNSIGNED] == 193
 
 
@@ -239,12 +246,27 @@ class HelloFlood:
         self.endpoint.close()
 
 
+def barrier(process: runtime.PlantProcess) -> None:
+    """Return once the plant has taken every datagram sent to it before: it answers a HELLO (ACK or BUSY)
+    only after those, since one socket queues datagrams in the order they arrive."""
+    with UdpEndpoint(auth=None if process.key is None else LinkAuth(process.key)) as probe:
+        probe.expect_peer = process.address
+        probe.expect_session = session = new_session_id()
+        probe.send(hello_for(session, process.mode), process.address)
+        answer = probe.recv(WAIT_S)
+        assert answer is not None, "the plant did not answer the probe"
+        if isinstance(answer[0], HelloAck):
+            probe.send(Bye(session, "probe"), process.address)
+
+
 def test_a_hello_flood_without_the_key_cannot_keep_a_run_from_the_plant(quadrotor_fmu, tmp_path, clean_lockstep):
     key = new_key()
-    with plant_process(quadrotor_fmu, "lockstep", key) as process, HelloFlood(process.address) as flood:
-        while flood.sent < 2:  # the flood is on before the run asks for the plant
-            flood.first_answer.wait(0.05)
-        result = runtime.run_route(short_route(), tmp_path, plant=process.address, key=key, figures=False)
+    with plant_process(quadrotor_fmu, "lockstep", key) as process:
+        with HelloFlood(process.address) as flood:
+            while flood.sent < 2:  # the flood is on before the run asks for the plant
+                flood.first_answer.wait(0.05)
+            result = runtime.run_route(short_route(), tmp_path, plant=process.address, key=key, figures=False)
+        barrier(process)
     assert result.status is ExitStatus.GOAL, result.fault
     assert trace_bytes(result) == clean_lockstep
     assert flood.answers == []  # the plant never answered an unsigned datagram
@@ -341,6 +363,7 @@ def test_binding_a_crashed_controllers_port_gives_no_control_with_a_key(quadroto
                 body = readable(attacker.recv(2048))
                 if body["type"] == "STATE":
                     flags.append(body["flags"])
+        barrier(process)
         process.stop()
     drops = plant_drops(process)
     if key:
