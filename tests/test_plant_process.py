@@ -689,7 +689,8 @@ def test_a_plant_without_a_key_says_so_at_start_up(quadrotor_fmu):
 
 def test_idle_timeout_ends_the_session_and_exits_zero(quadrotor_fmu):
     session = new_session_id()
-    with served(quadrotor_fmu, "lockstep", "--idle-timeout", "0.3") as plant, connected(plant.address) as client:
+    # idle 2 s: long beside any stall of a loaded machine between two steps, which must not end the session
+    with served(quadrotor_fmu, "lockstep", "--idle-timeout", "2") as plant, connected(plant.address) as client:
         client.hello(hello(session))
         fly(client, 0, 3)
         assert plant.wait() == 0
