@@ -1,13 +1,13 @@
 """The controller's side of a plant session: HELLO, lockstep steps, BYE (DESIGN.md "Wire protocol").
 
 A request is sent, resent after the retransmission timeout without its answer, and given up with PlantLost
-after LOST_S seconds (HELLO: after its own timeout, HELLO_TIMEOUT_S by default, longer than the plant's
-take-over wait LEASE_S, so a controller restarted after a crash gets the plant once the old session has
-been silent for LEASE_S). The timeout adapts to the measured round trip as TCP's does (RFC 6298; see
-RetransmitTimer). Deadlines are absolute, on the transport's clock. Answers that are valid but not the one
-awaited are dropped and counted in the transport's counters: a STATE of another seq as STALE, any other
-message type as UNEXPECTED. A HELLO answered only with BUSY ends in PlantBusy, which says how long the
-other controller has held the plant.
+after LOST_S seconds in which this process ran and heard nothing (HELLO: after its own timeout,
+HELLO_TIMEOUT_S by default, longer than the plant's take-over wait LEASE_S, so a controller restarted after a
+crash gets the plant once the old session has been silent for LEASE_S). The timeout adapts to the measured
+round trip as TCP's does (RFC 6298; see RetransmitTimer). Deadlines are absolute, on the transport's clock.
+Answers that are valid but not the one awaited are dropped and counted in the transport's counters: a STATE
+of another seq as STALE, any other message type as UNEXPECTED. A HELLO answered only with BUSY ends in
+PlantBusy, which says how long the other controller has held the plant.
 """
 
 from __future__ import annotations
@@ -130,7 +130,8 @@ class PlantClient:
         resent = False
         busy: Busy | None = None
         while True:
-            got = transport.recv_until(resend_at if resend_at < give_up_at else give_up_at)
+            asked = resend_at if resend_at < give_up_at else give_up_at
+            got = transport.recv_until(asked)
             if got is not None:
                 msg = got[0]
                 if type(msg) is want:
@@ -148,7 +149,11 @@ class PlantClient:
                     counters.dropped[DropReason.UNEXPECTED] += 1
                 continue
             now = clock()
-            if now >= give_up_at:
+            # A receive that returned more than a timeout past its deadline means this process did not run (a
+            # loaded machine can stall it for a second): that is no silence of the plant, so the request is
+            # resent and given one more timeout before it is given up.
+            stalled = now - asked > timer.rto
+            if now >= give_up_at and not stalled:
                 if busy is not None:
                     raise PlantBusy(busy.owner_age, busy.owner_silent, now - start)
                 raise PlantLost(what, now - start)
@@ -157,3 +162,5 @@ class PlantClient:
             resent = True
             timer.backoff()
             resend_at = now + timer.rto
+            if stalled:
+                give_up_at = max(give_up_at, resend_at)

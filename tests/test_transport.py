@@ -410,6 +410,54 @@ def test_silent_plant_raises_plant_lost_at_lost_s_after_backed_off_resends() -> 
     assert client.timer.rto == RTO_MAX_S
 
 
+class StallingLink(SilentLink):
+    """A SilentLink whose process stalls once, in its second receive, for `stall` seconds past the deadline;
+    with `answers`, a plant that answers every send made after the stall (the answers to earlier ones were
+    lost)."""
+
+    def __init__(self, stall: float, answers: bool) -> None:
+        super().__init__()
+        self.stall = stall
+        self.answers = answers
+        self.receives = 0
+        self.stalled_at: float | None = None
+        self.answer: State | None = None
+
+    def send_raw(self, data: bytes, addr: tuple[str, int]) -> None:
+        super().send_raw(data, addr)
+        if self.answers and self.stalled_at is not None:
+            self.answer = STATE
+
+    def recv_until(self, deadline: float):
+        self.receives += 1
+        if self.answer is not None:
+            return self.answer, ("plant", 1)
+        self.now = max(self.now, deadline) + (self.stall if self.receives == 2 else 0.0)
+        if self.receives == 2:
+            self.stalled_at = self.now
+        return None
+
+
+def test_a_stall_of_the_controller_itself_is_not_taken_for_a_lost_plant() -> None:
+    link = StallingLink(stall=1.5, answers=True)
+    client = PlantClient(link, ("plant", 1))
+    client.session = SESSION
+    state = client.step(Command(SESSION, STATE.seq, 0.0, (0.0, 0.0, 0.0), 0.0))
+    assert state == STATE  # resent after the stall and answered, though LOST_S had passed on the clock
+    assert link.sent_at[-1] == link.stalled_at > LOST_S
+
+
+def test_a_stalled_controller_still_gives_up_a_plant_that_stays_silent() -> None:
+    link = StallingLink(stall=1.5, answers=False)
+    client = PlantClient(link, ("plant", 1))
+    client.session = SESSION
+    with pytest.raises(PlantLost) as info:
+        client.step(commands(1)[0])
+    # after the stall, one resend and one full timeout of real silence
+    assert link.sent_at[-1] == link.stalled_at
+    assert info.value.waited_s == pytest.approx(link.stalled_at + client.timer.rto)
+
+
 def test_a_busy_only_hello_ends_in_plant_busy_after_its_timeout(link: tuple[Transport, Transport]) -> None:
     near, plant = link
     client = PlantClient(near, plant.address)
