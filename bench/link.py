@@ -1,41 +1,43 @@
 """The link under loss and the cost of signing (issue 14, "Benchmark").
 
-1. Lockstep wall time through a seeded loss proxy (bench/loss_proxy.py, in its own process) at 0, 10 and 30 %
-   loss in each direction, and the ratio to the 0 % run: the resend timeout adapts to the measured round trip
-   (protocol.client.RetransmitTimer), target at 10 %: at most 2x the clean wall time (a fixed 20 ms resend
-   cost about 35x). Every lossy run must also end bit-identical to the clean one.
-2. The HMAC per tick: one tick signs and checks two datagrams (COMMAND and STATE) on each side, timed here
-   against the tick's wall time in the clean signed run; and the clean run signed against unsigned, same
-   scenario, same plant build, run alternately (target: under 10 % of the tick).
+1. Lockstep through a seeded loss proxy (bench/loss_proxy.py, in its own process) at 0, 10 and 30 % loss in
+   each direction: the wall time of STEPS lockstep steps of the quadrotor FMU (PlantClient.step, seeded
+   commands) and its ratio to the 0 % run. The resend timeout adapts to the measured round trip
+   (protocol.client.RetransmitTimer); target at 10 %: at most 2x the clean wall time (a fixed 20 ms resend cost
+   about 35x). The loop holds only the link and the plant, none of the controller's own work, so the ratio is
+   stricter than a whole run's. Every lossy trajectory must be bit-identical to the clean one.
+2. The HMAC per step: signing and checking one COMMAND and one STATE (what a step adds on both sides together),
+   timed against the signed clean step; and the clean loop signed against unsigned, alternately, same plant
+   build (target: under 10 % of a step).
 
-Runs of the first SIM_SECONDS of the section 6.2 comparison route (lockstep, quadrotor FMU). Medians of
-REPEATS runs; the machine is shared, so ratios say more than seconds. A run the controller gave up (no answer
-for LOST_S: on a loaded machine a process can stall that long) is counted and left out of the medians.
+The give-up time of the client is raised to GIVE_UP_S here: on a shared machine a process can be descheduled
+for a second, which the protocol's LOST_S would take for a lost plant and which says nothing about the resend
+timer. Medians of REPEATS; ratios say more than seconds.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from planner_controller import runtime
-from planner_controller.scenario import load
 from plant_fmu import build
-from protocol import Command, LinkAuth, State, encode, new_key
+from protocol import Command, Hello, LinkAuth, PlantClient, State, UdpEndpoint, encode, new_key, new_session_id
 
 REPO = Path(__file__).resolve().parent.parent
-SCENARIO = REPO / "scenarios" / "routes" / "comparison.toml"
-SIM_SECONDS = 20.0
+STEPS = 4000  # lockstep steps per measured loop (20 s simulated)
+DT = 0.005  # s
 LOSSES = (0.0, 0.10, 0.30)
 REPEATS = 3
 SEED = 14
+GIVE_UP_S = 30.0  # s, the client's give-up time in this bench (see the module docstring)
 TARGET_LOSS_RATIO = 2.0  # at 10 % loss
-TARGET_HMAC_SHARE = 0.10  # of a tick
+TARGET_HMAC_SHARE = 0.10  # of a step
 HMAC_SAMPLES = 20_000
 
 
@@ -55,38 +57,34 @@ class ProxyProcess:
         self.proc.communicate(timeout=10)
 
 
-def lockstep_run(fmu: Path, loss: float, seed: int, key: bytes | None) -> tuple[float, int, bytes] | None:
-    """(wall time s, ticks, trace bytes) of one run through a proxy losing `loss` of the datagrams; None if the
-    controller gave up on the plant."""
-    scenario = load(SCENARIO)
-    scenario = dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, duration=SIM_SECONDS))
-    with runtime_plant(fmu, key) as address:
-        proxy = ProxyProcess(address, loss, seed)
-        try:
-            with tempfile.TemporaryDirectory() as out:
-                result = runtime.run_route(scenario, Path(out), plant=proxy.address, key=key, figures=False)
-                trace = (result.folder / "trace.csv").read_bytes()
-        finally:
-            proxy.close()
-    if result.fault is not None:
-        print(f"  ({loss:.0%} loss, seed {seed}: {result.fault})")
-        return None
-    return result.metrics["wall_time_s"], result.metrics["ticks"], trace
+def commands(session: int) -> list[Command]:
+    rng = np.random.default_rng(SEED)
+    accel = rng.uniform(-1.0, 1.0, size=(STEPS, 3))
+    return [Command(session, k, k * DT, (float(a[0]), float(a[1]), float(a[2])), 0.0) for k, a in enumerate(accel)]
 
 
-class runtime_plant:  # noqa: N801 - a context manager read as a phrase: `with runtime_plant(...) as address`
-    def __init__(self, fmu: Path, key: bytes | None) -> None:
-        self.process = runtime.PlantProcess(fmu, "lockstep", key=key)
+def lockstep_loop(process: runtime.PlantProcess, loss: float, seed: int) -> tuple[float, bytes, int]:
+    """(wall time s, trajectory bytes, resends) of STEPS steps through a proxy losing `loss` of the datagrams."""
+    proxy = ProxyProcess(process.address, loss, seed)
+    try:
+        with UdpEndpoint(auth=None if process.key is None else LinkAuth(process.key)) as endpoint:
+            client = PlantClient(endpoint, proxy.address, lost_s=GIVE_UP_S)
+            session = new_session_id()
+            client.hello(Hello(session, "lockstep", DT, (3.5, 1.5, 2.5), (0.0, 0.0, 0.0), 0.0))
+            steps = commands(session)
+            started = time.perf_counter()
+            states = [client.step(cmd) for cmd in steps]
+            wall = time.perf_counter() - started
+            client.bye("bench done")
+            resent = endpoint.counters.resent
+    finally:
+        proxy.close()
+    rows = [(s.seq, s.t, *s.pos, *s.vel, *s.att, *s.rates, s.thrust) for s in states]
+    return wall, np.array(rows).tobytes(), resent
 
-    def __enter__(self) -> tuple[str, int]:
-        return self.process.start()
 
-    def __exit__(self, *exc: object) -> None:
-        self.process.stop()
-
-
-def hmac_per_tick_s() -> float:
-    """Seconds to sign and check one COMMAND and one STATE (what a tick adds on the two sides together)."""
+def hmac_per_step_s() -> float:
+    """Seconds to sign and check one COMMAND and one STATE (what a step adds on the two sides together)."""
     key = new_key()
     controller, plant = LinkAuth(key), LinkAuth(key)
     command = encode(Command(1, 10, 0.05, (0.1, -0.2, 0.3), 0.0))
@@ -100,49 +98,47 @@ def hmac_per_tick_s() -> float:
 
 def main() -> dict[str, float]:
     fmu = build.build("quadrotor")
-    key = new_key()
     walls: dict[float, list[float]] = {loss: [] for loss in LOSSES}
-    given_up = dict.fromkeys(LOSSES, 0)
+    resends: dict[float, list[int]] = {loss: [] for loss in LOSSES}
     unsigned: list[float] = []
-    ticks, clean = 0, b""
-    identical = True
-    for repeat in range(REPEATS):
-        for loss in LOSSES:
-            run = lockstep_run(fmu, loss, SEED + repeat, key)
-            if run is None:
-                given_up[loss] += 1
-                continue
-            wall, ticks, trace = run
-            walls[loss].append(wall)
-            clean = clean or trace
-            identical &= trace == clean
-        run = lockstep_run(fmu, 0.0, SEED, None)
-        if run is not None:
-            unsigned.append(run[0])
+    clean, identical = b"", True
+    # both plants serve the whole bench: one idles while the other is measured
+    signed_plant = runtime.PlantProcess(fmu, "lockstep", key=new_key(), idle_timeout=3600.0)
+    unsigned_plant = runtime.PlantProcess(fmu, "lockstep", idle_timeout=3600.0)
+    signed_plant.start()
+    unsigned_plant.start()
+    try:
+        for repeat in range(REPEATS):
+            for loss in LOSSES:
+                wall, trajectory, resent = lockstep_loop(signed_plant, loss, SEED + repeat)
+                walls[loss].append(wall)
+                resends[loss].append(resent)
+                clean = clean or trajectory
+                identical &= trajectory == clean
+            unsigned.append(lockstep_loop(unsigned_plant, 0.0, SEED)[0])
+    finally:
+        signed_plant.stop()
+        unsigned_plant.stop()
     base = statistics.median(walls[0.0])
-    print(f"link under loss (lockstep, {SCENARIO.name}, {ticks} ticks, seeded loss proxy in its own process, "
-          f"signed; median of {REPEATS}):")
+    print(f"link under loss: {STEPS} lockstep steps of the quadrotor FMU through a seeded loss proxy in its own "
+          f"process, signed, median of {REPEATS}:")
     for loss in LOSSES:
-        if not walls[loss]:
-            print(f"  {loss:4.0%} loss   every run given up")
-            continue
         wall = statistics.median(walls[loss])
-        target = f"   target <= {TARGET_LOSS_RATIO:.0f}x: {'meets' if wall / base <= TARGET_LOSS_RATIO else 'MISSES'}" \
-            if loss == 0.10 else ""
-        print(f"  {loss:4.0%} loss   wall {wall:6.2f} s   {wall / base:5.2f}x clean   given up {given_up[loss]} of "
-              f"{REPEATS}{target}")
-    print(f"  every lossy trace bit-identical to the clean one: {identical}")
-    tick = base / ticks
-    hmac_s = hmac_per_tick_s()
-    unsigned_tick = statistics.median(unsigned) / ticks
-    print("signing cost per tick:")
-    print(f"  HMAC-SHA256 sign + check of COMMAND and STATE: {hmac_s * 1e6:.1f} us = {hmac_s / tick:.1%} of the "
-          f"signed run's {tick * 1e6:.0f} us tick   target < {TARGET_HMAC_SHARE:.0%}: "
-          f"{'meets' if hmac_s / tick < TARGET_HMAC_SHARE else 'MISSES'}")
-    print(f"  clean run per tick: signed {tick * 1e6:.0f} us, unsigned {unsigned_tick * 1e6:.0f} us "
-          f"({tick / unsigned_tick - 1.0:+.1%}; run-to-run noise on a shared machine is of this order)")
-    return {"hmac_share": hmac_s / tick, **{f"ratio_{loss:.0%}": statistics.median(walls[loss]) / base
-                                            for loss in LOSSES if walls[loss]}}
+        verdict = f"   target <= {TARGET_LOSS_RATIO:.0f}x: {'meets' if wall / base <= TARGET_LOSS_RATIO else 'MISSES'}"
+        print(f"  {loss:4.0%} loss   wall {wall:6.2f} s   {wall / base:5.2f}x clean   resends "
+              f"{statistics.median(resends[loss]):.0f}{verdict if loss == 0.10 else ''}")
+    print(f"  every lossy trajectory bit-identical to the clean one: {identical}")
+    step = base / STEPS
+    hmac_s = hmac_per_step_s()
+    unsigned_step = statistics.median(unsigned) / STEPS
+    print("signing cost per step:")
+    print(f"  HMAC-SHA256 sign + check of COMMAND and STATE: {hmac_s * 1e6:.1f} us = {hmac_s / step:.1%} of the "
+          f"signed clean step of {step * 1e6:.0f} us   target < {TARGET_HMAC_SHARE:.0%}: "
+          f"{'meets' if hmac_s / step < TARGET_HMAC_SHARE else 'MISSES'}")
+    print(f"  clean step signed {step * 1e6:.0f} us, unsigned {unsigned_step * 1e6:.0f} us "
+          f"({step / unsigned_step - 1.0:+.1%}; run-to-run noise on a shared machine is of this order)")
+    return {"hmac_share": hmac_s / step, **{f"ratio_{loss:.0%}": statistics.median(walls[loss]) / base
+                                            for loss in LOSSES}}
 
 
 if __name__ == "__main__":

@@ -37,9 +37,14 @@ class RetransmitTimer:
 
     First sample R: SRTT = R, RTTVAR = R/2. Later ones: RTTVAR = 3/4 RTTVAR + 1/4 |SRTT - R|, then
     SRTT = 7/8 SRTT + 1/8 R. RTO = SRTT + 4 RTTVAR, clamped to [min_s, max_s] (the RFC's floor of 1 s and
-    its clock granularity G are for the Internet; a loopback round trip is ~0.1 ms). Each timeout doubles the
-    RTO up to max_s (section 5.5) until the next sample. Karn's rule: the caller samples only requests
+    its clock granularity G are for the Internet; a loopback round trip is ~0.1 ms). Each timeout of a request
+    doubles its wait up to max_s (section 5.5, `backed_off`). Karn's rule: the caller samples only requests
     answered without a resend, whose round trip is unambiguous.
+
+    One departure: the backoff belongs to the request, and the next request starts again from the RTO. TCP
+    keeps a backed-off RTO until the next sample because a timeout may mean congestion; a lockstep link has
+    one datagram in flight, so a timeout means a loss, and carrying the backoff over (with Karn's rule keeping
+    samples away while half the requests are resent) would ratchet the wait up to the ceiling at 30 % loss.
     """
 
     rto: float = RESEND_S  # s, the current timeout
@@ -62,9 +67,9 @@ class RetransmitTimer:
             self.srtt = 0.875 * self.srtt + 0.125 * rtt
         self.rto = min(max(self.srtt + 4.0 * self.rttvar, self.min_s), self.max_s)
 
-    def backoff(self) -> None:
-        """A timeout expired: double the RTO, up to max_s."""
-        self.rto = min(2.0 * self.rto, self.max_s)
+    def backed_off(self, wait: float) -> float:
+        """The wait after a timeout of `wait` (s): twice as long, up to max_s."""
+        return min(2.0 * wait, self.max_s)
 
 
 class PlantClient:
@@ -126,7 +131,8 @@ class PlantClient:
         start = clock()
         transport.send_encoded(data, addr)
         give_up_at = start + give_up_s
-        resend_at = start + timer.rto
+        wait = timer.rto
+        resend_at = start + wait
         resent = False
         busy: Busy | None = None
         while True:
@@ -152,7 +158,7 @@ class PlantClient:
             # A receive that returned more than a timeout past its deadline means this process did not run (a
             # loaded machine can stall it for a second): that is no silence of the plant, so the request is
             # resent and given one more timeout before it is given up.
-            stalled = now - asked > timer.rto
+            stalled = now - asked > wait
             if now >= give_up_at and not stalled:
                 if busy is not None:
                     raise PlantBusy(busy.owner_age, busy.owner_silent, now - start)
@@ -160,7 +166,7 @@ class PlantClient:
             transport.send_encoded(data, addr)
             counters.resent += 1
             resent = True
-            timer.backoff()
-            resend_at = now + timer.rto
+            wait = timer.backed_off(wait)
+            resend_at = now + wait
             if stalled:
                 give_up_at = max(give_up_at, resend_at)

@@ -31,7 +31,6 @@ import pytest
 from plant_fmu.server import FAILSAFE_ACCEL_MAX, FAILSAFE_TAU_S, hover_command
 from protocol import (
     LOST_S,
-    RTO_MAX_S,
     Busy,
     Bye,
     Command,
@@ -604,11 +603,10 @@ def test_killed_plant_makes_step_raise_plant_lost(quadrotor_fmu):
         assert plant.wait() == -signal.SIGKILL
         with pytest.raises(PlantLost) as lost:
             client.step(command(session, 5))
-    # event order, not speed: it gave up only after LOST_S, having resent with a timeout that backed off to its
+    # event order, not speed: it gave up only after LOST_S, having resent with a timeout that backs off to its
     # ceiling (the exact schedule on an injected clock: tests/test_transport.py)
     assert lost.value.waited_s >= LOST_S
     assert client.transport.counters.resent >= 1
-    assert client.timer.rto == RTO_MAX_S
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])

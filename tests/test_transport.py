@@ -407,7 +407,7 @@ def test_silent_plant_raises_plant_lost_at_lost_s_after_backed_off_resends() -> 
     assert info.value.waited_s == LOST_S  # on its own clock: not a moment early, not a moment late
     assert link.sent_at == pytest.approx(backoff_schedule(RESEND_S, LOST_S))
     assert link.counters.resent == len(link.sent_at) - 1 >= 5
-    assert client.timer.rto == RTO_MAX_S
+    assert client.timer.rto == RESEND_S  # the backoff was the request's: the next one starts from the RTO
 
 
 class StallingLink(SilentLink):
@@ -453,9 +453,9 @@ def test_a_stalled_controller_still_gives_up_a_plant_that_stays_silent() -> None
     client.session = SESSION
     with pytest.raises(PlantLost) as info:
         client.step(commands(1)[0])
-    # after the stall, one resend and one full timeout of real silence
+    # after the stall, one resend and one full (backed-off) timeout of real silence
     assert link.sent_at[-1] == link.stalled_at
-    assert info.value.waited_s == pytest.approx(link.stalled_at + client.timer.rto)
+    assert link.stalled_at + RESEND_S < info.value.waited_s <= link.stalled_at + RTO_MAX_S
 
 
 def test_a_busy_only_hello_ends_in_plant_busy_after_its_timeout(link: tuple[Transport, Transport]) -> None:
@@ -486,14 +486,14 @@ def test_the_resend_timeout_follows_rfc_6298() -> None:
     for _ in range(200):  # a round trip below the floor: the floor holds
         timer.sample(0.0001)
     assert timer.rto == 0.0005
+    wait = timer.rto
     for expected in (0.001, 0.002, 0.004):
-        timer.backoff()
-        assert timer.rto == pytest.approx(expected)
+        wait = timer.backed_off(wait)
+        assert wait == pytest.approx(expected)
     for _ in range(10):
-        timer.backoff()
-    assert timer.rto == 0.2  # the ceiling
-    timer.sample(0.0001)  # a fresh sample ends the backoff
-    assert timer.rto < 0.2
+        wait = timer.backed_off(wait)
+    assert wait == 0.2  # the ceiling
+    assert timer.rto == 0.0005  # a request's backoff leaves the estimate alone
 
 
 def test_resend_timer_refuses_a_floor_above_its_ceiling() -> None:
