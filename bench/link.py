@@ -115,7 +115,8 @@ def main() -> dict[str, float]:
                 resends[loss].append(resent)
                 clean = clean or trajectory
                 identical &= trajectory == clean
-            unsigned.append(lockstep_loop(unsigned_plant, 0.0, SEED)[0])
+                if loss == 0.0:  # right after the signed clean loop, so both meet the same load
+                    unsigned.append(lockstep_loop(unsigned_plant, 0.0, SEED)[0])
     finally:
         signed_plant.stop()
         unsigned_plant.stop()
