@@ -12,8 +12,10 @@ import argparse
 import sys
 from pathlib import Path
 
+import planner_controller
 from planner_controller.bounded import CapExceeded
 from planner_controller.controller import ExitStatus
+from planner_controller.figure_style import DEFAULT_DPI, FORMATS, FigureStyle
 from planner_controller.scenario import ScenarioError, load
 from protocol.auth import KeyFileError, load_key
 
@@ -30,9 +32,10 @@ def plant_address(text: str) -> tuple[str, int]:
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m planner_controller", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"%(prog)s {planner_controller.version()}")
     sub = p.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="fly a scenario")
-    run.add_argument("scenario", type=Path)
+    run.add_argument("scenario", type=Path, help="the scenario file (TOML; docs/scenarios.md lists its keys)")
     run.add_argument("--fmu", type=Path, help="plant FMU (default: the scenario's)")
     run.add_argument("--mode", choices=["lockstep", "realtime"], help="clock mode (default: the scenario's)")
     run.add_argument("--plant", type=plant_address, metavar="HOST:PORT",
@@ -41,10 +44,15 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--key", type=Path, metavar="FILE",
                      help="link key, a 32-byte file of mode 0600 (the plant's --key); default: a fresh key for a "
                           "plant started here, none (unauthenticated, with a warning) for --plant")
+    run.add_argument("--no-recording", action="store_true", help="do not write the Rerun recording recording.rrd")
+    run.add_argument("--view", action="store_true", help="open the Rerun viewer and stream the run to it live")
+    run.add_argument("--figure-format", choices=FORMATS, default="png", help="format of the run's figures (png)")
+    run.add_argument("--dpi", type=int, default=DEFAULT_DPI, help=f"resolution of the figures ({DEFAULT_DPI})")
+    run.add_argument("--gif", action="store_true", help="also write trajectory.gif, the flight seen from above")
     replay = sub.add_parser("replay", help="re-send a run's recorded commands to a plant, open loop")
-    replay.add_argument("run_dir", type=Path)
+    replay.add_argument("run_dir", type=Path, help="the folder of the run to replay (runs/<scenario>-<stamp>)")
     replay.add_argument("--fmu", type=Path, help="plant FMU (default: the one the run used)")
-    tune = sub.add_parser("tune", help="tune the controller's gains on the FMU (planner_controller/tune.py)")
+    tune = sub.add_parser("tune", help="tune the controller's gains on the FMU")
     tune.add_argument("--controller", required=True, help="the law to tune: pd or asr")
     tune.add_argument("--objective", default="ramp", help="ramp (thesis section 6.2, default) or route")
     tune.add_argument("--scenario", type=Path, help="plant, u_max, start gains and, for route, the route")
@@ -107,7 +115,7 @@ def summary(result, metrics: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    from planner_controller import runtime
+    from planner_controller import api
 
     try:
         if args.command == "run":
@@ -121,7 +129,14 @@ def main(argv: list[str] | None = None) -> int:
                 return EXIT_BAD_INPUT
             scenario = load(args.scenario)
             try:
-                result = runtime.run_route(scenario, args.out, args.mode, args.fmu, args.plant, key=key)
+                FigureStyle(args.figure_format, args.dpi, args.gif)
+            except ValueError as exc:
+                print(f"planner_controller: {exc}", file=sys.stderr)
+                return EXIT_BAD_INPUT
+            try:
+                result = api.fly(scenario, fmu=args.fmu, mode=args.mode, out=args.out, plant=args.plant,
+                                 recording=not args.no_recording, view=args.view, progress=True,
+                                 figure_format=args.figure_format, dpi=args.dpi, gif=args.gif, key=key)
             except OSError as exc:  # e.g. a run folder that cannot be made
                 print(f"planner_controller: {exc}", file=sys.stderr)
                 return EXIT_BAD_INPUT

@@ -1,7 +1,9 @@
-"""PNG figures of a run, in the style of the thesis's figures 16-23 (trajectories) and 33-34 (tracking error).
+"""Figures of a run, in the style of the thesis's figures 16-23 (trajectories) and 33-34 (tracking error).
 
 Green: the kinematic model's path z; red: the vehicle's path r; yellow: the error segments between the two at
-the same instant; grey: obstacle cells; light blue: the assigned route cells.
+the same instant; grey: obstacle cells; light blue: the assigned route cells; more cell groups (requests, fine
+obstacles) in the colours their caller gives, each with its legend entry. PNG, SVG or PDF at a chosen dpi
+(FigureStyle), and an optional animation of the flight seen from above (trajectory.gif, written by pillow).
 """
 
 from __future__ import annotations
@@ -14,11 +16,18 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
+from planner_controller.figure_style import DEFAULT_DPI  # noqa: E402
 from planner_controller.runlog import private_open  # noqa: E402
 from planner_controller.vector_field import Cell  # noqa: E402
 
+Z_LABEL = r"abstract model $z$ ($\Sigma_k$)"
+R_LABEL = r"vehicle $r$"
+ERROR_LABEL = r"error $r - z$ at one instant"
+BOUND_LABEL = r"bound $2\,v_{max}/k$"
 ERROR_LINES = 60  # yellow error segments drawn along a run
 
 
@@ -40,23 +49,44 @@ def _error_indices(n: int) -> np.ndarray:
     return np.unique(np.linspace(0, n - 1, min(n, ERROR_LINES)).astype(int)) if n else np.empty(0, dtype=int)
 
 
-CellGroup = tuple[Iterable[Cell], float, str]  # cells, their size (m), a colour
+CellGroup = tuple[Iterable[Cell], float, str, str]  # cells, their size (m), a colour, its legend label
+Label = tuple[str, Sequence[float]]  # a text and the point (m) it names, e.g. a request at its cell's centre
 
 
-def trajectory_3d(path: Path, z: np.ndarray, r: np.ndarray, h: float, route: Iterable[Cell] = (),
+def _cell_legend(groups: Sequence[tuple[list[Cell], str, float, str]]) -> list[Patch]:
+    """One legend entry per non-empty cell group: (cells, colour, alpha, label)."""
+    return [Patch(facecolor=color, edgecolor="0.5", alpha=max(alpha, 0.3), label=label)
+            for cells, color, alpha, label in groups if cells]
+
+
+def _finish(fig, path: Path | None, dpi: int):
+    """Write the figure and free it, or hand it back open (path None: the caller shows or saves it)."""
+    fig.tight_layout()
+    if path is None:
+        return fig
+    with private_open(path, "wb") as f:  # a run folder's file: its owner's only
+        fig.savefig(f, format=path.suffix[1:], dpi=dpi)
+    plt.close(fig)
+    return None
+
+
+def trajectory_3d(path: Path | None, z: np.ndarray, r: np.ndarray, h: float, route: Iterable[Cell] = (),
                   obstacles: Iterable[Cell] = (), title: str = "", extra: dict[str, np.ndarray] | None = None,
-                  labels: tuple[str, str] = ("abstract model z", "vehicle r"),
-                  marked: Sequence[CellGroup] = ()) -> None:
+                  labels: tuple[str, str] = (Z_LABEL, R_LABEL), marked: Sequence[CellGroup] = (),
+                  names: Sequence[Label] = (), dpi: int = DEFAULT_DPI):
     """The 3D trajectory (thesis figures 20-23, 37): abstract path green, actual red, error lines yellow.
 
-    marked: more cells to draw, each group in its colour (requests, fine-resolution obstacles).
+    marked: more cells to draw, each group in its colour with its legend label (requests, fine-resolution
+    obstacles); names: texts drawn at points (the request names). Returns the open figure when path is None.
     """
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d", computed_zorder=False)  # the paths drawn last stay in front
     route, obstacles = list(route), list(obstacles)
+    groups = [(route, "tab:blue", 0.06, "assigned cells"), (obstacles, "0.4", 0.18, "obstacle cells")]
+    groups += [(list(cells), color, 0.45, label) for cells, _, color, label in marked]
     _cells_3d(ax, route, h, "tab:blue", 0.06)
     _cells_3d(ax, obstacles, h, "0.4", 0.18)
-    for cells, size, color in marked:
+    for cells, size, color, _ in marked:
         _cells_3d(ax, cells, size, color, 0.45)
     for i in _error_indices(len(z)):
         ax.plot(*zip(z[i], r[i], strict=True), color="gold", linewidth=0.8)
@@ -64,6 +94,8 @@ def trajectory_3d(path: Path, z: np.ndarray, r: np.ndarray, h: float, route: Ite
     ax.plot(r[:, 0], r[:, 1], r[:, 2], color="red", linewidth=1.2, label=labels[1])
     for label, other in (extra or {}).items():
         ax.plot(other[:, 0], other[:, 1], other[:, 2], linewidth=1.0, linestyle="--", label=label)
+    for text, (x, y, zc) in names:
+        ax.text(x, y, zc, f" {text}", fontsize=8, zorder=10)
     corners = [c for cell in (*route, *obstacles) for c in (np.array(cell) * h, (np.array(cell) + 1) * h)]
     points = np.vstack([z, r, *corners])
     lo, hi = points.min(axis=0), points.max(axis=0)
@@ -76,21 +108,26 @@ def trajectory_3d(path: Path, z: np.ndarray, r: np.ndarray, h: float, route: Ite
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
     ax.set_title(title)
-    ax.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    with private_open(path, "wb") as f:
-        fig.savefig(f, format="png", dpi=110)
-    plt.close(fig)
+    _legend(ax, groups, "upper left")
+    return _finish(fig, path, dpi)
 
 
-def trajectory_xy(path: Path, z: np.ndarray, r: np.ndarray, h: float, route: Iterable[Cell] = (),
+def _legend(ax, groups, loc: str) -> None:
+    """The paths' entries, the error segments' and one per cell group: a legend entry for every colour."""
+    handles, _ = ax.get_legend_handles_labels()
+    handles.append(Line2D([], [], color="gold", linewidth=0.8, label=ERROR_LABEL))
+    ax.legend(handles=handles + _cell_legend(groups), loc=loc, fontsize=7)
+
+
+def trajectory_xy(path: Path | None, z: np.ndarray, r: np.ndarray, h: float, route: Iterable[Cell] = (),
                   obstacles: Iterable[Cell] = (), title: str = "", extra: dict[str, np.ndarray] | None = None,
-                  labels: tuple[str, str] = ("abstract model z", "vehicle r"),
-                  marked: Sequence[CellGroup] = ()) -> None:
+                  labels: tuple[str, str] = (Z_LABEL, R_LABEL), marked: Sequence[CellGroup] = (),
+                  names: Sequence[Label] = (), dpi: int = DEFAULT_DPI):
     """The X-Y projection (thesis figures 16-19); obstacle columns are drawn once, darker when taller."""
     fig, ax = plt.subplots(figsize=(6, 6))
-    groups = [(route, h, "tab:blue", 0.12), (obstacles, h, "0.4", 0.3), *((c, sz, col, 0.6) for c, sz, col in marked)]
-    for cells, size, color, alpha in groups:
+    groups = [(list(route), h, "tab:blue", 0.12, "assigned cells"), (list(obstacles), h, "0.4", 0.3, "obstacle cells"),
+              *((list(c), sz, col, 0.6, label) for c, sz, col, label in marked)]
+    for cells, size, color, alpha, _ in groups:
         for i, j in {(c[0], c[1]) for c in cells}:
             ax.add_patch(plt.Rectangle((i * size, j * size), size, size, facecolor=color, edgecolor="0.6",
                                        alpha=alpha))
@@ -100,31 +137,80 @@ def trajectory_xy(path: Path, z: np.ndarray, r: np.ndarray, h: float, route: Ite
     ax.plot(r[:, 0], r[:, 1], color="red", linewidth=1.2, label=labels[1])
     for label, other in (extra or {}).items():
         ax.plot(other[:, 0], other[:, 1], linewidth=1.0, linestyle="--", label=label)
+    for text, point in names:
+        ax.annotate(text, (point[0], point[1]), fontsize=8, ha="center", va="center")
     ax.set_aspect("equal")
     ax.autoscale_view()
-    _save(fig, ax, path, title, "x (m)", "y (m)")
+    _axes(ax, title, "x (m)", "y (m)")
+    _legend(ax, [(cells, color, alpha, label) for cells, _, color, alpha, label in groups], "best")
+    return _finish(fig, path, dpi)
 
 
-def tracking_error(path: Path, series: dict[str, tuple[np.ndarray, np.ndarray]], bound: float | None,
-                   title: str = "") -> None:
-    """Tracking error |r - z| over time against the bound 2 v_max / k (thesis figures 33-34, 39-42)."""
+def tracking_error(path: Path | None, series: dict[str, tuple[np.ndarray, np.ndarray]], bound: float | None,
+                   title: str = "", ylabel: str = "tracking error (m)", dpi: int = DEFAULT_DPI):
+    """A distance over time, by default the tracking error |r - z| against the bound 2 v_max / k (thesis
+    figures 33-34, 39-42)."""
     fig, ax = plt.subplots(figsize=(7, 3.8))
     for label, (t, error) in series.items():
         ax.plot(t, error, linewidth=1.0, label=label)
     if bound is not None:
-        ax.axhline(bound, color="red", linewidth=1.2, label=f"bound 2 v_max / k = {bound:.2f} m")
+        ax.axhline(bound, color="red", linewidth=1.2, label=f"{BOUND_LABEL} = {bound:.2f} m")
     ax.set_ylim(bottom=0.0)
-    _save(fig, ax, path, title, "t (s)", "tracking error (m)")
+    _axes(ax, title, "t (s)", ylabel)
+    ax.legend(loc="best", fontsize=8)
+    return _finish(fig, path, dpi)
 
 
-def _save(fig, ax, path: Path, title: str, xlabel: str, ylabel: str) -> None:
-    """Labels, grid and legend of a 2D figure, then write it and free it."""
+def _axes(ax, title: str, xlabel: str, ylabel: str) -> None:
+    """Labels, title and grid of a 2D figure."""
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(True, linewidth=0.3)
-    ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
-    with private_open(path, "wb") as f:
-        fig.savefig(f, format="png", dpi=110)
+
+
+GIF_FRAMES = 120  # frames of trajectory.gif at most, whatever the run's length
+GIF_FRAME_MS = 80  # ms each frame shows
+GIF_COLORS = 64  # colours of the one palette all frames share
+
+
+def animation(path: Path, t: np.ndarray, z: np.ndarray, r: np.ndarray, h: float, route: Iterable[Cell] = (),
+              obstacles: Iterable[Cell] = (), title: str = "", marked: Sequence[CellGroup] = (),
+              names: Sequence[Label] = (), dpi: int = 80) -> None:
+    """The flight seen from above as a GIF written by pillow (no ffmpeg): z and r grow frame by frame, the
+    vehicle a red dot, the simulated time in a corner. At most GIF_FRAMES frames.
+
+    The still parts (cells, names, legend) are drawn once; each frame restores them and draws only the
+    moving artists (matplotlib's blitting), so a frame costs a few milliseconds.
+    """
+    from PIL import Image
+
+    fig = trajectory_xy(None, z, r, h, route, obstacles, title, marked=marked, names=names)
+    fig.set_dpi(dpi)
+    ax = fig.axes[0]
+    for line in [line for line in ax.lines if line.get_label().startswith("_")]:
+        line.remove()  # the error segments of the whole run would show the path ahead of the vehicle
+    z_line, r_line = ax.lines[0], ax.lines[1]
+    dot, = ax.plot([], [], "o", color="red", markersize=6)
+    clock = ax.text(0.02, 0.02, "", transform=ax.transAxes, fontsize=9)
+    moving = (z_line, r_line, dot, clock)
+    for artist in moving:
+        artist.set_animated(True)
+    canvas = fig.canvas
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
+    frames = []
+    for n in np.unique(np.linspace(1, len(t), min(len(t), GIF_FRAMES)).astype(int)):
+        z_line.set_data(z[:n, 0], z[:n, 1])
+        r_line.set_data(r[:n, 0], r[:n, 1])
+        dot.set_data([r[n - 1, 0]], [r[n - 1, 1]])
+        clock.set_text(f"t = {t[n - 1]:.1f} s")
+        canvas.restore_region(background)
+        for artist in moving:
+            ax.draw_artist(artist)
+        frames.append(Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3].copy()))
     plt.close(fig)
+    palette = frames[-1].quantize(colors=GIF_COLORS)  # the last frame holds every colour of the others
+    frames = [frame.quantize(palette=palette, dither=Image.Dither.NONE) for frame in frames]
+    with private_open(path, "wb") as f:
+        frames[0].save(f, format="GIF", save_all=True, append_images=frames[1:], duration=GIF_FRAME_MS, loop=0)

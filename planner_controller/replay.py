@@ -120,8 +120,9 @@ def replay(run_dir: Path, fmu: Path | None = None) -> tuple[Path, dict[str, Any]
         label = f"replay on {ack.model_name}"
         plots.trajectory_xy(folder / "trajectory_xy.png", original, again, 1.0, title=f"recorded vs {label}",
                             labels=("recorded r", f"replayed r ({ack.model_name})"))
-        plots.tracking_error(folder / "position_difference.png", {"|r_recorded - r_replayed|": (t, difference)},
-                             None, title=f"position difference, {label}")
+        plots.tracking_error(folder / "position_difference.png",
+                             {r"$|r_{recorded} - r_{replayed}|$": (t, difference)}, None,
+                             title=f"position difference, {label}", ylabel="position difference (m)")
     return folder, comparison
 
 

@@ -192,7 +192,7 @@ class Figures:
         axes[0].set_ylabel("max distance of r outside the assigned cells (m)")
         axes[1].set_ylabel("max tracking error |r - z| (m)")
         for ax in axes:
-            ax.set_xlabel("v_max of Sigma_k (m/s)")
+            ax.set_xlabel(r"$v_{max}$ of $\Sigma_k$ (m/s)")
             ax.grid(True, linewidth=0.3)
         axes[0].legend(fontsize=7, loc="upper left")
         fig.suptitle(caption, fontsize=10)
@@ -298,7 +298,7 @@ class Figures:
     def safe_vs_k(self, section: str, name: str, caption: str, e6: Mapping[str, Any], u_max: float) -> None:
         """E6: the highest safe v_max against k, defaults and tuned; PD's as horizontal lines; the speed up to
         which the interface's input bound k v_max (1 + 1/(2 alpha)) stays within u_max."""
-        fig, ax = plt.subplots(figsize=(7.5, 4.5))
+        fig, ax = plt.subplots(figsize=(10, 4.5))
         ks = np.linspace(min(e6["k"]) * 0.9, max(e6["k"]) * 1.05, 100)
         for (gains, marker), color in zip((("defaults", "o"), ("tuned", "s")), ("tab:blue", "tab:orange"),
                                           strict=True):
@@ -327,7 +327,7 @@ class Figures:
         ax.set_xlabel("interface time scale k (1/s)")
         ax.set_ylabel("highest safe v_max (m/s)")
         ax.grid(True, linewidth=0.3)
-        ax.legend(fontsize=7, loc="lower right")
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the axes: no curve hidden
         ax.set_title(caption, fontsize=9)
         fig.tight_layout()
         fig.savefig(self.path(section, name, caption), dpi=100)
@@ -343,7 +343,7 @@ class Figures:
                 ax.plot(*zip(*found, strict=True), "o-", label=f"k = {k:g}")
         ax.axhline(1.0, color="red", linewidth=1.2, label="the bound 2 v_max / k")
         ax.set_ylim(0, 1.1)
-        ax.set_xlabel("v_max of Sigma_k (m/s)")
+        ax.set_xlabel(r"$v_{max}$ of $\Sigma_k$ (m/s)")
         ax.set_ylabel("max over routes of |r - z| / bound")
         ax.grid(True, linewidth=0.3)
         ax.legend(fontsize=8)

@@ -21,11 +21,11 @@ from collections.abc import Iterator, Mapping
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from planner_controller import metrics, plots
+from planner_controller import metrics
 from planner_controller.controller import ExitStatus, FixedRoute, PlanUpdate, RouteFollower, Tick
 from planner_controller.interface import AsrInterface
 from planner_controller.planner_thread import PlannerThread
@@ -37,6 +37,9 @@ from protocol.client import HELLO_TIMEOUT_S, LOST_S, PlantClient
 from protocol.errors import DropReason, PlantBusy, PlantClosed, PlantLost, ProtocolError
 from protocol.messages import Command, Hello, HelloAck, Mode, State, StateFlags, new_session_id, seq_window
 from protocol.transport import Address, UdpEndpoint
+
+if TYPE_CHECKING:
+    from planner_controller.figure_style import FigureStyle
 
 PLANT_START_TIMEOUT_S = 20.0  # s for the plant process to load its FMU and bind
 PLANT_STOP_TIMEOUT_S = 5.0  # s for the plant process to exit after SIGTERM
@@ -249,6 +252,7 @@ class FlightRun:
         for cell in plan.cells:
             self.assigned.add(cell_of((np.array(cell) + 0.5) * h, grid))
         self.bound = self.law.tracking_bound(plan.v_max) if self.asr else float("nan")
+        self.plan_mode = plan.mode  # read by observers (the progress line)
         self._events(t)
 
     def plan_tick(self, t: float, r: np.ndarray) -> None:
@@ -394,12 +398,23 @@ def make_planner(scenario: Scenario):
     return FixedRoute(scenario.route, scenario.environment.cell_size, vehicle.v_max, scenario.run.hold)
 
 
+class RunObserver(Protocol):
+    """Watches a run from another thread (a progress line, a live viewer). It only reads the FlightRun's
+    attributes and the run folder's files, so the 200 Hz loop pays nothing for it."""
+
+    def started(self, run: FlightRun) -> None: ...
+
+    def stopped(self) -> None: ...
+
+
 def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path | None = None,
-              plant: Address | None = None, figures: bool = True, key: bytes | None = None) -> RunResult:
+              plant: Address | None = None, figures: bool = True, key: bytes | None = None,
+              observer: RunObserver | None = None, style: FigureStyle | None = None) -> RunResult:
     """Fly the scenario's route; returns how it ended. The run folder is written whatever happens.
 
-    plant: a running plant to use (otherwise one is started and stopped here); figures: write the PNGs
-    (sweeps skip them); key: the link key (see plant_session).
+    plant: a running plant to use (otherwise one is started and stopped here); figures: write the figures
+    (sweeps skip them), in `style` (default: PNG); key: the link key (see plant_session); observer: told
+    when the flight starts and stops.
     """
     mode = mode or scenario.run.mode
     folder = new_run_dir(out, scenario.name)
@@ -420,6 +435,8 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
                 "mode": mode, "dt": hello.dt, "pos0": hello.pos0, "vel0": hello.vel0, "yaw0": hello.yaw0,
                 "params": dict(hello.params), "variables": dict(scenario.plant.variables)})
             run = FlightRun(scenario, log, hello.session, make_planner(scenario))
+            if observer is not None:
+                observer.started(run)
             try:
                 if mode == Mode.REALTIME.value:
                     run.realtime(client)
@@ -440,6 +457,8 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
         status, fault = ExitStatus.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}"
         raise
     finally:
+        if observer is not None:
+            observer.stopped()
         sim_time = run.sim_time if run is not None else 0.0
         if fault is not None:
             log.event(sim_time, "fault", status=status.value, message=fault)
@@ -447,7 +466,7 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
         log.close()
         summary = write_metrics(scenario, folder, status, mode, ack, run, time.monotonic() - wall_start, wire)
     if figures:
-        write_plots(scenario, folder, run.assigned if run else set(scenario.route or ()))
+        write_plots(scenario, folder, run.assigned if run else set(scenario.route or ()), status, style)
     return RunResult(folder, status, summary, fault)
 
 
@@ -531,24 +550,47 @@ def figure_cells(scenario: Scenario, assigned: set) -> dict[str, Any]:
     return {
         "route": sorted(assigned),
         "obstacles": sorted(blocked & near),
-        "marked": [(sorted(env.global_request_cells()), h, "tab:green"),
-                   (sorted(req.cell for req in env.local_requests), h, "tab:cyan"),
-                   (fine, fine_h, "gold")],
+        "marked": [(sorted(env.global_request_cells()), h, "tab:green", "global request cells"),
+                   (sorted(req.cell for req in env.local_requests), h, "tab:cyan", "local request cells"),
+                   (fine, fine_h, "gold", "fine obstacles")],
+        "names": request_names(env),
     }
 
 
-def write_plots(scenario: Scenario, folder: Path, assigned: set) -> None:
-    """The thesis-style figures of a run folder: 3D trajectory, its XY projection, tracking error."""
+def request_names(env) -> list[tuple[str, tuple[float, float, float]]]:
+    """Each request's name at the centre (m) of each of its cells, for the figures' labels."""
+    h = env.cell_size
+    named = [(name, cell) for name, cells in env.global_requests.items() for cell in sorted(cells)]
+    named += [(req.name, req.cell) for req in env.local_requests]
+    return [(name, tuple(cell_center(cell, h))) for name, cell in named]
+
+
+def figure_title(name: str, controller: str, v_max: float, status: ExitStatus | None) -> str:
+    """A run's figure title; a run that did not complete says how it ended."""
+    title = f"{name}: {controller}, v_max = {v_max} m/s"
+    return title if status is None or status.completed else f"{title} [{status.value}]"
+
+
+def write_plots(scenario: Scenario, folder: Path, assigned: set, status: ExitStatus | None = None,
+                style: FigureStyle | None = None) -> None:
+    """The thesis-style figures of a run folder: 3D trajectory, its XY projection, tracking error, and if the
+    style asks, the animation trajectory.gif. A run that did not complete says how it ended in the titles."""
+    from planner_controller import plots
+    from planner_controller.figure_style import FigureStyle
+
+    style = style or FigureStyle()
     trace = read_trace(folder / "trace.csv")
     if len(trace["t"]) < 2:
         return
     z = np.column_stack([trace["z_x"], trace["z_y"], trace["z_z"]])
     r = np.column_stack([trace["r_x"], trace["r_y"], trace["r_z"]])
     h = scenario.environment.cell_size
-    title = f"{scenario.name}: {scenario.controller.kind}, v_max = {scenario.vehicle.v_max} m/s"
+    title = figure_title(scenario.name, scenario.controller.kind, scenario.vehicle.v_max, status)
     cells = figure_cells(scenario, assigned)
-    plots.trajectory_3d(folder / "trajectory_3d.png", z, r, h, title=title, **cells)
-    plots.trajectory_xy(folder / "trajectory_xy.png", z, r, h, title=title, **cells)
+    plots.trajectory_3d(style.file(folder, "trajectory_3d"), z, r, h, title=title, dpi=style.dpi, **cells)
+    plots.trajectory_xy(style.file(folder, "trajectory_xy"), z, r, h, title=title, dpi=style.dpi, **cells)
     bound = trace["bound"][0]
-    plots.tracking_error(folder / "tracking_error.png", {"|r - z|": (trace["t"], trace["error"])},
-                         None if np.isnan(bound) else float(bound), title)
+    plots.tracking_error(style.file(folder, "tracking_error"), {"$|r - z|$": (trace["t"], trace["error"])},
+                         None if np.isnan(bound) else float(bound), title, dpi=style.dpi)
+    if style.gif:
+        plots.animation(folder / "trajectory.gif", trace["t"], z, r, h, title=title, **cells)

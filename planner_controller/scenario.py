@@ -726,7 +726,12 @@ TOP_LEVEL = ("name", "description", "environment", "requests", "route", "mission
 def load(path: str | Path) -> Scenario:
     """Read and validate a scenario file; raises ScenarioError (one line) for anything wrong in it."""
     path = Path(path)
-    text, data = _parse(path)
+    return from_data(path, *_parse(path))
+
+
+def from_data(path: Path, text: str, data: dict[str, Any]) -> Scenario:
+    """Validate the parsed TOML `data` of a scenario as `load` does a file's. `path` names it in errors and
+    anchors its relative paths (its folder); `text` is the TOML copied into the run folder."""
     r = _Reader(path)
     r.table(data, "", TOP_LEVEL)
     name = r.name(data.get("name", path.stem), "name", "the scenario's name (it names the run folder)")

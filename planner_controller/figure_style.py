@@ -1,0 +1,30 @@
+"""How a run's figures are written: format and resolution (`--figure-format`, `--dpi`, `--gif`).
+
+Apart from plots.py so that the command line can offer the choices without importing matplotlib.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+FORMATS = ("png", "svg", "pdf")
+DEFAULT_DPI = 110
+
+
+@dataclass(frozen=True)
+class FigureStyle:
+    """How a run's figures are written."""
+
+    format: str = "png"  # file format: png, svg or pdf
+    dpi: int = DEFAULT_DPI  # dots per inch of raster output (and of raster parts in svg and pdf)
+    gif: bool = False  # also write trajectory.gif, the flight seen from above
+
+    def __post_init__(self) -> None:
+        if self.format not in FORMATS:
+            raise ValueError(f"figure format: expected one of {', '.join(FORMATS)}, found {self.format!r}")
+        if isinstance(self.dpi, bool) or not isinstance(self.dpi, int) or not 10 <= self.dpi <= 1200:
+            raise ValueError(f"dpi: expected an integer in [10, 1200], found {self.dpi!r}")
+
+    def file(self, folder: Path, stem: str) -> Path:
+        return folder / f"{stem}.{self.format}"

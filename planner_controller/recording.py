@@ -1,0 +1,267 @@
+"""A run as a Rerun recording (`recording.rrd` in its folder), and a live Rerun viewer while a run flies.
+
+The recording is made from the run folder's files after the run (trace.csv, events.jsonl and the scenario),
+so the 200 Hz loop pays nothing for it; the live view (`--view`) tails the same files from another thread as
+the run flushes them (the trace once a simulated second), and logs them with the same functions. Entities,
+on the timeline `sim_time` (s of simulated time):
+
+- `world/obstacles/cells`, `world/obstacles/boxes`: the obstacle cells and `obstacle_boxes` (static);
+- `world/requests/global`, `world/requests/local`: the request cells, labelled with their names (static);
+- `world/fine_regions`, `world/fine_regions/obstacles`: the fine-resolution cells and their fine obstacles;
+- `world/z`, `world/r`: the kinematic model's and the vehicle's positions per tick; `world/paths/z` and
+  `world/paths/r`: the same as whole 3D line strips (written once the run is over);
+- `world/vehicle`: the body frame, a transform per tick (translation r, rotation R = Rz(psi) Rx(phi) Ry(theta),
+  MATH.md's Z-X-Y convention), drawn as axes;
+- `tracking/error`, `tracking/bound`: |r - z| and the bound 2 v_max / k of the route flown (ASR only);
+- `planner/mode` (each replan's and mode switch's planner mode), `planner/product_state` (at each request
+  visit) and `events` (every line of events.jsonl), as text logs.
+
+rerun-sdk is imported only here, and only when a recording is made.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner_controller.runlog import TRACE_COLUMNS, read_trace
+from planner_controller.scenario import Scenario
+
+RECORDING_FILE = "recording.rrd"
+APPLICATION_ID = "quadrotor_hybrid"
+TIMELINE = "sim_time"
+AXIS_LENGTH = 0.4  # m, length of the body frame's drawn axes
+LIVE_PERIOD_S = 0.25  # s between two reads of the growing run folder by the live view
+MODE_EVENTS = ("replan", "mode_switch")
+OBSTACLE_COLOR = (128, 128, 128, 80)
+GLOBAL_COLOR = (44, 160, 44, 160)
+LOCAL_COLOR = (23, 190, 207, 160)
+FINE_COLOR = (212, 160, 23, 200)
+
+
+def _quaternion(axis: int, angle: np.ndarray) -> np.ndarray:
+    """Rotations by `angle` (rad, N) about a principal axis, as quaternions (N x 4, x y z w)."""
+    q = np.zeros((len(angle), 4))
+    q[:, axis] = np.sin(angle / 2)
+    q[:, 3] = np.cos(angle / 2)
+    return q
+
+
+def _product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The Hamilton products a b of two arrays of quaternions (x y z w)."""
+    ax, ay, az, aw = a.T
+    bx, by, bz, bw = b.T
+    return np.column_stack([aw * bx + ax * bw + ay * bz - az * by,
+                            aw * by - ax * bz + ay * bw + az * bx,
+                            aw * bz + ax * by - ay * bx + az * bw,
+                            aw * bw - ax * bx - ay * by - az * bz])
+
+
+def attitude_quaternions(phi: np.ndarray, theta: np.ndarray, psi: np.ndarray) -> np.ndarray:
+    """Body-to-world rotations R = Rz(psi) Rx(phi) Ry(theta) (rad; MATH.md "Conventions") as unit quaternions
+    (N x 4, x y z w, Rerun's order)."""
+    phi, theta, psi = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (phi, theta, psi))
+    return _product(_product(_quaternion(2, psi), _quaternion(0, phi)), _quaternion(1, theta))
+
+
+def _cell_boxes(cells: Iterable, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Centres and half sizes (m) of cells of edge h."""
+    centres = (np.array(list(cells), dtype=float).reshape(-1, 3) + 0.5) * h
+    return centres, np.full_like(centres, h / 2)
+
+
+def log_world(rec, scenario: Scenario) -> None:
+    """The environment as static boxes: obstacles, obstacle boxes, labelled requests, fine regions."""
+    import rerun as rr
+
+    env = scenario.environment
+    h = env.cell_size
+    centres, half = _cell_boxes(env.obstacles, h)
+    rec.log("world/obstacles/cells", rr.Boxes3D(centers=centres, half_sizes=half, colors=OBSTACLE_COLOR,
+                                                fill_mode="solid"), static=True)
+    lo = np.array([box.lo for box in env.obstacle_boxes], dtype=float).reshape(-1, 3) * h
+    hi = (np.array([box.hi for box in env.obstacle_boxes], dtype=float).reshape(-1, 3) + 1.0) * h
+    rec.log("world/obstacles/boxes", rr.Boxes3D(centers=(lo + hi) / 2, half_sizes=(hi - lo) / 2,
+                                                colors=OBSTACLE_COLOR, fill_mode="solid"), static=True)
+    named = sorted((name, cell) for name, cells in env.global_requests.items() for cell in cells)
+    centres, half = _cell_boxes([cell for _, cell in named], h)
+    rec.log("world/requests/global", rr.Boxes3D(centers=centres, half_sizes=half, labels=[n for n, _ in named],
+                                                colors=GLOBAL_COLOR), static=True)
+    centres, half = _cell_boxes([req.cell for req in env.local_requests], h)
+    rec.log("world/requests/local", rr.Boxes3D(centers=centres, half_sizes=half, colors=LOCAL_COLOR,
+                                               labels=[req.name for req in env.local_requests]), static=True)
+    centres, half = _cell_boxes([region.cell for region in env.fine_regions], h)
+    rec.log("world/fine_regions", rr.Boxes3D(centers=centres, half_sizes=half, colors=FINE_COLOR), static=True)
+    fine = [(c, h / region.refinement) for region in env.fine_regions for c in region.obstacle_cells()]
+    centres = np.array([(np.array(c) + 0.5) * size for c, size in fine], dtype=float).reshape(-1, 3)
+    half = np.array([[size / 2] * 3 for _, size in fine], dtype=float).reshape(-1, 3)
+    rec.log("world/fine_regions/obstacles", rr.Boxes3D(centers=centres, half_sizes=half, colors=FINE_COLOR,
+                                                       fill_mode="solid"), static=True)
+    rec.log("world/vehicle", rr.TransformAxes3D(AXIS_LENGTH), static=True)
+
+
+def _positions(trace: Mapping[str, np.ndarray], prefix: str) -> np.ndarray:
+    return np.column_stack([trace[f"{prefix}_x"], trace[f"{prefix}_y"], trace[f"{prefix}_z"]])
+
+
+def log_trace(rec, trace: Mapping[str, np.ndarray]) -> None:
+    """Trace rows (read_trace's columns) on the sim_time timeline: z, r, the body frame, error and bound."""
+    import rerun as rr
+
+    t = trace["t"]
+    if not len(t):
+        return
+    times = [rr.TimeColumn(TIMELINE, duration=t)]
+    r = _positions(trace, "r")
+    rec.send_columns("world/z", indexes=times, columns=rr.Points3D.columns(positions=_positions(trace, "z")))
+    rec.send_columns("world/r", indexes=times, columns=rr.Points3D.columns(positions=r))
+    rotation = attitude_quaternions(trace["phi"], trace["theta"], trace["psi"])
+    rec.send_columns("world/vehicle", indexes=times,
+                     columns=rr.Transform3D.columns(translation=r, quaternion=rotation))
+    rec.send_columns("tracking/error", indexes=times, columns=rr.Scalars.columns(scalars=trace["error"]))
+    known = ~np.isnan(trace["bound"])  # a PD run has no bound
+    if known.any():
+        rec.send_columns("tracking/bound", indexes=[rr.TimeColumn(TIMELINE, duration=t[known])],
+                         columns=rr.Scalars.columns(scalars=trace["bound"][known]))
+
+
+def log_paths(rec, trace: Mapping[str, np.ndarray]) -> None:
+    """z and r of the whole run as static 3D line strips."""
+    import rerun as rr
+
+    for name, color in (("z", (0, 160, 0)), ("r", (220, 0, 0))):
+        rec.log(f"world/paths/{name}", rr.LineStrips3D([_positions(trace, name)], colors=[color]), static=True)
+
+
+def log_events(rec, events: Iterable[Mapping[str, Any]]) -> None:
+    """Each event as a text log at its time; planner modes and product states on their own entities."""
+    import rerun as rr
+
+    for event in events:
+        rec.set_time(TIMELINE, duration=float(event.get("t") or 0.0))
+        fields = {k: v for k, v in event.items() if k not in ("t", "event")}
+        rec.log("events", rr.TextLog(f"{event.get('event')} {json.dumps(fields)}"))
+        if event.get("event") in MODE_EVENTS and "mode" in event:
+            rec.log("planner/mode", rr.TextLog(str(event["mode"])))
+        if "product_state" in event:
+            rec.log("planner/product_state", rr.TextLog(json.dumps(event["product_state"])))
+
+
+def read_events(path: Path) -> list[dict[str, Any]]:
+    """events.jsonl as dictionaries; a last line cut short (a run that died mid-write) is left out."""
+    events = []
+    for line in path.read_text().splitlines():
+        try:
+            events.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return events
+
+
+def record(folder: Path, scenario: Scenario, path: Path | None = None) -> Path:
+    """Write the run folder's recording (default folder/recording.rrd) from its files; returns its path.
+    Written beside and renamed into place, so a failure leaves no half file under the final name."""
+    import rerun as rr
+
+    path = path or folder / RECORDING_FILE
+    partial = path.with_name(path.name + ".part")
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=folder.name, send_properties=False)
+    try:
+        rec.save(partial)
+        trace = read_trace(folder / "trace.csv")
+        log_world(rec, scenario)
+        log_trace(rec, trace)
+        if len(trace["t"]):
+            log_paths(rec, trace)
+        log_events(rec, read_events(folder / "events.jsonl"))
+        rec.flush()
+    except BaseException:
+        rec.disconnect()
+        partial.unlink(missing_ok=True)
+        raise
+    rec.disconnect()
+    partial.replace(path)
+    return path
+
+
+class LineTail:
+    """The complete lines appended to a growing text file since the last call."""
+
+    def __init__(self, path: Path, skip_header: bool = False):
+        self.path = path
+        self.offset = 0
+        self.skip_header = skip_header
+
+    def new_lines(self) -> list[str]:
+        try:
+            with open(self.path, "rb") as f:
+                f.seek(self.offset)
+                chunk = f.read()
+        except FileNotFoundError:
+            return []
+        end = chunk.rfind(b"\n") + 1
+        self.offset += end
+        lines = chunk[:end].decode("utf-8").splitlines()
+        if self.skip_header and lines:
+            self.skip_header = False
+            lines = lines[1:]
+        return lines
+
+
+def trace_rows(lines: list[str]) -> dict[str, np.ndarray]:
+    """trace.csv lines (no header) as read_trace's columns."""
+    data = np.array([[float(x) for x in line.split(",")] for line in lines]).reshape(-1, len(TRACE_COLUMNS))
+    return {name: data[:, i] for i, name in enumerate(TRACE_COLUMNS)}
+
+
+class LiveView:
+    """A run observer that opens a Rerun viewer (a process of its own) and streams the run to it as the run
+    folder grows: the world at once, then the trace and events a few times a second."""
+
+    def __init__(self, scenario: Scenario):
+        import rerun as rr
+
+        self.scenario = scenario
+        self.rec = rr.RecordingStream(APPLICATION_ID)
+        self.rec.spawn()
+        log_world(self.rec, scenario)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._tails: tuple[LineTail, LineTail] | None = None
+
+    def started(self, run) -> None:
+        folder = run.log.folder
+        self._tails = (LineTail(folder / "trace.csv", skip_header=True), LineTail(folder / "events.jsonl"))
+        self._thread = threading.Thread(target=self._follow, name="rerun-live-view", daemon=True)
+        self._thread.start()
+
+    def _follow(self) -> None:
+        while not self._stop.wait(LIVE_PERIOD_S):
+            self._pull()
+
+    def _pull(self) -> None:
+        trace, events = self._tails
+        rows = trace.new_lines()
+        if rows:
+            log_trace(self.rec, trace_rows(rows))
+        log_events(self.rec, [json.loads(line) for line in events.new_lines()])
+
+    def stopped(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+
+    def close(self, folder: Path) -> None:
+        """After the run: what the run flushed last, and the whole paths."""
+        if self._tails is not None:
+            self._pull()
+            trace = read_trace(folder / "trace.csv")
+            if len(trace["t"]):
+                log_paths(self.rec, trace)
+        self.rec.flush()
+        self.rec.disconnect()
