@@ -12,7 +12,8 @@ The Python API (the same runs as `python -m planner_controller run`)::
 - `load_scenario(path | dict, overrides=...)`: a validated Scenario (docs/scenarios.md has every key);
 - `fly(scenario, fmu=..., mode=..., link="udp", ...) -> Run`: flies it, writes its run folder and, by
   default, its Rerun recording (recording.rrd);
-- `Run`, also `Run.open(folder)` for an earlier run; `replay(run, fmu=...)`; `tune(controller, ...)`.
+- `Run`, also `Run.open(folder)` for an earlier run; `replay_run(run, fmu=...)` (or `run.replay()`);
+  `tune_gains(controller, objective, scenario)`.
 
 Importing the package is light: numpy, matplotlib, Spot and rerun load only when a function needs them.
 """
@@ -24,14 +25,14 @@ from typing import TYPE_CHECKING, Any
 
 DISTRIBUTION = "quadrotor-hybrid"  # the name pyproject.toml gives the package
 
-__all__ = ["Run", "Replay", "Scenario", "ScenarioError", "fly", "load_scenario", "replay", "tune",
+__all__ = ["Replay", "Run", "Scenario", "ScenarioError", "fly", "load_scenario", "replay_run", "tune_gains",
            "__version__"]
 
-_EXPORTS = {"Run": "api", "Replay": "api", "fly": "api", "load_scenario": "api", "replay": "api",
-            "tune": "api", "Scenario": "scenario", "ScenarioError": "scenario"}
+_EXPORTS = {"Run": "api", "Replay": "api", "fly": "api", "load_scenario": "api", "replay_run": "api",
+            "tune_gains": "api", "Scenario": "scenario", "ScenarioError": "scenario"}
 
 if TYPE_CHECKING:
-    from planner_controller.api import Replay, Run, fly, load_scenario, replay, tune
+    from planner_controller.api import Replay, Run, fly, load_scenario, replay_run, tune_gains
     from planner_controller.scenario import Scenario, ScenarioError
 
 

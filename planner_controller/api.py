@@ -3,7 +3,9 @@
 Everything here is a thin layer over the modules the command line uses: `load_scenario` goes through the
 scenario reader of scenario.py (a dict is written out as TOML text and read back, so it is validated exactly
 like a file and the run folder keeps a scenario.toml that can be run again), `fly` through
-runtime.run_route, `replay` through replay.py and `tune` through tune.py.
+runtime.run_route, `replay_run` through replay.py and `tune_gains` through tune.py. (Those two are not
+called `replay` and `tune`: the package's modules of those names would shadow them as soon as they are
+imported.)
 """
 
 from __future__ import annotations
@@ -168,6 +170,10 @@ class Run:
 
         return read_events(self.folder / "events.jsonl")
 
+    def replay(self, fmu: str | Path | None = None) -> Replay:
+        """This run's commands re-sent, open loop, to `fmu` (default: the FMU it flew); see replay_run."""
+        return replay_run(self, fmu)
+
     def to_pandas(self) -> pandas.DataFrame:
         """The trace as a pandas DataFrame (pandas is not a dependency of this package)."""
         try:
@@ -294,7 +300,7 @@ class Replay:
     comparison: dict[str, Any]  # comparison.json: identical, max and RMS position difference (m), ...
 
 
-def replay(run: Run | str | Path, fmu: str | Path | None = None) -> Replay:
+def replay_run(run: Run | str | Path, fmu: str | Path | None = None) -> Replay:
     """Re-send a run's recorded COMMANDs to `fmu` (default: the FMU the run used) and compare the states.
     Raises replay.ReplayError (one line) for a folder that cannot be replayed."""
     from planner_controller import replay as replaying
@@ -304,9 +310,9 @@ def replay(run: Run | str | Path, fmu: str | Path | None = None) -> Replay:
     return Replay(out, comparison)
 
 
-def tune(controller: str, objective: str = "ramp", scenario: Scenario | str | Path | Mapping[str, Any] | None = None,
-         fmu: str | Path | None = None, seed: int = 1, workers: int = 1,
-         max_evals: int | None = None) -> TuneResult:
+def tune_gains(controller: str, objective: str = "ramp",
+               scenario: Scenario | str | Path | Mapping[str, Any] | None = None, fmu: str | Path | None = None,
+               seed: int = 1, workers: int = 1, max_evals: int | None = None) -> TuneResult:
     """Tune the gains of "pd" or "asr" on the FMU, for the "ramp" (thesis section 6.2) or "route" objective
     (the fastest safe v_max on the scenario's route). The result's `.gains` is a dict of the tuned keys.
     Raises tune.TuneError (a ValueError, one line) for bad input."""

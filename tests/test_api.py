@@ -173,3 +173,20 @@ def test_to_pandas_is_the_trace_or_a_clear_import_error(double_integrator_fmu, d
     frame = run.to_pandas()
     assert list(frame.columns) == list(run.trace) and len(frame) == run.metrics["ticks"]
     assert math.isclose(frame["error"].max(), run.metrics["max_tracking_error_m"])
+
+
+def test_a_run_replays_bit_for_bit_on_its_own_fmu(double_integrator_fmu, di_plant, tmp_path):
+    run = pc.fly(l_route(double_integrator_fmu), out=tmp_path, plant=di_plant, recording=False, figures=False)
+    again = run.replay()
+    assert again.comparison["identical"] is True
+    assert again.comparison["commands"] == run.metrics["ticks"]
+    assert again.folder.parent == run.folder and (again.folder / "comparison.json").is_file()
+
+
+def test_tune_gains_tunes_on_the_fmu_from_a_dict_scenario(double_integrator_fmu):
+    result = pc.tune_gains("pd", "ramp", l_route(double_integrator_fmu), seed=2, max_evals=10)
+    assert set(result.gains) == {"kp_xy", "kd_xy", "kp_z", "kd_z"}
+    assert result.best.cost <= result.start.cost  # the start point is in DE's population
+    assert result.problem.fmu == double_integrator_fmu.resolve()
+    with pytest.raises(ValueError, match="--controller"):
+        pc.tune_gains("lqr")
