@@ -1,11 +1,12 @@
 """Run every benchmark in turn."""
 
-from bench import fmu_step, input_limits, link, planner, plant_roundtrip, route_run, tune
+from bench import fmu_step, input_limits, link, planner, plant_roundtrip, recording, route_run, tune
 
 if __name__ == "__main__":
     fmu_step.main()
     plant_roundtrip.main()
     route_run.main()
+    recording.main()
     planner.main()
     tune.main()
     input_limits.main()

@@ -228,6 +228,12 @@ class _Observers:
             observer.stopped()
 
 
+def _first_line(exc: BaseException) -> str:
+    """An exception's message, cut to one line (some libraries' errors run over several)."""
+    lines = str(exc).strip().splitlines()
+    return lines[0] if lines else ""
+
+
 def _warn(message: str) -> None:
     print(f"planner_controller: {message}", file=sys.stderr)
 
@@ -263,7 +269,7 @@ def fly(scenario: Scenario | str | Path | Mapping[str, Any], *, fmu: str | Path 
 
             live = LiveView(scenario)
         except Exception as exc:  # no viewer binary, no display: the run flies without it
-            _warn(f"--view: the Rerun viewer could not be opened ({type(exc).__name__}: {exc})")
+            _warn(f"--view: the Rerun viewer could not be opened ({type(exc).__name__}: {_first_line(exc)})")
     line = None
     if progress:
         from planner_controller.progress import ProgressLine
@@ -276,7 +282,7 @@ def fly(scenario: Scenario | str | Path | Mapping[str, Any], *, fmu: str | Path 
         try:
             live.close(result.folder)
         except Exception as exc:
-            _warn(f"--view: the live view failed ({type(exc).__name__}: {exc})")
+            _warn(f"--view: the live view failed ({type(exc).__name__}: {_first_line(exc)})")
     written, error = None, None
     if recording:
         try:
@@ -284,7 +290,7 @@ def fly(scenario: Scenario | str | Path | Mapping[str, Any], *, fmu: str | Path 
 
             written = record(result.folder, scenario)
         except Exception as exc:  # the run folder is complete already; a recording is an extra
-            error = f"{type(exc).__name__}: {exc}"
+            error = f"{type(exc).__name__}: {_first_line(exc)}"
             _warn(f"{result.folder}: recording.rrd not written ({error})")
     return Run(result.folder, result.status, result.metrics, result.fault, scenario, written, error)
 

@@ -22,10 +22,16 @@ rerun-sdk is imported only here, and only when a recording is made.
 from __future__ import annotations
 
 import json
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
 import threading
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
@@ -37,6 +43,7 @@ APPLICATION_ID = "quadrotor_hybrid"
 TIMELINE = "sim_time"
 AXIS_LENGTH = 0.4  # m, length of the body frame's drawn axes
 LIVE_PERIOD_S = 0.25  # s between two reads of the growing run folder by the live view
+FLUSH_TIMEOUT_S = 5.0  # s the live view waits for the viewer to take the last of the run
 MODE_EVENTS = ("replan", "mode_switch")
 OBSTACLE_COLOR = (128, 128, 128, 80)
 GLOBAL_COLOR = (44, 160, 44, 160)
@@ -219,16 +226,58 @@ def trace_rows(lines: list[str]) -> dict[str, np.ndarray]:
     return {name: data[:, i] for i, name in enumerate(TRACE_COLUMNS)}
 
 
+@dataclass
+class Viewer:
+    """A Rerun viewer process started here, and the file its messages go to (a file, not a pipe: a viewer
+    that logs a lot never blocks on it)."""
+
+    process: subprocess.Popen
+    log: IO[bytes]
+
+    def failure(self) -> str | None:
+        """Why the viewer has exited, if it exited with an error: its last error line."""
+        if self.process.poll() in (None, 0):
+            return None
+        self.log.seek(0)
+        lines = self.log.read().decode(errors="replace").strip().splitlines()
+        errors = [line for line in lines if "error" in line.lower()] or lines or ["no output"]
+        return f"the viewer exited with code {self.process.returncode}: {errors[-1].strip()}"
+
+
+def spawn_viewer(rec) -> Viewer:
+    """Start a Rerun viewer listening on loopback only, on a free port, and stream `rec` to it.
+
+    The viewer is the `rerun` program that rerun-sdk installs beside this interpreter (a virtual environment's
+    bin/ need not be on PATH), else the one on PATH. It is a process of its own that outlives the run.
+    """
+    here = str(Path(sys.executable).parent)
+    program = shutil.which("rerun", path=here) or shutil.which("rerun")
+    if program is None:
+        raise RuntimeError("no Rerun viewer program `rerun` found (rerun-sdk installs it)")
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    log = tempfile.TemporaryFile()  # noqa: SIM115 (kept open for the viewer's life; closed with it)
+    process = subprocess.Popen([program, "--bind", "127.0.0.1", "--port", str(port)], stdin=subprocess.DEVNULL,
+                               stdout=subprocess.DEVNULL, stderr=log, start_new_session=True)
+    rec.connect_grpc(f"rerun+http://127.0.0.1:{port}/proxy")
+    return Viewer(process, log)
+
+
 class LiveView:
     """A run observer that opens a Rerun viewer (a process of its own) and streams the run to it as the run
-    folder grows: the world at once, then the trace and events a few times a second."""
+    folder grows: the world at once, then the trace and events a few times a second.
 
-    def __init__(self, scenario: Scenario):
+    connect: where the stream goes (default: spawn_viewer, a viewer on this machine); e.g.
+    `lambda rec: rec.save(path)` streams to a file, `lambda rec: rec.connect_grpc(url)` to a running viewer.
+    """
+
+    def __init__(self, scenario: Scenario, connect: Callable[[Any], Viewer | None] | None = None):
         import rerun as rr
 
         self.scenario = scenario
-        self.rec = rr.RecordingStream(APPLICATION_ID)
-        self.rec.spawn()
+        self.rec = rr.RecordingStream(APPLICATION_ID, send_properties=False)
+        self.viewer = (connect or spawn_viewer)(self.rec)  # the viewer's process, if this one started it
         log_world(self.rec, scenario)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -257,11 +306,16 @@ class LiveView:
             self._thread.join()
 
     def close(self, folder: Path) -> None:
-        """After the run: what the run flushed last, and the whole paths."""
+        """After the run: what the run flushed last, and the whole paths. Raises RuntimeError, one line, if
+        the viewer this view started has exited with an error (e.g. no display to open a window on)."""
+        failure = self.viewer.failure() if self.viewer is not None else None
+        if failure is not None:
+            self.rec.disconnect()
+            raise RuntimeError(failure)
         if self._tails is not None:
             self._pull()
             trace = read_trace(folder / "trace.csv")
             if len(trace["t"]):
                 log_paths(self.rec, trace)
-        self.rec.flush()
+        self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         self.rec.disconnect()

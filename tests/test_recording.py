@@ -10,7 +10,7 @@ import pytest
 import rerun as rr
 
 import planner_controller as pc
-from planner_controller import recording
+from planner_controller import recording, runtime
 from planner_controller.controller import ExitStatus
 
 REPO = Path(__file__).resolve().parent.parent
@@ -156,3 +156,16 @@ def test_the_live_view_tail_reads_only_complete_lines(tmp_path):
         f.write("4\n5,6\n")
     assert tail.new_lines() == ["3,4", "5,6"]
     assert tail.new_lines() == []
+
+
+def test_the_live_view_streams_what_the_recording_holds(double_integrator_fmu, tmp_path):
+    """--view's stream, sent to a file instead of a viewer: the growing run folder read a few times a second
+    ends with the same entities and counts as the recording made after the run."""
+    streamed = tmp_path / "live.rrd"
+    scenario = pc.load_scenario(mission(double_integrator_fmu))
+    live = recording.LiveView(scenario, connect=lambda rec: rec.save(streamed))
+    result = runtime.run_route(scenario, tmp_path, figures=False, observer=live)
+    live.close(result.folder)
+    after = recording.record(result.folder, scenario)
+    assert result.status is ExitStatus.GOAL
+    assert rows_by_entity(streamed) == rows_by_entity(after)
