@@ -137,23 +137,28 @@ def test_importing_the_package_loads_no_heavy_module():
     assert "matplotlib" not in used.stdout and "rerun" not in used.stdout
 
 
-def test_version_comes_from_the_package_metadata():
+def shown(capsys, argv: list[str]) -> str:
+    """What the command line prints for argv (--help, --version), in this process."""
+    from planner_controller import cli
+
+    with pytest.raises(SystemExit) as exited:
+        cli.main(argv)
+    assert exited.value.code == 0
+    return capsys.readouterr().out
+
+
+def test_version_comes_from_the_package_metadata(capsys):
     from importlib import metadata
 
     assert pc.__version__ == metadata.version("quadrotor-hybrid")
-    shown = subprocess.run([sys.executable, "-m", "planner_controller", "--version"], capture_output=True,
-                           text=True, check=True)
-    assert shown.stdout.strip() == f"python -m planner_controller {pc.__version__}"
+    assert shown(capsys, ["--version"]).strip() == f"python -m planner_controller {pc.__version__}"
 
 
-def test_help_names_no_source_file_and_explains_every_argument():
+def test_help_names_no_source_file_and_explains_every_argument(capsys):
     for command in ([], ["run"], ["replay"], ["tune"], ["experiments"]):
-        shown = subprocess.run([sys.executable, "-m", "planner_controller", *command, "--help"],
-                               capture_output=True, text=True, check=True).stdout
-        assert ".py" not in shown
-    run_help = subprocess.run([sys.executable, "-m", "planner_controller", "run", "--help"], capture_output=True,
-                              text=True, check=True).stdout
-    assert "the scenario file" in run_help
+        assert ".py" not in shown(capsys, [*command, "--help"])
+    run_help = shown(capsys, ["run", "--help"])
+    assert "the scenario file" in run_help and "--figure-format {png,svg,pdf}" in run_help
 
 
 def test_the_package_is_typed():
