@@ -113,7 +113,7 @@ VALUES = st.recursive(SCALARS, lambda inner: st.lists(inner, max_size=4) | st.di
                       max_leaves=12)
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=150, derandomize=True, deadline=None)
 @given(st.dictionaries(KEYS, VALUES | st.dictionaries(KEYS, VALUES, max_size=4), max_size=5))
 def test_toml_text_reads_back_as_the_same_data(data):
     """The oracle is Python's own TOML reader: what toml_text writes, tomllib reads back unchanged."""
