@@ -316,7 +316,7 @@ class Figures:
             alpha = next((s["boundary"]["values"]["interface.alpha"] for s in sweeps if s["boundary"]), None)
             if alpha is not None:
                 ax.plot(ks, u_max / (ks * (1 + 1 / (2 * alpha))), color=color, linestyle=":", linewidth=1.0,
-                        label=f"input bound = u_max at alpha = {alpha:.3g}")
+                        label=rf"input bound $k\,v_{{max}}(1 + 1/(2\alpha)) = u_{{max}}$ at $\alpha$ = {alpha:.3g}")
         pd_lines = [("PD, Table 1 (E1)", e6["pd_table_1"], "0.3")]
         pd_lines += [("PD, tuned", s["max_safe_v_max"], "tab:green") for s in e6["sweeps"]
                      if s["kind"] == "pd"]
@@ -325,7 +325,7 @@ class Figures:
                 ax.axhline(value, color=color, linestyle="--", linewidth=1.0, label=label)
         ax.set_ylim(0, max(e6["grid"]) * 1.05)
         ax.set_xlabel("interface time scale k (1/s)")
-        ax.set_ylabel("highest safe v_max (m/s)")
+        ax.set_ylabel(r"highest safe $v_{max}$ (m/s)")
         ax.grid(True, linewidth=0.3)
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the axes: no curve hidden
         ax.set_title(caption, fontsize=9)
