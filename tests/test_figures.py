@@ -153,3 +153,13 @@ def test_the_progress_line_shows_the_run_on_a_terminal_only(double_integrator_fm
     entered = [e for e in pc.Run.open(result.folder).events if e["event"] == "enter_cell"][-1]["cell"]
     assert last.startswith(f"t {result.metrics['sim_time_s']:7.2f} / 40 s")
     assert last.endswith(f"real time   receding_horizon   cell ({', '.join(map(str, entered))})")
+
+
+def test_a_bad_dpi_is_one_line_and_exit_2(tmp_path, capsys):
+    from planner_controller import cli
+
+    scenario = Path(__file__).resolve().parent.parent / "scenarios" / "routes" / "comparison.toml"
+    assert cli.main(["run", str(scenario), "--out", str(tmp_path), "--dpi", "0"]) == cli.EXIT_BAD_INPUT
+    assert capsys.readouterr().err.splitlines() == [
+        "planner_controller: dpi: expected an integer in [10, 1200], found 0"]
+    assert not any(tmp_path.iterdir())  # refused before any run folder
