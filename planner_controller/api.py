@@ -15,7 +15,6 @@ import math
 import numbers
 import re
 import sys
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
@@ -25,7 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from planner_controller.controller import ExitStatus
-from planner_controller.scenario import Scenario, ScenarioError, _parse, from_data
+from planner_controller.scenario import MAX_FILE_BYTES, Scenario, ScenarioError, _parse, from_data, parse_bytes
 
 if TYPE_CHECKING:
     import pandas
@@ -120,11 +119,15 @@ def load_scenario(source: str | Path | Mapping[str, Any], overrides: Mapping[str
     for dotted, value in (overrides or {}).items():
         _override(data, dotted, value, path)
     if text is None or overrides:
-        text = toml_text(data)
         try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:  # e.g. a key used twice once written out
-            raise ScenarioError(path, "(syntax)", "valid TOML", str(exc)) from None
+            raw = toml_text(data).encode("utf-8")
+        except RecursionError:
+            raise ScenarioError(path, "(syntax)", "tables and arrays nested a few hundred deep at most",
+                                "deeper nesting") from None
+        if len(raw) > MAX_FILE_BYTES:
+            raise ScenarioError(path, "(file)", f"a scenario of at most {MAX_FILE_BYTES} bytes as TOML",
+                                f"{len(raw)} bytes")
+        text, data = parse_bytes(path, raw)  # as a file's bytes are read: the same checks
     return from_data(path, text, data)
 
 

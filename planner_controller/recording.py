@@ -22,6 +22,7 @@ rerun-sdk is imported only here, and only when a recording is made.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import socket
 import subprocess
@@ -35,7 +36,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from planner_controller.runlog import TRACE_COLUMNS, read_trace
+from planner_controller.runlog import FILE_MODE, TRACE_COLUMNS, read_trace
 from planner_controller.scenario import Scenario
 
 RECORDING_FILE = "recording.rrd"
@@ -192,6 +193,7 @@ def record(folder: Path, scenario: Scenario, path: Path | None = None) -> Path:
         partial.unlink(missing_ok=True)
         raise
     rec.disconnect()
+    os.chmod(partial, FILE_MODE)  # rerun creates it with the default mode; a run folder's files are private
     partial.replace(path)
     return path
 

@@ -704,7 +704,12 @@ def _read_bounded(path: Path) -> bytes:
 
 def _parse(path: Path) -> tuple[str, dict[str, Any]]:
     """The text of a TOML file and its parsed content."""
-    raw = _read_bounded(path)
+    return parse_bytes(path, _read_bounded(path))
+
+
+def parse_bytes(path: Path, raw: bytes) -> tuple[str, dict[str, Any]]:
+    """The text and parsed content of TOML bytes: a file's, or a scenario dict's written out (`path` names
+    them in errors)."""
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -195,3 +195,16 @@ def test_tune_gains_tunes_on_the_fmu_from_a_dict_scenario(double_integrator_fmu)
     assert result.problem.fmu == double_integrator_fmu.resolve()
     with pytest.raises(ValueError, match="--controller"):
         pc.tune_gains("lqr")
+
+
+def test_a_dict_too_deep_or_too_large_is_refused_in_one_line(double_integrator_fmu):
+    deep: list = []
+    for _ in range(100_000):
+        deep = [deep]
+    scenario = l_route(double_integrator_fmu)
+    scenario["description"] = deep
+    with pytest.raises(ScenarioError, match=r"^<dict>: \(syntax\): expected tables and arrays nested"):
+        pc.load_scenario(scenario)
+    scenario["description"] = "x" * (2 << 20)
+    with pytest.raises(ScenarioError, match=r"^<dict>: \(file\): expected a scenario of at most 1048576 bytes"):
+        pc.load_scenario(scenario)

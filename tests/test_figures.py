@@ -57,6 +57,7 @@ def test_each_figure_format_is_written(flown, tmp_path, fmt):
     written = sorted(p.name for p in folder.iterdir() if p.suffix == f".{fmt}")
     assert written == [f"tracking_error.{fmt}", f"trajectory_3d.{fmt}", f"trajectory_xy.{fmt}"]
     for path in folder.glob(f"*.{fmt}"):
+        assert path.stat().st_mode & 0o777 == 0o600  # a run folder's files are private
         head = path.read_bytes()[:200]
         if fmt == "svg":
             assert b"<svg" in head
@@ -102,6 +103,7 @@ def test_the_animation_is_a_gif_of_the_flight(flown, tmp_path):
     folder.mkdir()
     (folder / "trace.csv").write_bytes((flown.folder / "trace.csv").read_bytes())
     runtime.write_plots(flown.scenario, folder, set(), flown.status, FigureStyle("png", 40, gif=True))
+    assert (folder / "trajectory.gif").stat().st_mode & 0o777 == 0o600
     with Image.open(folder / "trajectory.gif") as gif:
         assert gif.format == "GIF"
         frames = gif.n_frames

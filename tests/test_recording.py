@@ -62,6 +62,7 @@ def test_the_recording_holds_the_world_the_paths_and_the_timelines(recorded):
     path = recorded.folder / "recording.rrd"
     assert recorded.recording == path and recorded.recording_error is None
     assert not (recorded.folder / "recording.rrd.part").exists()
+    assert path.stat().st_mode & 0o777 == 0o600  # a run folder's files are private
     counts = rows_by_entity(path)
     ticks = recorded.metrics["ticks"]
     events = (recorded.folder / "events.jsonl").read_text().splitlines()
