@@ -162,12 +162,14 @@ def log_events(rec, events: Iterable[Mapping[str, Any]]) -> None:
 
 def read_events(path: Path) -> list[dict[str, Any]]:
     """events.jsonl as dictionaries; a last line cut short (a run that died mid-write) is left out."""
+    lines = path.read_text().splitlines()
     events = []
-    for line in path.read_text().splitlines():
+    for number, line in enumerate(lines, 1):
         try:
             events.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
+        except json.JSONDecodeError as exc:
+            if number < len(lines):  # events are flushed one by one: only the last can be cut short
+                raise ValueError(f"{path}: line {number}: not a JSON event ({exc})") from None
     return events
 
 

@@ -170,3 +170,12 @@ def test_the_live_view_streams_what_the_recording_holds(double_integrator_fmu, t
     after = recording.record(result.folder, scenario)
     assert result.status is ExitStatus.GOAL
     assert rows_by_entity(streamed) == rows_by_entity(after)
+
+
+def test_events_keep_all_but_a_last_line_cut_short(tmp_path):
+    path = tmp_path / "events.jsonl"
+    path.write_text('{"t": 0.0, "event": "start"}\n{"t": 1.0, "event": "st')
+    assert recording.read_events(path) == [{"t": 0.0, "event": "start"}]
+    path.write_text('{"t": 0.0, "event": "start"}\nnot json\n{"t": 1.0, "event": "stop"}\n')
+    with pytest.raises(ValueError, match=r"events\.jsonl: line 2: not a JSON event"):
+        recording.read_events(path)
