@@ -18,6 +18,7 @@ from planner_controller import recording, runtime
 from planner_controller.progress import ProgressLine
 from planner_controller.scenario import load
 from plant_fmu import build
+from protocol import new_key
 
 REPO = Path(__file__).resolve().parent.parent
 SCENARIO = REPO / "scenarios" / "routes" / "comparison.toml"
@@ -34,17 +35,17 @@ def main() -> dict[str, float]:
     scenario = load(SCENARIO)
     scenario = dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, duration=SIM_SECONDS,
                                                                       hold=SIM_SECONDS + 1.0))
-    process = runtime.PlantProcess(build.build("quadrotor"), "lockstep")
+    process = runtime.PlantProcess(build.build("quadrotor"), "lockstep", key=new_key())
     address = process.start()
     bare, watched, writes = [], [], []
     try:
         with tempfile.TemporaryDirectory() as out:
             for _ in range(REPEATS):
-                result = runtime.run_route(scenario, Path(out), plant=address, figures=False)
+                result = runtime.run_route(scenario, Path(out), plant=address, figures=False, key=process.key)
                 bare.append(result.metrics["wall_time_s"])
                 line = ProgressLine(_Terminal())
                 watched.append(runtime.run_route(scenario, Path(out), plant=address, figures=False,
-                                                 observer=line).metrics["wall_time_s"])
+                                                 key=process.key, observer=line).metrics["wall_time_s"])
             for _ in range(REPEATS):
                 started = time.perf_counter()
                 recording.record(result.folder, scenario)
