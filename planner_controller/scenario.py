@@ -76,6 +76,7 @@ from planner_controller.ltl import (
 from planner_controller.planner import DEFAULT_PATIENCE, MissionSpec, check_mission
 from planner_controller.vector_field import RouteError, exit_facet
 from plant_fmu.configurations import CONFIGURATIONS
+from plant_fmu.contract import CONTRACT_NAMES
 from protocol.messages import ACC_CAP, MAX_NAME_LEN, MAX_PARAMS, PARAM_CAP, POS_CAP, TIME_MAX
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -136,8 +137,7 @@ RANGES = {
     "mission.cycles": Range("an integer", 1, 1_000_000),
     "planner.patience": Range("an integer", 1, 1_000_000, "replans"),
 }
-CONTRACT_VARIABLES = ("ax_cmd", "ay_cmd", "az_cmd", "yaw_cmd", "x", "y", "z", "vx", "vy", "vz",
-                      "phi", "theta", "psi", "p", "q", "r", "thrust")  # DESIGN.md "FMU contract"
+CONTRACT_VARIABLES = CONTRACT_NAMES  # DESIGN.md "FMU contract": inputs, outputs, initial-state parameters
 
 
 def _one_line(text: str) -> str:
@@ -657,8 +657,13 @@ def _plant(r: _Reader, data: Any) -> PlantSpec:
         parameters[name] = r.number(params, name, "plant.parameters", lo=-PARAM_CAP, hi=PARAM_CAP,
                                     what=f"a number in [-{PARAM_CAP:g}, {PARAM_CAP:g}]")
     names = r.table(p.get("variables"), "plant.variables", CONTRACT_VARIABLES)
-    variables = {key: r.name(value, f"plant.variables.{key}", "an FMU variable name")
-                 for key, value in names.items()}
+    variables: dict[str, str] = {}
+    for key, value in names.items():
+        taken = [other for other, name in variables.items() if name == value]
+        if taken:
+            raise r.error(f"plant.variables.{key}", "a one-to-one map (each FMU variable for one contract name)",
+                          f"{value!r}, which {taken[0]} maps to too")
+        variables[key] = r.name(value, f"plant.variables.{key}", "an FMU variable name")
     return PlantSpec(fmu=fmu, parameters=parameters, variables=variables)
 
 

@@ -1,10 +1,12 @@
 """The plant process: `python -m plant_fmu --fmu PATH --port N [--mode lockstep|realtime] [--bind 127.0.0.1]
-[--idle-timeout S] [--spin-s S] [--map CONTRACT=FMU_NAME] [--key FILE | --key-stdin] [--exit-with-parent]`.
+[--idle-timeout S] [--spin-s S] [--map CONTRACT=FMU_NAME ...] [--key FILE | --key-stdin] [--exit-with-parent]`,
+and `python -m plant_fmu inspect FMU`.
 
 With --port 0 the OS picks a free port. Once bound, the process prints one line
 `plant_fmu: serving <model> (<mode>) on udp://HOST:PORT` to stdout, which is how a parent process learns the
-port. Exit codes: 0 after SIGINT, SIGTERM, the idle timeout or its parent's exit; 2 for a bad FMU, a missing
-variable, a port in use or a bad key. On exit it prints one line with its sessions, failsafe entries,
+port. Exit codes: 0 after SIGINT, SIGTERM, the idle timeout or its parent's exit; 2 for a bad FMU (a version or
+kind it does not read), a bad name map, a missing variable, a port in use or a bad key, each with one line on
+stderr. On exit it prints one line with its sessions, failsafe entries,
 datagram counters (sent, received, dropped by reason) and realtime lateness.
 
 The link key (protocol.auth): --key FILE reads it from a 0600 file; --key-stdin from the first KEY_SIZE bytes
@@ -17,6 +19,9 @@ parent dies, whichever way it dies. On Linux the kernel signals it (prctl PR_SET
 checks that the parent is really gone, since the signal also comes when only the thread that started the
 plant ends); everywhere, the end of file on stdin, which the kernel gives once the parent's end of the pipe is
 closed, does the same.
+
+`inspect FMU` prints the FMU's version, kind and variables and proposes a [plant.variables] block
+(plant_fmu/inspection.py).
 """
 
 from __future__ import annotations
@@ -32,7 +37,8 @@ import threading
 import time
 from pathlib import Path
 
-from plant_fmu.plant import Plant, PlantError
+from plant_fmu.contract import CONTRACT_NAMES, describe_names, parse_map
+from plant_fmu.plant import READ_KINDS, Plant, PlantError, read_description
 from plant_fmu.server import IDLE_TIMEOUT_S, PlantServer, StopReason
 from protocol.auth import KEY_SIZE, KeyFileError, LinkAuth, load_key
 from protocol.errors import TransportError
@@ -83,21 +89,36 @@ def exit_with_parent(server: PlantServer) -> None:
         server.stop(StopReason.PARENT)
 
     threading.Thread(target=watch_stdin, name="parent-pipe", daemon=True).start()
+MAP_HELP = (f"bind a contract name to an FMU variable of another name (repeatable). Contract names: "
+            f"{describe_names()}. Any of these {len(CONTRACT_NAMES)} can be mapped; every other FMU parameter is "
+            "set by its own name. The map must be one-to-one, inputs onto FMU inputs, outputs onto outputs, "
+            "initial state onto parameters, all Real. `python -m plant_fmu inspect FMU` proposes one")
 
 
-def parse_map(items: list[str]) -> dict[str, str]:
-    names = {}
-    for item in items:
-        contract, sep, fmu_name = item.partition("=")
-        if not sep or not contract or not fmu_name:
-            raise SystemExit(f"plant_fmu: --map expects CONTRACT=FMU_NAME, found {item!r}")
-        names[contract] = fmu_name
-    return names
+def inspect_main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="python -m plant_fmu inspect",
+                                     description="Print an FMU's version, kind and variables, and propose a "
+                                                 f"[plant.variables] name map onto the contract ({describe_names()}).")
+    parser.add_argument("fmu", type=Path, help=f"the FMU ({READ_KINDS})")
+    args = parser.parse_args(argv)
+    from plant_fmu.inspection import report
+
+    try:
+        md, kind = read_description(args.fmu)
+    except PlantError as exc:
+        print(f"plant_fmu inspect: {exc}", file=sys.stderr)
+        return 2
+    print(report(args.fmu, md, kind))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m plant_fmu", description="Serve an FMU over UDP.")
-    parser.add_argument("--fmu", type=Path, default=DEFAULT_FMU, help="FMI 2.0 co-simulation FMU")
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["inspect"]:
+        return inspect_main(argv[1:])
+    parser = argparse.ArgumentParser(prog="python -m plant_fmu", description="Serve an FMU over UDP. "
+                                     "(`python -m plant_fmu inspect FMU`: look at an FMU and propose a name map.)")
+    parser.add_argument("--fmu", type=Path, default=DEFAULT_FMU, help=f"the FMU ({READ_KINDS})")
     parser.add_argument("--port", type=int, default=0, help="UDP port (0: any free port)")
     parser.add_argument("--bind", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     parser.add_argument("--mode", choices=[m.value for m in Mode], default=Mode.LOCKSTEP.value)
@@ -106,8 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--spin-s", type=float, default=DEFAULT_SPIN_S,
                         help="seconds each receive busy-polls before it sleeps in poll() (default %(default)g: "
                              "never; see protocol.transport.UdpEndpoint)")
-    parser.add_argument("--map", action="append", default=[], metavar="CONTRACT=FMU_NAME",
-                        help="bind a contract variable to another FMU variable name (repeatable)")
+    parser.add_argument("--map", action="append", default=[], metavar="CONTRACT=FMU_NAME", help=MAP_HELP)
     keys = parser.add_mutually_exclusive_group()
     keys.add_argument("--key", type=Path, metavar="FILE",
                       help=f"link key: a {KEY_SIZE}-byte file of mode 0600; datagrams must be signed with it")
@@ -127,7 +147,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     try:
-        plant = Plant(args.fmu, variables=parse_map(args.map))
+        names = parse_map(args.map)
+    except ValueError as exc:
+        print(f"plant_fmu: --map: {exc}", file=sys.stderr)
+        return 2
+    try:
+        plant = Plant(args.fmu, variables=names)
     except PlantError as exc:
         print(f"plant_fmu: {exc}", file=sys.stderr)
         return 2

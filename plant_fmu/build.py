@@ -25,6 +25,17 @@ from fmpy.validation import validate_fmu
 FMUS_DIR = Path(__file__).resolve().parent / "fmus"
 COMMON_DIR = FMUS_DIR / "common"
 MODELS = ("quadrotor", "double_integrator")
+#: Other builds of a model folder: FMU name -> (model folder, FMI layer, model description). The two double
+#: integrator variants are the FMI 3.0 co-simulation and FMI 2.0 Model Exchange kinds of the same model.c; the
+#: lagged point is a test fixture with foreign names for everything, once with start parameters and once with
+#: none (tests/test_plant_swap.py).
+VARIANTS = {
+    "double_integrator_fmi3": ("double_integrator", "fmi3_cs.c", "modelDescription_fmi3.xml"),
+    "double_integrator_me": ("double_integrator", "fmi2_cs.c", "modelDescription_me.xml"),
+    "lagged_point": ("lagged_point", "fmi2_cs.c", "modelDescription.xml"),
+    "lagged_point_unplaced": ("lagged_point", "fmi2_cs.c", "modelDescription_unplaced.xml"),
+}
+LAYER_HEADERS = {"fmi2_cs.c": ("fmi2_cs.h", "model_api.h"), "fmi3_cs.c": ("model_api.h",)}
 DEFAULT_OUT = Path(__file__).resolve().parent.parent / "build" / "fmu"
 CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99", "-Wall", "-Wextra", "-fvisibility=default")
 
@@ -39,18 +50,20 @@ class FmuSources:
 
     name: str
     model_dir: Path
+    layer: str = "fmi2_cs.c"  # the FMI layer in common/
+    description: str = "modelDescription.xml"  # in model_dir
 
     @property
     def c_files(self) -> tuple[Path, ...]:
-        return (COMMON_DIR / "fmi2_cs.c", self.model_dir / "model.c")
+        return (COMMON_DIR / self.layer, self.model_dir / "model.c")
 
     @property
     def headers(self) -> tuple[Path, ...]:
-        return (COMMON_DIR / "fmi2_cs.h", self.model_dir / "model.h")
+        return (*(COMMON_DIR / h for h in LAYER_HEADERS[self.layer]), self.model_dir / "model.h")
 
     @property
     def model_description(self) -> Path:
-        return self.model_dir / "modelDescription.xml"
+        return self.model_dir / self.description
 
     def digest(self) -> str:
         """A hash of every input, so an unchanged FMU is not rebuilt."""
@@ -88,7 +101,7 @@ def package(sources: FmuSources, fmu_path: Path) -> None:
     """Compile and zip one FMU: modelDescription.xml, binaries/<platform>/, sources/."""
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        binary_dir = root / "binaries" / fmpy.platform
+        binary_dir = root / "binaries" / (fmpy.platform_tuple if sources.layer == "fmi3_cs.c" else fmpy.platform)
         binary_dir.mkdir(parents=True)
         compile_binary(sources, binary_dir / f"{sources.name}{fmpy.sharedLibraryExtension}")
         source_dir = root / "sources"
@@ -114,10 +127,13 @@ def validate(fmu_path: Path) -> None:
 
 def build(name: str, out_dir: Path = DEFAULT_OUT, force: bool = False) -> Path:
     """Build, package and validate one FMU; skip it when nothing it is made of changed."""
-    model_dir = FMUS_DIR / name
-    if not (model_dir / "model.c").is_file():
-        raise BuildError(f"unknown FMU {name!r}: expected one of {', '.join(MODELS)}")
-    sources = FmuSources(name, model_dir)
+    if name in VARIANTS:
+        folder, layer, description = VARIANTS[name]
+        sources = FmuSources(name, FMUS_DIR / folder, layer, description)
+    elif name in MODELS:
+        sources = FmuSources(name, FMUS_DIR / name)
+    else:
+        raise BuildError(f"unknown FMU {name!r}: expected one of {', '.join((*MODELS, *VARIANTS))}")
     out_dir.mkdir(parents=True, exist_ok=True)
     fmu_path = out_dir / f"{name}.fmu"
     stamp = out_dir / f"{name}.sha256"
@@ -134,7 +150,8 @@ def build(name: str, out_dir: Path = DEFAULT_OUT, force: bool = False) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m plant_fmu.build", description=__doc__.splitlines()[0])
-    parser.add_argument("models", nargs="*", default=list(MODELS), help="FMUs to build (default: all)")
+    parser.add_argument("models", nargs="*", default=list(MODELS),
+                        help=f"FMUs to build (default: {', '.join(MODELS)}; also {', '.join(VARIANTS)})")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder (default: build/fmu)")
     parser.add_argument("--force", action="store_true", help="rebuild even if nothing changed")
     args = parser.parse_args(argv)

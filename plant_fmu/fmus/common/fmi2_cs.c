@@ -2,9 +2,12 @@
  * The FMI 2.0 co-simulation layer shared by this repo's FMUs. It owns the instance life cycle,
  * variable access, FMU state and logging; the physics lives in each model's model.c.
  *
- * Every FMI 2.0 function is exported. Those the FMUs do not support (model exchange, directional
- * derivatives, input derivatives, asynchronous steps, non-Real variables) log why and return
- * fmi2Error, so an importer gets a clear message instead of a missing symbol.
+ * Every FMI 2.0 function is exported. Those the FMUs do not support (directional derivatives, input
+ * derivatives, asynchronous steps, non-Real variables; Model Exchange unless the model provides its
+ * derivatives) log why and return fmi2Error, so an importer gets a clear message instead of a missing
+ * symbol. A model whose model.h defines MODEL_HAS_DERIVATIVES is served as Model Exchange too: the
+ * importer integrates ModelData.x through fmi2SetContinuousStates / fmi2GetDerivatives, and the
+ * model has no events.
  */
 #include <math.h>
 #include <stdarg.h>
@@ -27,6 +30,7 @@ typedef struct {
     fmi2Boolean logging_on;
     fmi2CallbackLogger logger;
     fmi2ComponentEnvironment env;
+    fmi2Type type;
     char name[128];
 } Instance;
 
@@ -73,9 +77,14 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     fmi2CallbackLogger logger = functions ? functions->logger : NULL;
     fmi2ComponentEnvironment env = functions ? functions->componentEnvironment : NULL;
     const char *name = instanceName ? instanceName : "";
-    if (fmuType != fmi2CoSimulation) {
+#ifdef MODEL_HAS_DERIVATIVES
+    const int supported = fmuType == fmi2CoSimulation || fmuType == fmi2ModelExchange;
+#else
+    const int supported = fmuType == fmi2CoSimulation;
+#endif
+    if (!supported) {
         if (logger) logger(env, name, fmi2Error, "logStatusError",
-                           "fmi2Instantiate: " MODEL_NAME " supports co-simulation only");
+                           "fmi2Instantiate: " MODEL_NAME " does not support this interface type");
         return NULL;
     }
     if (fmuGUID == NULL || strcmp(fmuGUID, MODEL_GUID) != 0) {
@@ -89,6 +98,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     c->logger = logger;
     c->env = env;
     c->logging_on = loggingOn;
+    c->type = fmuType;
     snprintf(c->name, sizeof c->name, "%s", name);
     model_set_start_values(&c->data);
     c->phase = PHASE_INSTANTIATED;
@@ -270,7 +280,105 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
     return unsupported(c, "fmi2GetDirectionalDerivative");
 }
 
-/* ---- model exchange: not supported ---- */
+/* ---- model exchange: served when the model provides its derivatives ---- */
+
+#ifdef MODEL_HAS_DERIVATIVES
+
+static Instance *continuous(fmi2Component c, const char *function) {
+    Instance *inst = (Instance *)c;
+    if (inst == NULL) return NULL;
+    if (inst->type != fmi2ModelExchange) {
+        fail(inst, function, "not supported by a co-simulation instance of " MODEL_NAME);
+        return NULL;
+    }
+    if (inst->phase != PHASE_STEPPING) {
+        fail(inst, function, "the FMU is not initialized");
+        return NULL;
+    }
+    return inst;
+}
+
+fmi2Status fmi2EnterEventMode(fmi2Component c) {
+    return continuous(c, "fmi2EnterEventMode") ? fmi2OK : fmi2Error;
+}
+
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo) {
+    if (!continuous(c, "fmi2NewDiscreteStates") || eventInfo == NULL) return fmi2Error;
+    /* no discrete states, no events */
+    eventInfo->newDiscreteStatesNeeded = fmi2False;
+    eventInfo->terminateSimulation = fmi2False;
+    eventInfo->nominalsOfContinuousStatesChanged = fmi2False;
+    eventInfo->valuesOfContinuousStatesChanged = fmi2False;
+    eventInfo->nextEventTimeDefined = fmi2False;
+    eventInfo->nextEventTime = 0.0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) {
+    return continuous(c, "fmi2EnterContinuousTimeMode") ? fmi2OK : fmi2Error;
+}
+
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi2Boolean *enterEventMode, fmi2Boolean *terminateSimulation) {
+    (void)noSetFMUStatePriorToCurrentPoint;
+    if (!continuous(c, "fmi2CompletedIntegratorStep") || enterEventMode == NULL || terminateSimulation == NULL)
+        return fmi2Error;
+    *enterEventMode = fmi2False;
+    *terminateSimulation = fmi2False;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) {
+    Instance *inst = (Instance *)c;
+    if (inst == NULL) return fmi2Error;
+    if (inst->type != fmi2ModelExchange)
+        return fail(inst, "fmi2SetTime", "not supported by a co-simulation instance of " MODEL_NAME);
+    if (!isfinite(time)) return fail(inst, "fmi2SetTime", "time is not finite");
+    inst->data.time = time;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
+    Instance *inst = continuous(c, "fmi2SetContinuousStates");
+    if (inst == NULL) return fmi2Error;
+    if (nx != N_STATES) return fail(inst, "fmi2SetContinuousStates", "wrong number of states");
+    for (size_t i = 0; i < nx; i++)
+        if (!isfinite(x[i])) return fail(inst, "fmi2SetContinuousStates", "a state is not finite");
+    for (size_t i = 0; i < nx; i++) inst->data.x[i] = x[i];
+    model_outputs(&inst->data);
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx) {
+    Instance *inst = continuous(c, "fmi2GetDerivatives");
+    if (inst == NULL) return fmi2Error;
+    if (nx != N_STATES) return fail(inst, "fmi2GetDerivatives", "wrong number of states");
+    model_derivatives(&inst->data, derivatives);
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni) {
+    (void)eventIndicators;
+    return ni == 0 ? fmi2OK : fail((Instance *)c, "fmi2GetEventIndicators", MODEL_NAME " has no event indicators");
+}
+
+fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
+    Instance *inst = continuous(c, "fmi2GetContinuousStates");
+    if (inst == NULL) return fmi2Error;
+    if (nx != N_STATES) return fail(inst, "fmi2GetContinuousStates", "wrong number of states");
+    for (size_t i = 0; i < nx; i++) x[i] = inst->data.x[i];
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx) {
+    Instance *inst = (Instance *)c;
+    if (inst == NULL) return fmi2Error;
+    if (nx != N_STATES) return fail(inst, "fmi2GetNominalsOfContinuousStates", "wrong number of states");
+    for (size_t i = 0; i < nx; i++) x_nominal[i] = 1.0;
+    return fmi2OK;
+}
+
+#else
 
 fmi2Status fmi2EnterEventMode(fmi2Component c) { return unsupported(c, "fmi2EnterEventMode"); }
 
@@ -317,6 +425,8 @@ fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal
     return unsupported(c, "fmi2GetNominalsOfContinuousStates");
 }
 
+#endif
+
 /* ---- co-simulation ---- */
 
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
@@ -336,6 +446,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     (void)noSetFMUStatePriorToCurrentPoint;
     Instance *inst = (Instance *)c;
     if (inst == NULL) return fmi2Error;
+    if (inst->type != fmi2CoSimulation) return fail(inst, "fmi2DoStep", "only for a co-simulation instance");
     if (inst->phase != PHASE_STEPPING) return fail(inst, "fmi2DoStep", "the FMU is not initialized");
     if (!(communicationStepSize > 0.0) || !isfinite(communicationStepSize))
         return fail(inst, "fmi2DoStep", "the step size must be positive and finite");

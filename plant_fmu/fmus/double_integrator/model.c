@@ -1,8 +1,8 @@
 /*
  * Double integrator, integrated in closed form: with the input held over a step of h seconds,
- * r(t+h) = r + v h + a h^2 / 2 and v(t+h) = v + a h exactly.
+ * r(t+h) = r + v h + a h^2 / 2 and v(t+h) = v + a h exactly. For Model Exchange, x' = (v, a).
  */
-#include "fmi2_cs.h"
+#include "model_api.h"
 
 const VariableKind model_kinds[N_REALS] = {
     KIND_INPUT, KIND_INPUT, KIND_INPUT,
@@ -31,4 +31,11 @@ void model_do_step(ModelData *m, double h) {
 
 void model_outputs(ModelData *m) {
     for (int i = 0; i < N_STATES; i++) m->r[VR_X + i] = m->x[i];
+}
+
+void model_derivatives(const ModelData *m, double dx[N_STATES]) {
+    for (int i = 0; i < 3; i++) {
+        dx[i] = m->x[3 + i];
+        dx[3 + i] = m->r[VR_AX_CMD + i];
+    }
 }

@@ -22,4 +22,7 @@ enum {
 /* state: position (3), velocity (3) */
 #define N_STATES 6
 
+/* x' is given (model_derivatives), so the FMI 2.0 layer serves Model Exchange too */
+#define MODEL_HAS_DERIVATIVES
+
 #endif
