@@ -18,6 +18,8 @@ FMU_ARG = $(if $(filter command line environment,$(origin FMU)),--fmu $(FMU))
 KEY ?=
 KEY_ARG = $(if $(KEY),--key $(KEY))
 MODE_ARG = $(if $(filter command line environment,$(origin MODE)),--mode $(MODE))
+# MAP="ax_cmd=acc_x x=pos_x ...": a name map onto a foreign FMU's variables (`python -m plant_fmu inspect FMU`)
+MAP_ARG = $(foreach item,$(MAP),--map $(item))
 CONTROLLER ?= pd
 OBJECTIVE ?= ramp
 # tune takes the section 6.2 comparison route unless SCENARIO is given (a fixed-route scenario)
@@ -44,7 +46,7 @@ fmu: $(STAMP)
 
 # the plant process alone, serving FMU on PORT (for `make controller`)
 plant: install
-	$(PY) -m plant_fmu --fmu $(FMU) --port $(PORT) --mode $(MODE) --bind $(HOST) $(KEY_ARG)
+	$(PY) -m plant_fmu --fmu $(FMU) --port $(PORT) --mode $(MODE) --bind $(HOST) $(KEY_ARG) $(MAP_ARG)
 
 # the controller alone, against a plant started by `make plant`
 controller: install
@@ -52,11 +54,11 @@ controller: install
 
 # both processes: the controller starts its own plant and stops it afterwards
 run: install
-	$(PY) -m planner_controller run $(SCENARIO) --out $(OUT) $(FMU_ARG) $(MODE_ARG) $(KEY_ARG)
+	$(PY) -m planner_controller run $(SCENARIO) --out $(OUT) $(FMU_ARG) $(MODE_ARG) $(KEY_ARG) $(MAP_ARG)
 
 replay: install
 	@test -n "$(RUN)" || { echo "make replay: set RUN=runs/<run folder>"; exit 2; }
-	$(PY) -m planner_controller replay $(RUN) $(FMU_ARG)
+	$(PY) -m planner_controller replay $(RUN) $(FMU_ARG) $(MAP_ARG)
 
 # the thesis's chapter-6 experiments, ours beside them: runs/experiments-<UTC stamp>/report.md (QUICK=1: reduced)
 experiments: install
@@ -65,7 +67,7 @@ experiments: install
 # tune the gains on the FMU: runs/tune-<controller>-<objective>-<UTC stamp>/ with gains.toml and report.md
 tune: install
 	$(PY) -m planner_controller tune --controller $(CONTROLLER) --objective $(OBJECTIVE) \
-		--scenario $(TUNE_SCENARIO) --out $(OUT) $(FMU_ARG) $(TUNE_ARGS)
+		--scenario $(TUNE_SCENARIO) --out $(OUT) $(FMU_ARG) $(MAP_ARG) $(TUNE_ARGS)
 
 test: install
 	$(PY) -m pytest -q

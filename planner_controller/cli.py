@@ -9,6 +9,7 @@ stderr.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -17,10 +18,14 @@ from planner_controller.bounded import CapExceeded
 from planner_controller.controller import ExitStatus
 from planner_controller.figure_style import DEFAULT_DPI, FORMATS, FigureStyle
 from planner_controller.scenario import ScenarioError, load
+from plant_fmu.contract import CONTRACT_NAMES, describe_names, parse_map
 from protocol.auth import KeyFileError, load_key
 
 EXIT_OK, EXIT_INCOMPLETE, EXIT_BAD_INPUT, EXIT_FAULT = 0, 1, 2, 3
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command Ctrl-C stopped
+MAP_HELP = (f"bind a contract name to an FMU variable of another name, over the scenario's [plant.variables] "
+            f"(repeatable). Mappable: the {len(CONTRACT_NAMES)} contract names, {describe_names()}; every other FMU "
+            "parameter is set by its own name. `python -m plant_fmu inspect FMU` proposes a map")
 
 
 def plant_address(text: str) -> tuple[str, int]:
@@ -49,14 +54,19 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--figure-format", choices=FORMATS, default="png", help="format of the run's figures (png)")
     run.add_argument("--dpi", type=int, default=DEFAULT_DPI, help=f"resolution of the figures ({DEFAULT_DPI})")
     run.add_argument("--gif", action="store_true", help="also write trajectory.gif, the flight seen from above")
+    run.add_argument("--map", action="append", default=[], metavar="CONTRACT=NAME", help=MAP_HELP)
     replay = sub.add_parser("replay", help="re-send a run's recorded commands to a plant, open loop")
     replay.add_argument("run_dir", type=Path, help="the folder of the run to replay (runs/<scenario>-<stamp>)")
     replay.add_argument("--fmu", type=Path, help="plant FMU (default: the one the run used)")
+    replay.add_argument("--map", action="append", default=[], metavar="CONTRACT=NAME",
+                        help=MAP_HELP.replace("the scenario's [plant.variables]", "the run's name map where the "
+                                              "target FMU has those names"))
     tune = sub.add_parser("tune", help="tune the controller's gains on the FMU")
     tune.add_argument("--controller", required=True, help="the law to tune: pd or asr")
     tune.add_argument("--objective", default="ramp", help="ramp (thesis section 6.2, default) or route")
     tune.add_argument("--scenario", type=Path, help="plant, u_max, start gains and, for route, the route")
     tune.add_argument("--fmu", type=Path, help="plant FMU (default: the scenario's)")
+    tune.add_argument("--map", action="append", default=[], metavar="CONTRACT=NAME", help=MAP_HELP)
     tune.add_argument("--out", type=Path, default=Path("runs"), help="where the tuning folder goes (runs/)")
     tune.add_argument("--seed", type=int, default=1, help="optimizer seed (default 1)")
     tune.add_argument("--workers", type=int, help="worker processes (default: one per core)")
@@ -106,6 +116,10 @@ def summary(result, metrics: dict) -> str:
                      f"{metrics['cycles']}")
         lines.append(f"  local       served {served}   in priority order {metrics['local_requests_in_priority_order']}"
                      f"   replan p99 {fmt('replan_latency_p99_ms', ' ms')}")
+    if any(metrics.get("frame_offset_m") or ()):
+        dx, dy, dz = metrics["frame_offset_m"]
+        lines.append(f"  frame       the FMU cannot be placed at the start (no x0, y0 or z0): flown in a frame shifted "
+                     f"by ({dx:.3f}, {dy:.3f}, {dz:.3f}) m; the trace is in world coordinates")
     if metrics.get("lateness_p99_ms") is not None:
         lines.append(f"  lateness    p50 {fmt('lateness_p50_ms', ' ms')}   p99 {fmt('lateness_p99_ms', ' ms')}")
     if result.fault:
@@ -128,6 +142,14 @@ def main(argv: list[str] | None = None) -> int:
                 print(str(exc), file=sys.stderr)
                 return EXIT_BAD_INPUT
             scenario = load(args.scenario)
+            try:
+                names = parse_map(args.map)
+            except ValueError as exc:
+                print(f"planner_controller run: --map: {exc}", file=sys.stderr)
+                return EXIT_BAD_INPUT
+            if names:
+                plant = dataclasses.replace(scenario.plant, variables={**scenario.plant.variables, **names})
+                scenario = dataclasses.replace(scenario, plant=plant)
             try:
                 FigureStyle(args.figure_format, args.dpi, args.gif)
             except ValueError as exc:
@@ -164,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_OK
         from planner_controller import replay
 
-        return replay.main(args.run_dir, args.fmu)
+        return replay.main(args.run_dir, args.fmu, args.map)
     except (ScenarioError, CapExceeded) as exc:  # CapExceeded: a cap variable that is no number
         print(str(exc), file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -1,8 +1,14 @@
 """Replay a run: re-send its recorded COMMANDs, open loop, to a plant (the same FMU or another).
 
-`python -m planner_controller replay RUN_DIR [--fmu PATH]` writes RUN_DIR/replay-<model>-<UTC stamp>/ with
-the replayed states (trace.csv), comparison.json (max and RMS position difference against the recorded
-states; `identical` is true when every recorded STATE is reproduced bit for bit) and plots of both.
+`python -m planner_controller replay RUN_DIR [--fmu PATH] [--map CONTRACT=NAME ...]` writes
+RUN_DIR/replay-<model>-<UTC stamp>/ with the replayed states (trace.csv, world coordinates), comparison.json
+(max and RMS position difference against the recorded states, in world coordinates; `identical` is true when
+every recorded STATE is reproduced bit for bit) and plots of both.
+
+Which names bind the target FMU: the run's own map (its scenario's [plant.variables]) for every entry whose
+FMU name the target has, then --map on top. The run's parameter overrides go along where the target has a
+parameter of that name. An FMU that cannot be placed is compared in the frame shifted onto the run's start,
+as the run itself would have flown it (plant_fmu.contract.frame_offset).
 """
 
 from __future__ import annotations
@@ -25,6 +31,8 @@ from planner_controller.runlog import (
     read_messages,
 )
 from planner_controller.runtime import PlantProcess, RunError
+from plant_fmu.contract import frame_offset, parse_map
+from plant_fmu.plant import PlantError, read_description
 from protocol.auth import LinkAuth, new_key
 from protocol.client import PlantClient
 from protocol.codec import decode
@@ -68,14 +76,31 @@ def _physics(s: State) -> tuple:
     return (s.seq, s.t, s.pos, s.vel, s.att, s.rates, s.thrust, s.flags)
 
 
-def replay(run_dir: Path, fmu: Path | None = None) -> tuple[Path, dict[str, Any]]:
-    """Replay a run against `fmu` (default: the FMU the run used). Returns the folder and the comparison."""
+def target_names(session: dict[str, Any], fmu: Path,
+                 names: dict[str, str] | None = None) -> tuple[dict[str, str], dict[str, float]]:
+    """The name map and parameter overrides to replay a run's session onto `fmu` (module docstring)."""
+    try:
+        md, _ = read_description(fmu)
+    except PlantError as exc:
+        raise ReplayError(str(exc)) from None
+    own = {v.name for v in md.modelVariables}
+    parameters = {v.name for v in md.modelVariables if v.causality == "parameter"}
+    variables = {c: n for c, n in session.get("variables", {}).items() if n in own}
+    variables.update(names or {})
+    params = {n: v for n, v in session.get("params", {}).items() if n in parameters}
+    return variables, params
+
+
+def replay(run_dir: Path, fmu: Path | None = None,
+           names: dict[str, str] | None = None) -> tuple[Path, dict[str, Any]]:
+    """Replay a run against `fmu` (default: the FMU the run used) with the name map `names` on top of the
+    run's own. Returns the folder and the comparison."""
     session, commands, states = recorded(run_dir)
     fmu = fmu or Path(session["fmu"])
     if not fmu.is_file():
         raise ReplayError(f"{fmu}: FMU file not found")
-    same_fmu = fmu.resolve() == Path(session["fmu"]).resolve()
-    variables = session.get("variables", {}) if same_fmu else {}
+    variables, params = target_names(session, fmu, names)
+    recorded_offset = np.array(session.get("frame_offset_m", (0.0, 0.0, 0.0)))
     process = PlantProcess(fmu, "lockstep", variables, key=new_key())
     address = process.start()
     replayed: list[State] = []
@@ -83,8 +108,8 @@ def replay(run_dir: Path, fmu: Path | None = None) -> tuple[Path, dict[str, Any]
         with UdpEndpoint(auth=LinkAuth(process.key)) as transport:
             client = PlantClient(transport, address)
             sid = new_session_id()
-            ack = client.hello(Hello(sid, "lockstep", session["dt"], session["pos0"], session["vel0"],
-                                     session["yaw0"], session.get("params", {}) if same_fmu else {}))
+            hello = Hello(sid, "lockstep", session["dt"], session["pos0"], session["vel0"], session["yaw0"], params)
+            ack = client.hello(hello)
             for cmd in commands:
                 replayed.append(client.step(Command(sid, cmd.seq, cmd.t, cmd.a, cmd.yaw)))
             client.bye("replay finished")
@@ -92,22 +117,26 @@ def replay(run_dir: Path, fmu: Path | None = None) -> tuple[Path, dict[str, Any]
         raise ReplayError(f"replay against {fmu}: {exc}") from None
     finally:
         process.stop()
+    offset = np.array(frame_offset(ack.variables, hello.pos0, ack.pos0))
 
     folder = new_run_dir(run_dir, f"replay-{ack.model_name}")
     with private_open(folder / "trace.csv", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(STATE_COLUMNS)
         for s in replayed:
-            writer.writerow([repr(x) for x in (s.t, *s.pos, *s.vel, *s.att, s.thrust)])
+            writer.writerow([repr(float(x)) for x in (s.t, *(offset + s.pos), *s.vel, *s.att, s.thrust)])
     both = [(states[s.seq], s) for s in replayed if s.seq in states]
-    original = np.array([o.pos for o, _ in both]).reshape(-1, 3)
-    again = np.array([s.pos for _, s in both]).reshape(-1, 3)
+    original = np.array([o.pos for o, _ in both]).reshape(-1, 3) + recorded_offset
+    again = np.array([s.pos for _, s in both]).reshape(-1, 3) + offset
     difference = np.linalg.norm(original - again, axis=1)
     comparison = {
         "run": str(run_dir),
         "fmu": str(fmu),
         "model_name": ack.model_name,
         "guid": ack.guid,
+        "variables": variables,
+        "parameters": params,
+        "frame_offset_m": [float(v) for v in offset],
         "commands": len(commands),
         "compared_states": len(both),
         "identical": len(both) == len(commands) and all(_physics(o) == _physics(s) for o, s in both),
@@ -126,15 +155,24 @@ def replay(run_dir: Path, fmu: Path | None = None) -> tuple[Path, dict[str, Any]
     return folder, comparison
 
 
-def main(run_dir: Path, fmu: Path | None) -> int:
+def main(run_dir: Path, fmu: Path | None, maps: list[str] | None = None) -> int:
     try:
-        folder, comparison = replay(run_dir, fmu)
+        names = parse_map(maps or [])
+    except ValueError as exc:
+        print(f"planner_controller replay: --map: {exc}", file=sys.stderr)
+        return 2
+    try:
+        folder, comparison = replay(run_dir, fmu, names)
     except (ReplayError, RunError) as exc:
         print(f"planner_controller replay: {exc}", file=sys.stderr)
         return 2
     print(f"replay folder: {folder}")
     print(f"  plant {comparison['model_name']}   commands {comparison['commands']}   "
           f"identical {comparison['identical']}")
+    if any(comparison["frame_offset_m"]):
+        dx, dy, dz = comparison["frame_offset_m"]
+        print(f"  frame       the FMU cannot be placed at the run's start: compared in a frame shifted by "
+              f"({dx:.3f}, {dy:.3f}, {dz:.3f}) m")
     if comparison["compared_states"]:
         print(f"  position difference: max {comparison['max_position_difference_m']:.6g} m   "
               f"rms {comparison['rms_position_difference_m']:.6g} m")

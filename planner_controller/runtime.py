@@ -32,6 +32,7 @@ from planner_controller.planner_thread import PlannerThread
 from planner_controller.runlog import SESSION_FILE, RunLog, dump_json, new_run_dir, read_trace
 from planner_controller.scenario import Scenario
 from planner_controller.vector_field import Cell, cell_center, cell_of
+from plant_fmu.contract import frame_offset
 from protocol.auth import LinkAuth, new_key
 from protocol.client import HELLO_TIMEOUT_S, LOST_S, PlantClient
 from protocol.errors import DropReason, PlantBusy, PlantClosed, PlantLost, ProtocolError
@@ -226,8 +227,10 @@ class FlightRun:
     """Flies a scenario against a plant session and records it: the planner (a fixed route, or the mission
     planner) hands routes to the 200 Hz loop every PLANNER_PERIOD_TICKS ticks of simulated time."""
 
-    def __init__(self, scenario: Scenario, log: RunLog, session: int, planner):
+    def __init__(self, scenario: Scenario, log: RunLog, session: int, planner,
+                 offset: tuple[float, float, float] = (0.0, 0.0, 0.0)):
         self.scenario = scenario
+        self.offset = np.array(offset)  # m, world minus FMU frame (contract.frame_offset): world = STATE pos + offset
         self.log = log
         self.session = session
         self.planner = planner
@@ -270,7 +273,7 @@ class FlightRun:
 
     def check(self, state: State) -> ExitStatus:
         """Why the run must stop after this tick, if it must (checked before anything else each tick)."""
-        if collides(self.scenario.environment, state.pos):
+        if collides(self.scenario.environment, self.offset + state.pos):
             return ExitStatus.COLLISION
         if self.source.finished:
             return ExitStatus.GOAL
@@ -305,7 +308,7 @@ class FlightRun:
             self.log.message(command)
             state = client.step(command)
             self.log.message(state)
-            r, r_dot, att = np.array(state.pos), np.array(state.vel), state.att
+            r, r_dot, att = self.offset + state.pos, np.array(state.vel), state.att
             k += 1
             self.sim_time = k * dt
             self.status = self.check(state)
@@ -364,7 +367,7 @@ class FlightRun:
             if now - heard > LOST_S:
                 raise PlantLost("realtime STATE stream", now - heard)
             if state is not None:
-                r, r_dot, att = np.array(state.pos), np.array(state.vel), state.att
+                r, r_dot, att = self.offset + state.pos, np.array(state.vel), state.att
                 if state.flags & StateFlags.FAILSAFE:
                     self.failsafe_ticks += 1
             thread.set_state(k * dt, self.follower.z, r)
@@ -430,11 +433,15 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
     try:
         with plant_session(scenario, mode, fmu, plant, key) as (client, ack, hello):
             wire = client
+            offset = frame_offset(ack.variables, hello.pos0, ack.pos0)
             dump_json(folder / SESSION_FILE, {
                 "fmu": (fmu or scenario.plant.fmu).resolve(), "model_name": ack.model_name, "guid": ack.guid,
                 "mode": mode, "dt": hello.dt, "pos0": hello.pos0, "vel0": hello.vel0, "yaw0": hello.yaw0,
-                "params": dict(hello.params), "variables": dict(scenario.plant.variables)})
-            run = FlightRun(scenario, log, hello.session, make_planner(scenario))
+                "params": dict(hello.params), "variables": dict(scenario.plant.variables),
+                "frame_offset_m": offset})
+            if offset != (0.0, 0.0, 0.0):
+                log.event(0.0, "frame_offset", offset=offset, fmu_pos0=ack.pos0)
+            run = FlightRun(scenario, log, hello.session, make_planner(scenario), offset)
             if observer is not None:
                 observer.started(run)
             try:
@@ -511,6 +518,7 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
         "v_max": scenario.vehicle.v_max,
         "dt_s": scenario.run.dt,
         "fmu": {"model_name": ack.model_name, "guid": ack.guid} if ack else None,
+        "frame_offset_m": [float(v) for v in run.offset] if run else None,
         "ticks": len(trace["t"]),
         **found,
         "lateness_p50_ms": metrics.percentile_ms(run.lateness, 50) if run and mode == "realtime" else None,

@@ -75,6 +75,7 @@ from planner_controller.interface import input_bound as asr_input_bound
 from planner_controller.runtime import PLANNER_PERIOD_TICKS
 from planner_controller.scenario import DEFAULT_FMU, PD_TABLE_1, Scenario
 from planner_controller.vector_field import DEFAULT_GAINS, Cell, Route
+from plant_fmu.contract import frame_offset
 from plant_fmu.plant import InitialState, Plant, PlantError
 
 FloatArray = NDArray[np.float64]
@@ -422,13 +423,19 @@ class PlantStepper:
     parameters: dict[str, float]
     yaw: float = 0.0  # rad
 
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, world minus FMU frame (contract.frame_offset)
+
     def reset(self, pos0: Sequence[float]) -> tuple[Sequence[float], Sequence[float]]:
         s = self.plant.reset(parameters=self.parameters, initial=InitialState(pos=tuple(pos0), yaw=self.yaw))
-        return s.pos, s.vel
+        self.offset = frame_offset(self.plant.binding.variables, pos0, s.pos)
+        return self._world(s.pos), s.vel
 
     def step(self, t: float, dt: float, accel: Sequence[float]) -> tuple[Sequence[float], Sequence[float]]:
         s = self.plant.step(t, dt, accel, self.yaw)
-        return s.pos, s.vel
+        return self._world(s.pos), s.vel
+
+    def _world(self, pos: Sequence[float]) -> tuple[float, float, float]:
+        return (pos[0] + self.offset[0], pos[1] + self.offset[1], pos[2] + self.offset[2])
 
 
 # ---- what is tuned, and how it is scored -------------------------------------------------------------------
@@ -566,12 +573,14 @@ class Problem:
 
 
 def problem_for(controller: str, objective: str, scenario: Scenario | None = None, fmu: Path | None = None,
-                ramp: Ramp | None = None, search: SpeedSearch | None = None) -> Problem:
+                ramp: Ramp | None = None, search: SpeedSearch | None = None,
+                names: dict[str, str] | None = None) -> Problem:
     """The tuning problem of a scenario (or of the defaults, for the ramp without one).
 
     The scenario gives the plant (FMU, parameters, name map, yaw), u_max, the start gains, v_max (the ASR
     bound on the ramp holds at the larger of it and the ramp's speed) and, for the route objective, the route
-    with its cell size, hold and dt. Raises TuneError, one line, for what the user can fix.
+    with its cell size, hold and dt; `names` (--map) go over its name map. Raises TuneError, one line, for what
+    the user can fix.
     """
     _check_choice("--controller", controller, CONTROLLERS)
     _check_choice("--objective", objective, OBJECTIVES)
@@ -584,6 +593,7 @@ def problem_for(controller: str, objective: str, scenario: Scenario | None = Non
         spec, plant_fmu = scenario.controller, scenario.plant.fmu
         params, variables = scenario.plant.parameters, scenario.plant.variables
         yaw, v_max = scenario.vehicle.yaw, scenario.vehicle.v_max
+    variables = {**variables, **(names or {})}
     fmu = fmu or plant_fmu
     if not fmu.is_file():
         raise TuneError(f"{fmu}: FMU file not found (run `make fmu` to build this repo's FMUs)")

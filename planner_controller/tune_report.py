@@ -41,6 +41,7 @@ from planner_controller.tune import (  # noqa: E402
     problem_for,
     tune,
 )
+from plant_fmu.contract import parse_map  # noqa: E402
 from plant_fmu.plant import FmuCallError, PlantError  # noqa: E402
 
 THESIS_TUNING_S = 2 * 3600.0  # s: "It took about 2 hours to converge" (thesis section 6.2)
@@ -118,6 +119,8 @@ def command_line(args: argparse.Namespace) -> str:
     for flag, value in (("--scenario", args.scenario), ("--fmu", args.fmu), ("--max-evals", args.max_evals)):
         if value is not None:
             words += [flag, str(value)]
+    for item in args.map:
+        words += ["--map", item]
     return shlex.join(words)
 
 
@@ -381,7 +384,11 @@ def main(args: argparse.Namespace) -> int:
         if args.fmu is not None and not args.fmu.is_file():
             raise TuneError(f"{args.fmu}: --fmu: expected an existing FMU file, found no such file")
         scenario = load(args.scenario) if args.scenario is not None else None
-        problem = problem_for(args.controller, args.objective, scenario, args.fmu)
+        try:
+            names = parse_map(args.map)
+        except ValueError as exc:
+            raise TuneError(f"--map: {exc}") from None
+        problem = problem_for(args.controller, args.objective, scenario, args.fmu, names=names)
         try:
             result = tune(problem, options, bar)
         finally:

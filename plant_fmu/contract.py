@@ -51,6 +51,19 @@ def describe_names() -> str:
             f"initial-state parameters {', '.join(INITIAL_STATE_PARAMETERS)}")
 
 
+def frame_offset(bound: Iterable[str], requested: Sequence[float],
+                 start: Sequence[float]) -> tuple[float, float, float]:
+    """World minus FMU frame (m) for an FMU asked to start at `requested` that starts at `start` (DESIGN.md
+    "FMU contract"): zero on every axis whose initial-position parameter (x0, y0, z0) is among the `bound`
+    contract names, since the FMU was placed there; on the others `requested - start`, so a controller that
+    adds the offset to the FMU's positions flies an FMU that cannot be placed in a frame shifted onto its
+    start, and sees world coordinates."""
+    bound = set(bound)
+    x, y, z = (0.0 if name in bound else float(want) - float(own)
+               for name, want, own in zip(POSITION_PARAMETERS, requested, start, strict=True))
+    return (x, y, z)
+
+
 def parse_map(items: Iterable[str]) -> dict[str, str]:
     """A name map from ``CONTRACT=FMU_NAME`` items (the command lines' --map); ValueError names a bad item.
 

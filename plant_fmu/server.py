@@ -235,14 +235,18 @@ class PlantServer:
             self._send(Bye(hello.session, f"mode mismatch: this plant serves {self.mode.value}"), sender)
             return
         try:
-            self.plant.reset(start_time=0.0, parameters=dict(hello.params),
-                             initial=InitialState(pos=hello.pos0, vel=hello.vel0, yaw=hello.yaw0))
+            start = self.plant.reset(start_time=0.0, parameters=dict(hello.params),
+                                     initial=InitialState(pos=hello.pos0, vel=hello.vel0, yaw=hello.yaw0))
         except PlantError as exc:
             self._send(Bye(hello.session, str(exc)[:200]), sender)
             return
-        ack = HelloAck(session=hello.session, model_name=self.plant.model_name, guid=self.plant.guid,
-                       fmi_version=self.plant.fmi_version, variables=self.plant.binding.variables,
-                       mode=self.mode, dt=hello.dt)
+        try:
+            ack = HelloAck(session=hello.session, model_name=self.plant.model_name, guid=self.plant.guid,
+                           fmi_version=self.plant.fmi_version, variables=self.plant.binding.variables,
+                           mode=self.mode, dt=hello.dt, pos0=start.pos)
+        except InvalidMessage as exc:  # e.g. an FMU that starts at a non-finite position
+            self._send(Bye(hello.session, f"the FMU's initial state cannot be sent: {exc}"[:200]), sender)
+            return
         session = Session(id=hello.session, peer=sender, hello=hello, ack=ack, dt=hello.dt,
                           window=seq_window(self.mode, hello.dt), vel=hello.vel0, last_heard=now, last_command=now,
                           t0=now)

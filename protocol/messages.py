@@ -278,6 +278,7 @@ class HelloAck:
     variables: tuple[str, ...]  # contract names the plant bound (DESIGN.md "FMU contract")
     mode: Mode  # clock mode the plant runs, echoed from the HELLO
     dt: float  # s, plant step, echoed from the HELLO
+    pos0: Vec3  # m, where the FMU starts, in its own frame: the HELLO's pos0 on every axis it could be placed
 
     def __init__(
         self,
@@ -288,6 +289,7 @@ class HelloAck:
         variables: Sequence[str],
         mode: Mode | str,
         dt: float,
+        pos0: Sequence[float] = (0.0, 0.0, 0.0),
     ) -> None:
         _set(self, "session", _uint("session", session, SESSION_LIMIT))
         _set(self, "model_name", _text("model_name", model_name, MAX_TEXT_LEN))
@@ -296,6 +298,7 @@ class HelloAck:
         _set(self, "variables", _names("variables", variables))
         _set(self, "mode", _mode(mode))
         _set(self, "dt", _real("dt", dt, DT_MIN, DT_MAX))
+        _set(self, "pos0", _vec3("pos0", pos0, POS_CAP))
 
 
 @dataclass(frozen=True, slots=True, init=False)
