@@ -21,9 +21,9 @@ Otherwise each variable is read for a *quantity* and an *axis*:
 A candidate whose quantity and axis equal the contract name's matches (one more point when its unit is the
 contract's unit too). A contract name is proposed only when exactly one candidate has the best score, and each
 FMU variable serves one contract name at most, so the block is one-to-one; a tie is reported as ambiguous.
-Names are split into words at every non-alphanumeric character and at lower-to-upper case changes
-(``accX`` -> ``acc``, ``x``). The heuristic only proposes: the map is checked like any other when the plant
-loads the FMU.
+Names are split into words at every non-alphanumeric character, at lower-to-upper case changes and where
+digits follow letters (``accX`` -> ``acc``, ``x``; ``pos1`` -> ``pos``, ``1``). The heuristic only
+proposes: the map is checked like any other when the plant loads the FMU.
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ from plant_fmu.contract import (
     CAUSALITY,
     CONTRACT_NAMES,
     INITIAL_STATE_PARAMETERS,
+    POSITION_PARAMETERS,
     REAL_TYPES,
     REQUIRED,
     UNITS,
@@ -80,8 +81,9 @@ ROTATION_AXIS = {"x": "roll", "y": "pitch", "z": "yaw"}  # an angle or rate abou
 
 
 def words(name: str) -> list[str]:
-    """The words of a variable name, lower case: split at non-alphanumerics and lower-to-upper changes."""
-    spaced = re.sub(r"([a-z0-9])([A-Z])", r"\1 \2", name)
+    """The words of a variable name, lower case: split at non-alphanumerics, lower-to-upper changes and where
+    digits follow letters."""
+    spaced = re.sub(r"([a-zA-Z])([0-9])", r"\1 \2", re.sub(r"([a-z0-9])([A-Z])", r"\1 \2", name))
     return [w.lower() for w in re.split(r"[^A-Za-z0-9]+", spaced) if w]
 
 
@@ -99,7 +101,7 @@ def read(name: str, unit: str | None) -> Reading:
     by_words = {WORD_QUANTITY[w] for w in ws if w in WORD_QUANTITY}
     axes = [WORD_AXIS[w] for w in ws if w in WORD_AXIS]
     for w in ws:
-        match = SHORT_FORM.match(w.rstrip("0"))
+        match = SHORT_FORM.match(w)
         if match:
             by_words.add(SHORT_QUANTITY[match["q"]])
             axes.append(match["axis"])
@@ -198,8 +200,10 @@ def _unmatched_lines(unmatched: Sequence[str]) -> list[str]:
     if required:
         lines.append(f"# REQUIRED, not matched (map them by hand): {', '.join(required)}")
     if initial:
-        lines.append(f"# initial state, not matched: {', '.join(initial)} (without x0, y0, z0 the controller "
-                     "flies in a frame shifted onto the FMU's own start)")
+        frame = [c for c in initial if c in POSITION_PARAMETERS]
+        note = (f" (without {', '.join(frame)} the controller flies in a frame shifted onto the FMU's own start)"
+                if frame else "")
+        lines.append(f"# initial state, not matched: {', '.join(initial)}{note}")
     if optional:
         lines.append(f"# optional, not matched (read as 0 or not sent): {', '.join(optional)}")
     return lines
