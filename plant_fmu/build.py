@@ -1,8 +1,11 @@
-"""Build this repo's FMUs from their C sources: gcc against fmpy's FMI 2.0 headers, zip, validate.
+"""Build this repo's FMUs from their C sources: gcc against the FMI headers fmpy ships, zip, validate.
 
 Each model folder under ``plant_fmu/fmus/`` holds ``model.c``, ``model.h`` and ``modelDescription.xml``;
-``fmus/common/`` holds the FMI 2.0 co-simulation layer they share. The ``.fmu`` carries its sources under
-``sources/`` as well as the binary, so another tool can rebuild it (``fmpy compile``).
+``fmus/common/`` holds the layers they share: ``fmi2_cs.c`` (FMI 2.0 co-simulation, and Model Exchange for a
+model that gives its derivatives) and ``fmi3_cs.c`` (FMI 3.0 co-simulation), both on ``model_api.h``. VARIANTS
+are other builds of a model folder: another layer and model description around the same ``model.c``. The
+``.fmu`` carries its sources under ``sources/`` as well as the binary, so another tool can rebuild it
+(``fmpy compile``).
 
 Run as ``python -m plant_fmu.build [--out DIR] [MODEL ...]``; ``make fmu`` calls it.
 """
@@ -76,7 +79,7 @@ class FmuSources:
 
 
 def fmi_include_dir() -> Path:
-    """The FMI 2.0 headers that fmpy ships."""
+    """The FMI 2.0 and 3.0 headers that fmpy ships."""
     return Path(fmpy.__file__).resolve().parent / "c-code"
 
 

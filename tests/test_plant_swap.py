@@ -79,10 +79,20 @@ def first_state(folder: Path) -> State:
 # ---- foreign names for everything ---------------------------------------------------------------------------
 
 
-def test_a_foreign_fmu_flies_a_route_from_the_scenarios_start(swap_fmus, tmp_path):
-    scenario = load(scenario_with(tmp_path, L_TURN, swap_fmus["lagged_point"], toml_map(FOREIGN_MAP)))
+@pytest.fixture(scope="module")
+def l_turn_runs(swap_fmus, tmp_path_factory) -> dict[str, tuple]:
+    """The L turn flown once on each foreign FMU: name -> (scenario, RunResult)."""
+    runs = {}
+    for name, names in (("lagged_point", FOREIGN_MAP), ("lagged_point_unplaced", MOTION_MAP)):
+        folder = tmp_path_factory.mktemp(name)
+        scenario = load(scenario_with(folder, L_TURN, swap_fmus[name], toml_map(names)))
+        runs[name] = (scenario, runtime.run_route(scenario, folder, figures=False))
+    return runs
+
+
+def test_a_foreign_fmu_flies_a_route_from_the_scenarios_start(l_turn_runs):
+    scenario, result = l_turn_runs["lagged_point"]
     assert scenario.plant.variables["x0"] == "start_x"
-    result = runtime.run_route(scenario, tmp_path, figures=False)
     m = result.metrics
     assert result.status is ExitStatus.GOAL, result.fault
     assert m["fmu"]["model_name"] == "lagged_point"
@@ -109,14 +119,12 @@ def test_a_foreign_fmu_flies_the_surveillance_mission(swap_fmus, tmp_path):
 # ---- an FMU that cannot be placed ---------------------------------------------------------------------------
 
 
-def test_an_fmu_without_initial_state_parameters_flies_in_a_shifted_frame(swap_fmus, tmp_path):
-    fmu = swap_fmus["lagged_point_unplaced"]
-    with Plant(fmu, MOTION_MAP) as plant:  # where the FMU starts, asked of the FMU itself
+def test_an_fmu_without_initial_state_parameters_flies_in_a_shifted_frame(swap_fmus, l_turn_runs):
+    with Plant(swap_fmus["lagged_point_unplaced"], MOTION_MAP) as plant:  # where it starts, asked of the FMU
         own_start = np.array(plant.reset().pos)
         assert not set(START_MAP) & set(plant.binding.variables)
     assert np.array_equal(own_start, LAGGED_POINT_START)
-    scenario = load(scenario_with(tmp_path, L_TURN, fmu, toml_map(MOTION_MAP)))
-    result = runtime.run_route(scenario, tmp_path, figures=False)
+    scenario, result = l_turn_runs["lagged_point_unplaced"]
     m = result.metrics
     assert result.status is ExitStatus.GOAL, result.fault
     offset = start_of(scenario) - own_start
@@ -129,16 +137,10 @@ def test_an_fmu_without_initial_state_parameters_flies_in_a_shifted_frame(swap_f
     goal = np.array(cell_center(scenario.route[-1], scenario.environment.cell_size))
     assert np.all(np.abs(r[-1] - goal) < 0.5 * scenario.environment.cell_size)
     assert not m["left_assigned_cells"] and not m["collided"]
-
-
-def test_the_unplaced_fmu_flies_the_same_path_as_the_placed_one(swap_fmus, tmp_path):
-    """The shifted frame is the placed run, moved: the two world traces agree to rounding."""
-    runs = []
-    for name, names in (("lagged_point", FOREIGN_MAP), ("lagged_point_unplaced", MOTION_MAP)):
-        scenario = load(scenario_with(tmp_path, L_TURN, swap_fmus[name], toml_map(names)))
-        runs.append(positions(runtime.run_route(scenario, tmp_path / name, figures=False).folder))
-    assert runs[0].shape == runs[1].shape
-    assert np.max(np.abs(runs[0] - runs[1])) < 1e-9
+    # and it is the placed run, moved: the two world traces agree to rounding
+    placed = positions(l_turn_runs["lagged_point"][1].folder)
+    assert placed.shape == r.shape
+    assert np.max(np.abs(placed - r)) < 1e-9
 
 
 # ---- FMI 3.0 co-simulation and FMI 2.0 Model Exchange ---------------------------------------------------------
