@@ -30,7 +30,7 @@ from planner_controller.vector_field import cell_center
 from plant_fmu import build
 from plant_fmu.contract import CONTRACT_NAMES, MapError, Missing, check_map
 from plant_fmu.inspection import propose
-from plant_fmu.plant import FMI2_CS, FMI2_ME, FMI3_CS, Plant
+from plant_fmu.plant import FMI2_CS, FMI2_ME, FMI3_CS, FmuCallError, InitialState, Plant
 from protocol import State, decode
 
 REPO = Path(__file__).resolve().parent.parent
@@ -177,6 +177,35 @@ def test_the_variants_are_the_kinds_they_say(swap_fmus):
     for name, kind in kinds.items():
         with Plant(swap_fmus[name], FOREIGN_MAP if name == "lagged_point" else None) as plant:
             assert plant.kind == kind
+
+
+@pytest.mark.parametrize("name", ["double_integrator_fmi3", "double_integrator_me"])
+def test_each_kind_resets_rewinds_and_refuses_a_wrong_communication_point(double_integrator_fmu, swap_fmus, name):
+    """Open loop, seeded random commands: the same states as FMI 2.0 co-simulation (FMI 3.0 bit for bit, Model
+    Exchange to rounding), a reset that starts over exactly, a snapshot that rewinds bit for bit."""
+    rng = np.random.default_rng(11)
+    commands = [tuple(a) for a in rng.uniform(-3.0, 3.0, size=(400, 3))]
+    initial = InitialState(pos=(3.5, 1.5, 2.5), vel=(0.2, -0.1, 0.3))
+    with Plant(double_integrator_fmu) as cs, Plant(swap_fmus[name]) as other:
+        flown = []
+        for plant in (cs, other):
+            plant.reset(initial=initial)
+            flown.append([plant.step(n * 0.005, 0.005, a) for n, a in enumerate(commands)])
+        for a, b in zip(*flown, strict=True):
+            if name.endswith("fmi3"):
+                assert a == b
+            else:
+                assert np.max(np.abs(np.subtract(a.pos, b.pos))) < 1e-12
+                assert np.max(np.abs(np.subtract(a.vel, b.vel))) < 1e-12
+        assert other.reset(initial=initial).pos == initial.pos
+        snapshot = other.save()
+        first = [other.step(n * 0.005, 0.005, a) for n, a in enumerate(commands[:50])]
+        other.restore(snapshot)
+        again = [other.step(n * 0.005, 0.005, a) for n, a in enumerate(commands[:50])]
+        other.free_snapshot(snapshot)
+        assert first == again
+        with pytest.raises(FmuCallError, match="communication point"):
+            other.step(3.0, 0.005, (0.0, 0.0, 0.0))
 
 
 @pytest.mark.parametrize("kind", ["asr", "pd"])
