@@ -15,7 +15,8 @@ request names), ``sensor_range`` (cells), ``cycles``; ``[planner]`` ``fallback``
 ``gains`` (a TOML file of these keys, relative to the scenario; the scenario's own keys override it);
 ``[plant]`` ``fmu`` (relative to the scenario; default: this repo's quadrotor), ``config`` (a named
 parameter set of the quadrotor FMU, plant_fmu/configurations.py), ``parameters`` (FMU
-parameter overrides), ``[plant.variables]`` (a name map for a foreign FMU); ``[run]`` ``duration`` (s),
+parameter overrides), ``[plant.variables]`` (a name map for a foreign FMU: any contract name, the
+initial-state parameters x0 ... psi0 included, onto the FMU's own); ``[run]`` ``duration`` (s),
 ``mode``, ``dt`` (s), ``hold`` (s).
 
 A scenario has exactly one of ``[route]`` and ``[mission]``; ``[requests]`` and ``[planner]`` go with a

@@ -119,6 +119,11 @@ def read(name: str, unit: str | None) -> Reading:
     return Reading(quantity, axis, initial)
 
 
+def unit_of(var: Any) -> str | None:
+    """A variable's unit, its own or its declared type's (Modelica tools put it on the type)."""
+    return getattr(var, "unit", None) or getattr(getattr(var, "declaredType", None), "unit", None)
+
+
 def _score(contract: str, var: Any) -> int:
     """How well FMU variable `var` fits contract name `contract`: 0 not at all, 100 the same name."""
     if var.causality != CAUSALITY[contract] or var.type not in REAL_TYPES or tuple(getattr(var, "shape", ())):
@@ -126,12 +131,12 @@ def _score(contract: str, var: Any) -> int:
     if var.name == contract:
         return 100
     quantity, axis = CONTRACT_FEATURES[contract]
-    seen = read(var.name, getattr(var, "unit", None))
+    seen = read(var.name, unit_of(var))
     if seen.quantity != quantity or seen.axis != axis:
         return 0
     if contract in INITIAL_STATE_PARAMETERS and not seen.initial:
         return 0
-    return 10 + (getattr(var, "unit", None) == UNITS[contract])
+    return 10 + (unit_of(var) == UNITS[contract])
 
 
 @dataclass(frozen=True)
@@ -174,7 +179,8 @@ def report(path: Path, md: Any, kind: str) -> str:
     lines = [f"{path}: {kind} (fmiVersion {md.fmiVersion}), model {md.modelName}",
              f"variables ({len(variables)}):"]
     rows = [("name", "causality", "type", "unit", "start", "description")]
-    rows += [(v.name, v.causality, v.type, _cell(v.unit), _cell(v.start), _cell(v.description)) for v in variables]
+    rows += [(v.name, v.causality, v.type, _cell(unit_of(v)), _cell(v.start), _cell(v.description))
+             for v in variables]
     widths = [max(len(row[i]) for row in rows) for i in range(5)]
     lines += ["  " + "  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=False)) + "  " + row[5]
               for row in rows]

@@ -246,6 +246,7 @@ class Plant:
             self._z = (fmi2Real * self._nz)()
             hint = md.defaultExperiment.stepSize if md.defaultExperiment is not None else None
             self._max_substep = float(hint) if hint else math.inf  # s
+            self._time = self._time_now = 0.0  # s: the tick's start, and where the integrator is within it
             self._next_event: float | None = None  # s, the next time event the FMU announced
 
     # ---- the one choke point for calls into the FMU ----
@@ -288,9 +289,8 @@ class Plant:
         """Value reference -> value of the parameter overrides and the initial state.
 
         A contract initial-state name goes where the map binds it; any other name is the FMU's own parameter.
-        An FMU without position parameters is not placed here: the controller flies in a frame shifted onto
-        its initial position (see the HELLO_ACK's pos0). A nonzero initial velocity or yaw it cannot take is
-        an error."""
+        An FMU without position parameters is not placed here: its user flies it in a frame shifted onto its
+        initial position (contract.frame_offset). A nonzero initial velocity or yaw it cannot take is an error."""
         bound = self.binding.initial
         values: dict[int, float] = {}
         unknown = []
@@ -335,7 +335,7 @@ class Plant:
         self._call("exitInitializationMode")
         self._initialized = True
         if self._me:
-            self._time = start_time  # s, the FMU's time
+            self._time = self._time_now = start_time  # s
             self._event_iteration(enter=False)  # fmi2ExitInitializationMode leaves the FMU in event mode
         return self.read(start_time)
 
@@ -411,7 +411,7 @@ class Plant:
                 stops.pop(0)
             if target > now:
                 x = rk4_step(self._derivatives, now, x, target - now)
-            now = target
+            now = self._time_now = target
             self._x[:] = x
             self._call("fmi2SetTime", component, now)
             self._call("fmi2SetContinuousStates", component, self._x, self._nx)
@@ -443,6 +443,9 @@ class Plant:
             if not update:
                 break
         self._next_event = next_time if next_defined else None
+        if self._next_event is not None and self._next_event <= self._time_now:
+            raise FmuCallError("fmi2NewDiscreteStates", 3, f"the next time event {self._next_event!r} s is not "
+                                                           f"after the current time {self._time_now!r} s")
         self._call("enterContinuousTimeMode")
         self._call("fmi2GetContinuousStates", self._fmu.component, self._x, self._nx)
 
