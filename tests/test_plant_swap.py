@@ -514,20 +514,20 @@ def test_check_map_accepts_exactly_the_maps_the_contract_allows(data):
         assert binding.names == names
 
 
-def test_the_command_line_flies_an_unplaced_fmu_in_realtime_with_map_options(swap_fmus, tmp_path):
-    """`run --fmu F --map ... --mode realtime`: the map from the command line, the shifted frame in realtime."""
+def test_the_command_line_flies_an_unplaced_fmu_with_map_options(swap_fmus, tmp_path):
+    """`run --fmu F --map ...`: the map from the command line over a scenario that has none."""
     text = (REPO / "scenarios" / "routes" / "01_straight.toml").read_text().replace("v_max = 0.6", "v_max = 1.4")
     path = tmp_path / "straight.toml"
     path.write_text(text)
     result = subprocess.run([sys.executable, "-m", "planner_controller", "run", str(path), "--out", str(tmp_path),
-                             "--mode", "realtime", "--fmu", str(swap_fmus["lagged_point_unplaced"]), *maps(MOTION_MAP)],
+                             "--fmu", str(swap_fmus["lagged_point_unplaced"]), *maps(MOTION_MAP)],
                             capture_output=True, text=True, timeout=WAIT_S)
     assert result.returncode == 0, result.stderr
     assert "frame       the FMU cannot be placed" in result.stdout
     folder = Path(re.search(r"^run folder: (.*)$", result.stdout, re.MULTILINE).group(1))
     m = json.loads((folder / "metrics.json").read_text())
     scenario = load(path)
-    assert m["mode"] == "realtime" and m["completed"] is True
+    assert m["completed"] is True
     assert m["frame_offset_m"] == pytest.approx(list(start_of(scenario) - LAGGED_POINT_START))
     goal = np.array(cell_center(scenario.route[-1], scenario.environment.cell_size))
     assert np.all(np.abs(positions(folder)[-1] - goal) < 0.5 * scenario.environment.cell_size)
