@@ -531,3 +531,17 @@ def test_the_command_line_flies_an_unplaced_fmu_with_map_options(swap_fmus, tmp_
     assert m["frame_offset_m"] == pytest.approx(list(start_of(scenario) - LAGGED_POINT_START))
     goal = np.array(cell_center(scenario.route[-1], scenario.environment.cell_size))
     assert np.all(np.abs(positions(folder)[-1] - goal) < 0.5 * scenario.environment.cell_size)
+
+
+@pytest.mark.parametrize(("name", "tolerance"), [("double_integrator_fmi3", 1e-12), ("double_integrator_me", 1e-6)])
+def test_fmpy_itself_simulates_each_variant(swap_fmus, name, tolerance):
+    """An importer other than ours: fmpy's simulate_fmu (CVode for Model Exchange, at relative tolerance 1e-8
+    on a state of order 1, so 1e-6 m is wide) runs r'' = 1 from rest to r(1 s) = 0.5 m."""
+    from fmpy import simulate_fmu
+
+    columns = [("time", np.float64), ("ax_cmd", np.float64), ("ay_cmd", np.float64), ("az_cmd", np.float64)]
+    inputs = np.array([(0.0, 1.0, 0.0, 0.0), (1.0, 1.0, 0.0, 0.0)], dtype=columns)
+    result = simulate_fmu(str(swap_fmus[name]), stop_time=1.0, output_interval=0.005, input=inputs,
+                          output=["x", "vx"], relative_tolerance=1e-8)
+    assert result["x"][-1] == pytest.approx(0.5, abs=tolerance)
+    assert result["vx"][-1] == pytest.approx(1.0, abs=tolerance)
