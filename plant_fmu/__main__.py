@@ -6,8 +6,8 @@ With --port 0 the OS picks a free port. Once bound, the process prints one line
 `plant_fmu: serving <model> (<mode>) on udp://HOST:PORT` to stdout, which is how a parent process learns the
 port. Exit codes: 0 after SIGINT, SIGTERM, the idle timeout or its parent's exit; 2 for a bad FMU (a version or
 kind it does not read), a bad name map, a missing variable, a port in use or a bad key, each with one line on
-stderr. On exit it prints one line with its sessions, failsafe entries,
-datagram counters (sent, received, dropped by reason) and realtime lateness.
+stderr. On exit it prints one line with its sessions, failsafe entries, datagram counters (sent, received,
+dropped by reason) and realtime lateness.
 
 The link key (protocol.auth): --key FILE reads it from a 0600 file; --key-stdin from the first KEY_SIZE bytes
 on stdin, which is how a controller hands the key it generated to the plant it starts: a pipe only the two
@@ -89,6 +89,8 @@ def exit_with_parent(server: PlantServer) -> None:
         server.stop(StopReason.PARENT)
 
     threading.Thread(target=watch_stdin, name="parent-pipe", daemon=True).start()
+
+
 MAP_HELP = (f"bind a contract name to an FMU variable of another name (repeatable). Contract names: "
             f"{describe_names()}. Any of these {len(CONTRACT_NAMES)} can be mapped; every other FMU parameter is "
             "set by its own name. The map must be one-to-one, inputs onto FMU inputs, outputs onto outputs, "
