@@ -100,10 +100,11 @@ def _address_space() -> int | None:
         return None
 
 
-def _child(work: Callable[[], Any], seconds: float, memory: Cap, out: int) -> None:
+def _child(work: Callable[[], Any], seconds: float, memory: Cap, out: int, mask: set) -> None:
     """In the forked child: cap the address space, do the work, send back ('ok', result) or ('error', exc)."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)  # Ctrl-C ends the child with the parent, silently
     signal.signal(signal.SIGALRM, signal.SIG_DFL)  # and so does its own alarm, should the parent be killed
+    signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # the parent's mask, as it was before the fork
     signal.alarm(math.ceil(seconds) + 1)
     used = _address_space()
     if used is not None:
@@ -135,12 +136,21 @@ def run_capped(work: Callable[[], Any], seconds: Cap, memory: Cap = MEMORY) -> A
     limit = seconds.value()
     memory.value()  # a bad variable fails here, in the caller, not in the child
     read_end, write_end = os.pipe()
-    pid = os.fork()
+    # A Ctrl-C that lands while os.fork() runs its after-fork hooks is swallowed there ("Exception ignored"):
+    # hold SIGINT back over the fork, and let it through once the child is known and can be ended.
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        pid = os.fork()
+    except BaseException:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        os.close(read_end)
+        os.close(write_end)
+        raise
     if pid == 0:  # the child never returns into the caller's stack
         code = 0
         try:
             os.close(read_end)
-            _child(work, limit, memory, write_end)
+            _child(work, limit, memory, write_end, mask)
         except BaseException:  # whatever happens, the child must end here
             code = 1
         finally:
@@ -150,6 +160,7 @@ def run_capped(work: Callable[[], Any], seconds: Cap, memory: Cap = MEMORY) -> A
     deadline = time.monotonic() + limit
     finished = False
     try:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a Ctrl-C held back during the fork is raised here
         while True:
             left = deadline - time.monotonic()
             if left <= 0:
