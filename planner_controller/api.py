@@ -31,7 +31,7 @@ if TYPE_CHECKING:
 
     from planner_controller.tune import TuneResult
 
-LINKS = ("udp",)  # how the controller talks to the plant
+LINKS = ("udp", "inproc")  # how the controller talks to the plant: runtime.LINKS (the plant process, or in process)
 DICT_SOURCE = Path("<dict>")  # names a scenario given as a dict in error messages
 BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
@@ -280,7 +280,7 @@ def fly(scenario: Scenario | str | Path | Mapping[str, Any], *, fmu: str | Path 
         line = ProgressLine(sys.stdout)
     observer = _Observers(line, live) if (line or live) else None
     result = runtime.run_route(scenario, Path(out), mode, Path(fmu) if fmu is not None else None, plant,
-                               figures=figures, key=key, observer=observer, style=style)
+                               figures=figures, key=key, observer=observer, style=style, link=link)
     if live is not None:
         try:
             live.close(result.folder)

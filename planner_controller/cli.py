@@ -46,6 +46,8 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--plant", type=plant_address, metavar="HOST:PORT",
                      help="use a running plant (`make plant`) instead of starting one")
     run.add_argument("--out", type=Path, default=Path("runs"), help="where run folders go (default: runs/)")
+    run.add_argument("--link", choices=["udp", "inproc"], default="udp",
+                     help="udp: a plant process (default); inproc: the FMU stepped in this process (lockstep)")
     run.add_argument("--key", type=Path, metavar="FILE",
                      help="link key, a 32-byte file of mode 0600 (the plant's --key); default: a fresh key for a "
                           "plant started here, none (unauthenticated, with a warning) for --plant")
@@ -158,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 result = api.fly(scenario, fmu=args.fmu, mode=args.mode, out=args.out, plant=args.plant,
                                  recording=not args.no_recording, view=args.view, progress=True,
-                                 figure_format=args.figure_format, dpi=args.dpi, gif=args.gif, key=key)
+                                 figure_format=args.figure_format, dpi=args.dpi, gif=args.gif, key=key,
+                                 link=args.link)
             except OSError as exc:  # e.g. a run folder that cannot be made
                 print(f"planner_controller: {exc}", file=sys.stderr)
                 return EXIT_BAD_INPUT

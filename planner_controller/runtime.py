@@ -41,10 +41,12 @@ from protocol.transport import Address, UdpEndpoint
 
 if TYPE_CHECKING:
     from planner_controller.figure_style import FigureStyle
+    from planner_controller.inproc import InprocClient
 
 PLANT_START_TIMEOUT_S = 20.0  # s for the plant process to load its FMU and bind
 PLANT_STOP_TIMEOUT_S = 5.0  # s for the plant process to exit after SIGTERM
 READY = re.compile(r"^plant_fmu: serving .* on udp://([0-9.]+):(\d+)$")
+LINKS = ("udp", "inproc")  # how the controller reaches the plant: a plant process, or the FMU in this process
 
 
 class RunError(RuntimeError):
@@ -144,20 +146,37 @@ class PlantProcess:
 
 @contextmanager
 def plant_session(scenario: Scenario, mode: str, fmu: Path | None = None, plant: Address | None = None,
-                  key: bytes | None = None) -> Iterator[tuple[PlantClient, HelloAck, Hello]]:
+                  key: bytes | None = None,
+                  link: str = "udp") -> Iterator[tuple[PlantClient | InprocClient, HelloAck, Hello]]:
     """A plant (started here unless `plant` is given), a client and an open session; closed on exit.
 
     key: the link key. A plant started here always gets one (a fresh one unless `key` is given), handed over
     its stdin. A running plant without `key` is an unauthenticated link: a warning on stderr says so.
+    link: "udp", the plant process over the wire protocol, or "inproc", the FMU stepped in this process
+    (planner_controller/inproc.py; lockstep only, no `plant`, no key: nothing goes over a wire).
     """
+    if link not in LINKS:
+        raise BadInput(f"link: expected one of {', '.join(LINKS)}, found {link!r}")
+    if link == "inproc" and plant is not None:
+        raise BadInput(f"link inproc steps the FMU in this process: expected no plant address, found {plant}")
     process = None
+    inproc: InprocClient | None = None
     if plant is None:
         fmu_path = fmu or scenario.plant.fmu
         if not fmu_path.is_file():
             raise BadInput(f"{fmu_path}: FMU file not found (run `make fmu` to build this repo's FMUs)")
-        process = PlantProcess(fmu_path, mode, scenario.plant.variables, key=new_key() if key is None else key)
-        plant = process.start()
-        key = process.key
+        if link == "inproc":  # imported here: a UDP run's controller never loads fmpy
+            from planner_controller.inproc import InprocClient
+            from plant_fmu.plant import PlantError
+
+            try:
+                inproc = InprocClient(fmu_path, scenario.plant.variables)
+            except PlantError as exc:
+                raise BadInput(str(exc)) from None
+        else:
+            process = PlantProcess(fmu_path, mode, scenario.plant.variables, key=new_key() if key is None else key)
+            plant = process.start()
+            key = process.key
     transport: UdpEndpoint | None = None
     session = new_session_id()
     start = cell_center(scenario.vehicle.start, scenario.environment.cell_size)
@@ -165,8 +184,11 @@ def plant_session(scenario: Scenario, mode: str, fmu: Path | None = None, plant:
                   dict(scenario.plant.parameters))
     try:
         try:
-            transport = UdpEndpoint(auth=None if key is None else LinkAuth(key))
-            client = PlantClient(transport, plant)
+            if inproc is not None:
+                client = inproc
+            else:
+                transport = UdpEndpoint(auth=None if key is None else LinkAuth(key))
+                client = PlantClient(transport, plant)
             ack = client.hello(hello)
         except PlantClosed as exc:
             raise BadInput(f"plant refused the session: {exc.reason}") from None
@@ -178,7 +200,7 @@ def plant_session(scenario: Scenario, mode: str, fmu: Path | None = None, plant:
                            f"({hint})") from None
         except ProtocolError as exc:  # e.g. a plant host name that does not resolve
             raise BadInput(f"cannot talk to a plant at {plant[0]}:{plant[1]}: {exc}") from None
-        if key is None:
+        if key is None and inproc is None:
             print(f"planner_controller: WARNING: unauthenticated link to udp://{plant[0]}:{plant[1]} (no --key): "
                   "any local process can steer or end this run", file=sys.stderr, flush=True)
         try:
@@ -190,6 +212,8 @@ def plant_session(scenario: Scenario, mode: str, fmu: Path | None = None, plant:
     finally:
         if transport is not None:
             transport.close()
+        if inproc is not None:
+            inproc.close()
         if process is not None:
             process.stop()
 
@@ -412,12 +436,13 @@ class RunObserver(Protocol):
 
 def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path | None = None,
               plant: Address | None = None, figures: bool = True, key: bytes | None = None,
-              observer: RunObserver | None = None, style: FigureStyle | None = None) -> RunResult:
+              observer: RunObserver | None = None, style: FigureStyle | None = None,
+              link: str = "udp") -> RunResult:
     """Fly the scenario's route; returns how it ended. The run folder is written whatever happens.
 
     plant: a running plant to use (otherwise one is started and stopped here); figures: write the figures
     (sweeps skip them), in `style` (default: PNG); key: the link key (see plant_session); observer: told
-    when the flight starts and stops.
+    when the flight starts and stops; link: "udp" or "inproc" (see plant_session).
     """
     mode = mode or scenario.run.mode
     folder = new_run_dir(out, scenario.name)
@@ -431,8 +456,8 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
               v_max=scenario.vehicle.v_max, route=list(scenario.route) if scenario.route else None,
               mission=scenario.mission.formula if scenario.mission else None)
     try:
-        with plant_session(scenario, mode, fmu, plant, key) as (client, ack, hello):
-            wire = client
+        with plant_session(scenario, mode, fmu, plant, key, link) as (client, ack, hello):
+            wire = client if isinstance(client, PlantClient) else None
             offset = frame_offset(ack.variables, hello.pos0, ack.pos0)
             dump_json(folder / SESSION_FILE, {
                 "fmu": (fmu or scenario.plant.fmu).resolve(), "model_name": ack.model_name, "guid": ack.guid,
