@@ -1,0 +1,37 @@
+"""Issue 10's property on seeded random worlds: every infeasible mission is refused with exit 2 and one line,
+every feasible one completes, reads an accepted word, never collides, and flies at most 3x the optimal path.
+
+The worlds, the oracle and the judge are tests/worlds.py, tests/oracle.py and tests/flights.py, written from
+the team's semantics without the planner's code. This is the fast subset (54 seeds, 9 per mission family, on
+8-9 cells a side and 3 high, in-process link); `make bench` flies 500 bigger ones (bench/random_worlds.py).
+A failure names the seed, the family, the formula, the world and everything that went wrong; fly it again
+with `python -m bench.random_worlds --first-seed SEED --worlds 1 --out DIR` for the bigger worlds, or this
+test with `-k "seed_N-"`.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.flights import fly
+from tests.worlds import FAMILIES, world
+
+FAST_SEEDS = range(9 * len(FAMILIES))
+FAST_SIDE, FAST_HEIGHT = 9, 3  # cells: the smallest worlds the generator makes
+
+
+# The planner of origin/main fails this property (issue 10: livelocks in pockets, `G !d` and `true` refused);
+# the coordinator removes the mark once issue 10's planner is merged.
+@pytest.mark.xfail(strict=False, reason="issue 10: the planner of main livelocks, and refuses G !d and true")
+@pytest.mark.parametrize("seed", FAST_SEEDS, ids=lambda s: f"seed_{s}-{FAMILIES[s % len(FAMILIES)]}")
+def test_random_world(seed, double_integrator_fmu, tmp_path):
+    outcome = fly(world(seed, max_side=FAST_SIDE, max_height=FAST_HEIGHT), double_integrator_fmu, tmp_path)
+    assert not outcome.problems, outcome.report()
+
+
+def test_the_fast_subset_has_both_verdicts_in_every_family_it_can():
+    """The subset is worth running: feasible worlds in every family, and infeasible ones among them."""
+    worlds = [world(seed, max_side=FAST_SIDE, max_height=FAST_HEIGHT) for seed in FAST_SEEDS]
+    verdicts = [(w.family, w.verdict().feasible) for w in worlds]
+    assert {family for family, feasible in verdicts if feasible} == set(FAMILIES)
+    assert sum(not feasible for _, feasible in verdicts) >= 5

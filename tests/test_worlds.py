@@ -1,0 +1,61 @@
+"""The random-world generator (tests/worlds.py): in its ranges, deterministic, and what the loader reads is
+the world the oracle decides."""
+
+from __future__ import annotations
+
+import tomllib
+
+import pytest
+
+from planner_controller.scenario import ScenarioError, load
+from tests.worlds import FAMILIES, LOCAL_RADIUS, world
+
+SEEDS = range(60)
+
+
+def test_worlds_are_seeded_and_in_range():
+    worlds = [world(seed) for seed in SEEDS]
+    assert worlds == [world(seed) for seed in SEEDS]
+    assert {w.family for w in worlds} == set(FAMILIES)
+    for w in worlds:
+        nx, ny, nz = w.shape
+        assert 8 <= nx <= 20 and 8 <= ny <= 20 and 3 <= nz <= 8, w.describe()
+        assert 0.6 <= w.v_max <= 1.0
+        assert w.start not in w.blocked and w.start not in w.grid.labels
+    notes = " ".join(n for w in worlds for n in w.notes)
+    for wall in ("curtain", "cup", "pocket", "on the mouth"):
+        assert wall in notes, wall
+    assert world(3) != world(4)
+
+
+def test_local_requests_are_near_the_start_with_distinct_priorities():
+    for w in (world(seed, "local") for seed in SEEDS):
+        assert 2 <= len(w.local) <= 3
+        assert sorted(r.priority for r in w.local) == list(range(len(w.local)))
+        for r in w.local:
+            assert max(abs(a - b) for a, b in zip(r.cell, w.start, strict=True)) <= LOCAL_RADIUS
+            assert r.cell not in w.grid.labels and r.cell not in w.blocked
+
+
+@pytest.mark.parametrize("family", [f for f in FAMILIES if f != "safety"])  # G !d, true: the planner's own issue 10
+@pytest.mark.parametrize("seed", [1, 2])
+def test_the_loader_reads_the_world_the_oracle_decides(seed, family, double_integrator_fmu, tmp_path):
+    w = world(seed, family)
+    verdict = w.verdict()
+    path = tmp_path / "w.toml"
+    path.write_text(w.toml(double_integrator_fmu, 30.0))
+    data = tomllib.loads(path.read_text())
+    assert data["mission"]["formula"] == w.formula and data["vehicle"]["start"] == list(w.start)
+    try:
+        scenario = load(path)
+    except ScenarioError as exc:
+        # the loader refuses only what the oracle calls infeasible
+        assert not verdict.feasible, f"{w.describe()}: refused although feasible: {exc}"
+        return
+    env = scenario.environment
+    grid = w.grid
+    cells = [(i, j, k) for i in range(w.shape[0]) for j in range(w.shape[1]) for k in range(w.shape[2])]
+    assert [c for c in cells if env.is_free(c)] == [c for c in cells if grid.free(c)]
+    assert {c: name for name, cs in env.global_requests.items() for c in cs} == dict(grid.labels)
+    assert {r.cell for r in env.local_requests} == set(grid.local_cells)
+    assert scenario.vehicle.start == w.start and scenario.run.duration == 30.0
