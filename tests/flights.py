@@ -6,10 +6,11 @@ a field of it. A feasible one exits 0, and then, from the run folder:
 
 - the word z read: the labels of the global request cells that z, the kinematic model the vehicle tracks,
   enters (from trace.csv; z moves between face-adjacent cells) is the word of the visit events in
-  events.jsonl, and Spot accepts it: w followed by the empty letter for ever when the mission can complete by
-  holding, else the lasso (w up to its first accepting visit) (the rest)^ω, with at least cycles + 1
-  accepting visits (tests/oracle.py); metrics.json says `mission_consistent`, and `mission_satisfied` (true
-  when the mission completes by holding; not false for a recurrence, which no finite word satisfies alone);
+  events.jsonl (both with repeats merged), and Spot accepts both: w followed by the empty letter for ever
+  when the mission can complete by holding, else the lasso (w up to its first accepting visit) (the rest)^ω,
+  with at least cycles + 1 accepting visits (tests/oracle.py); metrics.json says `mission_consistent`, and
+  `mission_satisfied` (true when the mission completes by holding; not false for a recurrence, which no finite
+  word satisfies alone);
 - no collision: every z and every r of the trace lies in a free cell of the grid;
 - the flown path (cells z enters) is at least the oracle's optimal L (else the oracle's lower bound is not
   one) and at most 3 L; holding and waiting add no cells, so they are free. For the local family L is the
@@ -121,8 +122,8 @@ def _judge_flight(outcome: Outcome, folder: Path) -> None:
         problems.append("the trace is empty")
         return
     grid = world.grid
-    z_cells = [tuple(c) for c in np.floor(z / CELL_SIZE).astype(int)]
-    for name, cells in (("z", z_cells), ("r", [tuple(c) for c in np.floor(r / CELL_SIZE).astype(int)])):
+    z_cells = [tuple(c) for c in np.floor(z / CELL_SIZE).astype(int).tolist()]
+    for name, cells in (("z", z_cells), ("r", [tuple(c) for c in np.floor(r / CELL_SIZE).astype(int).tolist()])):
         bad = next((i for i, c in enumerate(cells) if not grid.free(c)), None)
         if bad is not None:
             problems.append(f"collision: {name} in {list(cells[bad])} (not a free cell) at t = {trace['t'][bad]:.3f} s")
@@ -144,12 +145,13 @@ def _judge_flight(outcome: Outcome, folder: Path) -> None:
 
     visits = [e for e in events if e["event"] == "visit" and not e.get("start")]
     recorded = [label for e in visits for label in e["labels"]]
-    # the planner may record holding in a request cell as visiting it again; z entering it is one visit
-    cells = [tuple(e["cell"]) for e in visits if e["labels"]]
-    entries = [c for i, c in enumerate(cells) if i == 0 or c != cells[i - 1]]
-    if entries != visited:
-        problems.append(f"visit events at request cells {[list(c) for c in entries]} (holds merged), but z entered "
-                        f"{[list(c) for c in visited]}")
+    # The planner may record holding in a request cell as visiting it again, and z may turn back on a request
+    # cell's face, crossing it twice: compare the two records with repeats merged (the formulas of the families
+    # do not tell a repeated letter from one; Spot checks each word as it is)
+    recorded_cells = _merged([tuple(e["cell"]) for e in visits if e["labels"]])
+    if recorded_cells != _merged(visited):
+        problems.append(f"visit events at request cells {[list(c) for c in recorded_cells]}, but z entered "
+                        f"{[list(c) for c in _merged(visited)]} (repeats merged)")
     for what, letters in (("the word z read", word), ("the recorded visits", recorded)):
         wrong = _word_problem(outcome, letters)
         if wrong:
@@ -185,6 +187,11 @@ def _judge_flight(outcome: Outcome, folder: Path) -> None:
                         "rule is wrong")
     if flown > PATH_FACTOR * bound:
         problems.append(f"flew {flown} cells, more than {PATH_FACTOR:g} x the optimal {bound}")
+
+
+def _merged(cells: list) -> list:
+    """The sequence without consecutive repeats."""
+    return [c for i, c in enumerate(cells) if i == 0 or c != cells[i - 1]]
 
 
 def _word_problem(outcome: Outcome, word: list[str]) -> str | None:
