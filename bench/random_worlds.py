@@ -97,9 +97,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
               f"{_verdict(p95 <= TARGET_RATIO_P95)}   (baseline: the oracle's optimum, 1.000)")
     if len(replans):
         p99 = float(np.percentile(replans, 99))
-        print(f"  replan latency p99 over {len(replans)} replans: {p99:.2f} ms   median of the runs' metrics.json "
-              f"p99: {np.median(run_p99):.2f} ms   target <= {TARGET_REPLAN_P99_MS:g} ms: "
-              f"{_verdict(p99 <= TARGET_REPLAN_P99_MS)}")
+        print(f"  replan latency p99 over {len(replans)} replans: {p99:.2f} ms   target <= {TARGET_REPLAN_P99_MS:g} ms "
+              f"{_verdict(p99 <= TARGET_REPLAN_P99_MS)}   (the runs' metrics.json replan_latency_p99_ms: median "
+              f"{np.median(run_p99):.2f} ms, max {np.max(run_p99):.2f} ms)")
     print(f"  baseline, a global search from scratch (the oracle's product BFS per world): median "
           f"{np.median(oracle_ms):.1f} ms   p95 {np.percentile(oracle_ms, 95):.1f} ms")
     families = collections.defaultdict(lambda: [0, 0, 0, 0])  # feasible, passed, infeasible, refused

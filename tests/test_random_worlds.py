@@ -11,6 +11,8 @@ test with `-k "seed_N-"`.
 
 from __future__ import annotations
 
+import shutil
+
 import pytest
 
 from tests.flights import fly
@@ -27,6 +29,7 @@ FAST_SIDE, FAST_HEIGHT = 9, 3  # cells: the smallest worlds the generator makes
 def test_random_world(seed, double_integrator_fmu, tmp_path):
     outcome = fly(world(seed, max_side=FAST_SIDE, max_height=FAST_HEIGHT), double_integrator_fmu, tmp_path)
     assert not outcome.problems, outcome.report()
+    shutil.rmtree(tmp_path / "runs", ignore_errors=True)  # megabytes of messages; a failing run keeps its folder
 
 
 def test_the_fast_subset_has_both_verdicts_in_every_family_it_can():
