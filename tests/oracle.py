@@ -69,13 +69,14 @@ class Grid:
     local_cells: frozenset[Cell] = field(default_factory=frozenset)  # local request cells (no global label)
 
     def free(self, c: Cell) -> bool:
-        return all(0 <= c[a] < self.shape[a] for a in range(3)) and c not in self.blocked
+        x, y, z = c
+        nx, ny, nz = self.shape
+        return 0 <= x < nx and 0 <= y < ny and 0 <= z < nz and c not in self.blocked
 
-    def neighbours(self, c: Cell) -> Iterable[Cell]:
-        for d in NEIGHBOURS:
-            n = (c[0] + d[0], c[1] + d[1], c[2] + d[2])
-            if self.free(n):
-                yield n
+    def neighbours(self, c: Cell) -> list[Cell]:
+        x, y, z = c
+        return [n for n in ((x + 1, y, z), (x - 1, y, z), (x, y + 1, z), (x, y - 1, z), (x, y, z + 1), (x, y, z - 1))
+                if self.free(n)]
 
 
 def distances(grid: Grid, source: Cell) -> dict[Cell, int]:
