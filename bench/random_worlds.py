@@ -67,8 +67,14 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     seeds = range(args.first_seed, args.first_seed + args.worlds)
     jobs = [(seed, str(fmu), str(args.out) if args.out else None) for seed in seeds]
     started = time.monotonic()
+    results = []
     with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
-        results = pool.map(_one, jobs, chunksize=1)
+        for outcome, oracle_s in pool.imap_unordered(_one, jobs):  # a failure is printed as soon as it is known
+            results.append((outcome, oracle_s))
+            if outcome.problems:
+                print(f"  [{len(results)}/{len(jobs)}] seed {outcome.world.seed} {outcome.world.family}: "
+                      f"{outcome.problems[0]}", flush=True)
+    results.sort(key=lambda r: r[0].world.seed)
     wall = time.monotonic() - started
     outcomes = [o for o, _ in results]
     oracle_ms = np.array([s for _, s in results]) * 1000.0
