@@ -3,6 +3,7 @@ the world the oracle decides."""
 
 from __future__ import annotations
 
+import json
 import tomllib
 
 import pytest
@@ -59,3 +60,18 @@ def test_the_loader_reads_the_world_the_oracle_decides(seed, family, double_inte
     assert {c: name for name, cs in env.global_requests.items() for c in cs} == dict(grid.labels)
     assert {r.cell for r in env.local_requests} == set(grid.local_cells)
     assert scenario.vehicle.start == w.start and scenario.run.duration == 30.0
+
+
+def test_a_curtain_is_closed_but_for_its_gap():
+    curtains = [w for w in (world(seed) for seed in SEEDS) if any(n.startswith("curtain") for n in w.notes)]
+    assert len(curtains) >= 10
+    for w in curtains:
+        note = next(n for n in w.notes if n.startswith("curtain"))
+        axis, c = "xy".index(note.split()[1]), int(note.split()[3])
+        gap = {tuple(g) for g in json.loads(note.split(" gap ")[1])}
+        plane = {cell for cell in _cells(w.shape) if cell[axis] == c}
+        assert plane - w.blocked == gap, w.describe()
+
+
+def _cells(shape):
+    return [(i, j, k) for i in range(shape[0]) for j in range(shape[1]) for k in range(shape[2])]

@@ -24,6 +24,7 @@ scenarios/*.toml) is what `python -m planner_controller run` reads.
 
 from __future__ import annotations
 
+import json
 import random
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -107,7 +108,7 @@ class World:
         for r in self.local:
             lines += ["", "[[requests.local]]", f'name = "{r.name}"', f"cell = {cell(r.cell)}",
                       f"appear = {r.appear}", f"priority = {r.priority}"]
-        lines += ["", "[mission]", f'formula = "{self.formula}"']
+        lines += ["", "[mission]", f"formula = {json.dumps(self.formula)}"]
         if self.local:
             lines.append(f'local = "({"|".join(r.name for r in self.local)})*"')
         if self.cycles is not None:
@@ -115,7 +116,7 @@ class World:
         if self.sensor_range is not None:
             lines.append(f"sensor_range = {self.sensor_range}")
         lines += ["", "[vehicle]", f"start = {cell(self.start)}", f"v_max = {self.v_max}",
-                  "", "[plant]", f'fmu = "{fmu.resolve()}"',
+                  "", "[plant]", f"fmu = {json.dumps(str(fmu.resolve()))}",  # a TOML basic string
                   "", "[run]", f"duration = {duration}", ""]
         return "\n".join(lines)
 
@@ -138,6 +139,9 @@ class _Builder:
         self.gap: list[Cell] = []  # the curtain's gap cells
 
     def box(self, lo, hi) -> None:
+        """Add the box lo..hi (inclusive), clipped to the grid; an empty range adds nothing."""
+        if any(a > b for a, b in zip(lo, hi, strict=True)):
+            return
         lo = tuple(max(0, min(int(v), n - 1)) for v, n in zip(lo, self.shape, strict=True))
         hi = tuple(max(0, min(int(v), n - 1)) for v, n in zip(hi, self.shape, strict=True))
         if all(a <= b for a, b in zip(lo, hi, strict=True)):
