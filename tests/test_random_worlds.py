@@ -28,7 +28,8 @@ FAST_SIDE, FAST_HEIGHT = 9, 3  # cells: the smallest worlds the generator makes
 @pytest.mark.parametrize("seed", FAST_SEEDS, ids=lambda s: f"seed_{s}-{FAMILIES[s % len(FAMILIES)]}")
 def test_random_world(seed, double_integrator_fmu, tmp_path):
     outcome = fly(world(seed, max_side=FAST_SIDE, max_height=FAST_HEIGHT), double_integrator_fmu, tmp_path)
-    assert not outcome.problems, outcome.report()
+    if outcome.problems:
+        pytest.fail(outcome.report(), pytrace=False)
     shutil.rmtree(tmp_path / "runs", ignore_errors=True)  # megabytes of messages; a failing run keeps its folder
 
 
