@@ -1,6 +1,17 @@
 """Run every benchmark in turn."""
 
-from bench import fmu_step, input_limits, link, planner, plant_roundtrip, random_worlds, recording, route_run, tune
+from bench import (
+    fmu_step,
+    inproc_link,
+    input_limits,
+    link,
+    planner,
+    plant_roundtrip,
+    random_worlds,
+    recording,
+    route_run,
+    tune,
+)
 
 if __name__ == "__main__":
     fmu_step.main()
@@ -11,4 +22,5 @@ if __name__ == "__main__":
     tune.main()
     input_limits.main()
     link.main()
+    inproc_link.main()
     random_worlds.main([])

@@ -1,0 +1,44 @@
+"""The in-process link against UDP: the same 60 s lockstep route run on the double-integrator FMU, both ways.
+
+Over UDP the run goes through a `python -m plant_fmu` process (its start-up is not counted: it is started
+first); in process, `--link inproc` steps the FMU in the controller's process (planner_controller/inproc.py).
+Both write the same trace.csv (tests/test_inproc.py); printed: each run's wall time and their ratio.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+from pathlib import Path
+
+from planner_controller import runtime
+from planner_controller.scenario import load
+from plant_fmu import build
+
+REPO = Path(__file__).resolve().parent.parent
+SCENARIO = REPO / "scenarios" / "routes" / "comparison.toml"
+SIM_SECONDS = 60.0
+
+
+def main() -> dict[str, float]:
+    scenario = load(SCENARIO)
+    scenario = dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, duration=SIM_SECONDS,
+                                                                      hold=SIM_SECONDS + 1.0))
+    fmu = build.build("double_integrator")
+    process = runtime.PlantProcess(fmu, "lockstep")
+    address = process.start()
+    try:
+        with tempfile.TemporaryDirectory() as out:
+            udp = runtime.run_route(scenario, Path(out), plant=address, figures=False).metrics
+            inproc = runtime.run_route(scenario, Path(out), fmu=fmu, figures=False, link="inproc").metrics
+    finally:
+        process.stop()
+    ratio = udp["wall_time_s"] / inproc["wall_time_s"]
+    print(f"lockstep link ({SCENARIO.name}, {SIM_SECONDS:.0f} s simulated, double-integrator FMU):")
+    print(f"  udp (plant process) {udp['wall_time_s']:.2f} s   inproc {inproc['wall_time_s']:.2f} s   "
+          f"inproc is {ratio:.1f}x faster   ({inproc['ticks']} ticks each)")
+    return {"udp_s": udp["wall_time_s"], "inproc_s": inproc["wall_time_s"]}
+
+
+if __name__ == "__main__":
+    main()
