@@ -84,14 +84,19 @@ def fly(world: World, fmu: Path, out: Path, link: str = "inproc") -> Outcome:
     if not verdict.feasible:
         _judge_refusal(outcome, path)
         return outcome
-    if code != cli.EXIT_OK:
-        lines = outcome.stderr.strip().splitlines()
-        outcome.problems.append(f"feasible, but exit {code} after {duration} s"
-                                f"{': ' + lines[-1] if lines else ''}")
     folders = [line.split(":", 1)[1].strip() for line in stdout.getvalue().splitlines()
                if line.startswith("run folder:")]
     if folders:
         outcome.folder = Path(folders[0])
+    if code != cli.EXIT_OK:
+        lines = outcome.stderr.strip().splitlines()
+        ended = ""
+        if outcome.folder and (outcome.folder / "metrics.json").is_file():
+            m = json.loads((outcome.folder / "metrics.json").read_text())
+            ended = f", status {m.get('status')} at t = {m.get('sim_time_s', 0.0):.2f} s"
+        outcome.problems.append(f"feasible, but exit {code} (duration {duration} s{ended})"
+                                f"{': ' + lines[-1] if lines else ''}")
+    if outcome.folder:
         _judge_flight(outcome, outcome.folder)
     elif code == cli.EXIT_OK:
         outcome.problems.append("exit 0 but no run folder printed")
@@ -152,21 +157,22 @@ def _judge_flight(outcome: Outcome, folder: Path) -> None:
     if recorded_cells != _merged(visited):
         problems.append(f"visit events at request cells {[list(c) for c in recorded_cells]}, but z entered "
                         f"{[list(c) for c in _merged(visited)]} (repeats merged)")
+    completed = outcome.exit_code == cli.EXIT_OK  # what an unfinished flight read is not judged (it failed)
     for what, letters in (("the word z read", word), ("the recorded visits", recorded)):
-        wrong = _word_problem(outcome, letters)
+        wrong = _word_problem(outcome, letters) if completed else None
         if wrong:
             problems.append(f"Spot, {what}: {wrong}")
     if metrics.get("mission_consistent") is not True:
         problems.append(f"metrics.json mission_consistent = {metrics.get('mission_consistent')}")
     # a finite flight satisfies a recurrence only through its lasso, which the planner may leave undecided
     satisfied = metrics.get("mission_satisfied")
-    if satisfied is False or (satisfied is not True and outcome.verdict.stay_length < math.inf):
+    if completed and (satisfied is False or (satisfied is not True and outcome.verdict.stay_length < math.inf)):
         problems.append(f"metrics.json mission_satisfied = {satisfied}")
 
     served = metrics.get("local_requests_served") or []
     by_name = {r.name: r for r in world.local}
     order = [by_name[s["name"]] for s in served if s["name"] in by_name]
-    if world.local:
+    if world.local and completed:
         expected = [r.name for r in world.priority_order]
         if [r.name for r in order] != expected:
             problems.append(f"local requests served {[s['name'] for s in served]}, expected all in priority order "
@@ -182,7 +188,7 @@ def _judge_flight(outcome: Outcome, folder: Path) -> None:
 
     bound = world.verdict(tuple(r.cell for r in order)).optimal if order else outcome.verdict.optimal
     outcome.optimal = bound
-    if flown < bound:
+    if completed and flown < bound:
         problems.append(f"flew {flown} cells, less than the oracle's optimal {bound}: the oracle or the completion "
                         "rule is wrong")
     if flown > PATH_FACTOR * bound:
