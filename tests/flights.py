@@ -11,7 +11,8 @@ a field of it. A feasible one exits 0, and then, from the run folder:
   with at least cycles + 1 accepting visits (tests/oracle.py); metrics.json says `mission_consistent`, and
   `mission_satisfied` (true when the mission completes by holding; not false for a recurrence, which no finite
   word satisfies alone);
-- no collision: every z and every r of the trace lies in a free cell of the grid;
+- no collision: every z and every r of the trace lies in a free cell of the grid (the state that ends a run
+  by a collision is not a row of the trace: the run's exit 1, status `collision`, says it);
 - the flown path (cells z enters) is at least the oracle's optimal L (else the oracle's lower bound is not
   one) and at most 3 L; holding and waiting add no cells, so they are free. For the local family L is the
   optimum that also serves the local requests in the order the flight served them, every local request is
