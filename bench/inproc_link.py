@@ -14,6 +14,7 @@ from pathlib import Path
 from planner_controller import runtime
 from planner_controller.scenario import load
 from plant_fmu import build
+from protocol import new_key
 
 REPO = Path(__file__).resolve().parent.parent
 SCENARIO = REPO / "scenarios" / "routes" / "comparison.toml"
@@ -25,11 +26,11 @@ def main() -> dict[str, float]:
     scenario = dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, duration=SIM_SECONDS,
                                                                       hold=SIM_SECONDS + 1.0))
     fmu = build.build("double_integrator")
-    process = runtime.PlantProcess(fmu, "lockstep")
+    process = runtime.PlantProcess(fmu, "lockstep", key=new_key())
     address = process.start()
     try:
         with tempfile.TemporaryDirectory() as out:
-            udp = runtime.run_route(scenario, Path(out), plant=address, figures=False).metrics
+            udp = runtime.run_route(scenario, Path(out), plant=address, figures=False, key=process.key).metrics
             inproc = runtime.run_route(scenario, Path(out), fmu=fmu, figures=False, link="inproc").metrics
     finally:
         process.stop()
