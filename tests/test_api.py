@@ -121,7 +121,7 @@ def test_toml_text_reads_back_as_the_same_data(data):
 
 
 def test_fly_refuses_an_unknown_link(double_integrator_fmu, tmp_path):
-    with pytest.raises(ValueError, match="link: expected one of udp, found 'carrier-pigeon'"):
+    with pytest.raises(ValueError, match="link: expected one of udp, inproc, found 'carrier-pigeon'"):
         pc.fly(l_route(double_integrator_fmu), link="carrier-pigeon", out=tmp_path)
     assert not any(tmp_path.iterdir())  # refused before any run folder
 
