@@ -25,6 +25,7 @@ class ExitStatus(Enum):
 
     RUNNING = "running"
     GOAL = "goal"  # the route's last cell reached and held
+    HELD_SAFE = "held_safe"  # a mission with only a safety obligation left held until the duration ended
     TIMEOUT = "timeout"  # the scenario's duration elapsed first
     COLLISION = "collision"  # the vehicle entered an obstacle cell or left the grid
     NAN_VALUE = "nan_value"  # the plant returned a non-finite state
@@ -36,7 +37,7 @@ class ExitStatus(Enum):
 
     @property
     def completed(self) -> bool:
-        return self is ExitStatus.GOAL
+        return self in (ExitStatus.GOAL, ExitStatus.HELD_SAFE)
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,7 @@ class FixedRoute:
         self.hold = hold
         self.arrived: float | None = None  # s, since when z and r are both in the goal cell
         self.finished = False
+        self.holding = False  # a route has no safety obligation to hold for (MissionPlanner.holding)
 
     def start(self, t: float) -> PlanUpdate:
         return self.plan

@@ -26,8 +26,6 @@ from types import MappingProxyType
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
 Cell = tuple[int, int, int]
 
@@ -179,6 +177,39 @@ class FineRegion:
         return False
 
 
+MAX_FIELD_BYTES = 1 << 30  # bytes: the cap on the distance fields of one environment's request cells
+
+
+@dataclass(frozen=True, eq=False)
+class GoalFields:
+    """Obstacle-aware path lengths (cell steps) to each of a set of goal cells, from every cell of the grid.
+
+    Each field is stored in the smallest unsigned integer dtype that holds its longest finite path; the
+    dtype's largest value marks a cell that cannot reach the goal.
+    """
+
+    shape: tuple[int, int, int]  # cells
+    fields: Mapping[Cell, NDArray[np.unsignedinteger]]  # goal -> distances from every cell, shape `shape`
+
+    def distance(self, cell: Cell, goal: Cell) -> float:
+        """The path length from `cell` to `goal` (cell steps), inf if there is none."""
+        field = self.fields[goal]
+        value = field[cell]
+        return math.inf if value == np.iinfo(field.dtype).max else float(value)
+
+    def distances(self, cells: tuple[NDArray[np.intp], ...], goal: Cell) -> NDArray[np.float64]:
+        """Path lengths to `goal` (cell steps, inf where none) from the cells given as index arrays (i, j, k)."""
+        field = self.fields[goal]
+        values = field[cells].astype(np.float64)
+        values[field[cells] == np.iinfo(field.dtype).max] = np.inf
+        return values
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the fields (bytes)."""
+        return sum(f.nbytes for f in self.fields.values())
+
+
 @dataclass(frozen=True, eq=False)
 class Environment:
     """The grid world: shape, cell size, obstacles, requests and fine regions; validated on construction.
@@ -199,7 +230,7 @@ class Environment:
     _impassable: NDArray[np.bool_] = field(init=False, repr=False)  # occupied for offline distances
     _labels: Mapping[Cell, frozenset[str]] = field(init=False, repr=False)
     _fine: Mapping[Cell, FineRegion] = field(init=False, repr=False)
-    _graphs: dict[frozenset[Cell], csr_matrix] = field(init=False, repr=False)
+    _pad_cache: list[NDArray] = field(init=False, repr=False)  # see _padded
 
     def __post_init__(self) -> None:
         shape = tuple(self.shape)
@@ -235,7 +266,7 @@ class Environment:
         set_(self, "_blocked", blocked)
         set_(self, "_impassable", impassable)
         set_(self, "_fine", MappingProxyType(fine))
-        set_(self, "_graphs", {})
+        set_(self, "_pad_cache", [])
         self._set_requests()
         self._check_connected()
 
@@ -395,39 +426,67 @@ class Environment:
 
         Paths run through passable cells (free cells and traversable fine regions) and may end in, but not
         pass through, a cell of `sinks` (the other request cells, for the global transition system).
-        Computed with scipy's breadth-first Dijkstra on a sparse face-adjacency graph, which is built once
-        per sink set and kept.
         """
-        graph = self._graphs.get(sinks)
-        if graph is None:
-            graph = self._graphs[sinks] = self._adjacency(sinks)
-        flat = np.full(graph.shape[0], np.inf)
-        starts = [n for n in (add(source, s) for s in FACE_STEPS) if self.in_bounds(n) and not self._impassable[n]]
-        if starts:
-            idx = [int(np.ravel_multi_index(n, self.shape)) for n in starts]
-            flat = dijkstra(graph, directed=True, indices=idx, unweighted=True, min_only=True) + 1.0
-        flat[np.ravel_multi_index(source, self.shape)] = 0.0
-        return flat.reshape(self.shape)
+        steps = self._steps(source, sinks)
+        out = steps.astype(np.float64)
+        out[steps < 0] = np.inf
+        return out
 
-    def _adjacency(self, sinks: frozenset[Cell]) -> csr_matrix:
-        """Directed face adjacency over passable cells; sink cells have no outgoing edge."""
-        n = int(np.prod(self.shape))
-        index = np.arange(n).reshape(self.shape)
-        open_ = ~self._impassable
-        leaves = open_.copy()
+    def _steps(self, source: Cell, sinks: frozenset[Cell]) -> NDArray[np.int32]:
+        """`distance_field` as integers, -1 where unreachable: a breadth-first search in waves, each wave
+        stepping the whole frontier along the six face directions at once (numpy), on the flat grid padded
+        with one layer of impassable cells so that no step leaves it."""
+        open_, offsets = self._padded()
+        shape = tuple(n + 2 for n in self.shape)
+        leaves = open_.copy()  # cells a path may leave: passable and not a sink
         for c in sinks:
-            leaves[c] = False
-        rows, cols = [], []
-        for axis in range(3):
-            lo = [slice(None)] * 3
-            hi = [slice(None)] * 3
-            lo[axis] = slice(0, -1)
-            hi[axis] = slice(1, None)
-            a, b = tuple(lo), tuple(hi)
-            forward = leaves[a] & open_[b]
-            backward = leaves[b] & open_[a]
-            rows += [index[a][forward], index[b][backward]]
-            cols += [index[b][forward], index[a][backward]]
-        r = np.concatenate(rows)
-        c = np.concatenate(cols)
-        return csr_matrix((np.ones(r.size), (r, c)), shape=(n, n))
+            leaves[np.ravel_multi_index(add(c, (1, 1, 1)), shape)] = False
+        dist = np.full(open_.size, -1, dtype=np.int32)
+        slot = np.empty(open_.size, dtype=np.int64)  # scratch: which entry of a wave claimed a cell
+        origin = int(np.ravel_multi_index(add(source, (1, 1, 1)), shape))
+        dist[origin] = 0
+        frontier = np.array([origin], dtype=np.int64)
+        wave = 0
+        while frontier.size:
+            wave += 1
+            reached = (frontier[:, None] + offsets).ravel()
+            reached = reached[open_[reached] & (dist[reached] < 0)]
+            order = np.arange(reached.size)
+            slot[reached] = order
+            reached = reached[slot[reached] == order]  # each cell once (the last write of a repeat wins)
+            dist[reached] = wave
+            frontier = reached[leaves[reached]]
+        return dist.reshape(shape)[1:-1, 1:-1, 1:-1].copy()
+
+    def _padded(self) -> tuple[NDArray[np.bool_], NDArray[np.int64]]:
+        """The passable cells of the grid padded by one impassable layer, flat, and the six face steps as
+        flat offsets in it (kept after the first call)."""
+        if not self._pad_cache:
+            shape = tuple(n + 2 for n in self.shape)
+            open_ = np.zeros(shape, dtype=bool)
+            open_[1:-1, 1:-1, 1:-1] = ~self._impassable
+            strides = (shape[1] * shape[2], shape[2], 1)
+            offsets = np.array([sign * strides[axis] for axis in range(3) for sign in (1, -1)], dtype=np.int64)
+            self._pad_cache.extend([open_.ravel(), offsets])
+        return self._pad_cache[0], self._pad_cache[1]
+
+    def goal_fields(self, goals: Iterable[Cell], sinks: frozenset[Cell] = frozenset()) -> GoalFields:
+        """One obstacle-aware distance field *to* each goal cell (`distance_field` from it: the grid graph is
+        undirected, so a path from the goal read backwards is a path to it), in a compact integer dtype.
+
+        Raises WorldError when the fields would take more than MAX_FIELD_BYTES (too many goal cells for
+        the grid), instead of exhausting memory.
+        """
+        goals = tuple(sorted(set(goals)))
+        cells = int(np.prod(self.shape))
+        # uint16 holds every finite distance below 65535 steps; a longer one (a maze) widens that field only
+        if len(goals) * cells * np.dtype(np.uint16).itemsize > MAX_FIELD_BYTES:
+            raise WorldError(f"{len(goals)} request cells on a grid of {cells} cells: their distance fields would "
+                             f"exceed {MAX_FIELD_BYTES // 2**20} MiB; use fewer request cells or a smaller grid")
+        fields = []
+        for goal in goals:
+            steps = self._steps(goal, sinks)
+            dtype = np.uint16 if int(steps.max()) < np.iinfo(np.uint16).max else np.uint32
+            compact = steps.astype(dtype)  # -1 wraps to the dtype's largest value: unreachable
+            fields.append(compact)
+        return GoalFields(self.shape, MappingProxyType({g: f for g, f in zip(goals, fields, strict=True)}))

@@ -3,12 +3,14 @@
 Sources: thesis section 5.3 (figures 13 and 14) and section 5.4 (Algorithm 2: slow flight mode while a
 route cell is high resolution).
 
-When the coarse local step finds no reachable target and a fine-resolution region lies in the sensing
-window, every coarse cell of the window is split into R^3 fine cells, R the least common multiple of the
-refinements of the regions there (2, 3 or 6). A fine cell is free when its coarse cell is free, or when its
-coarse cell is a fine region and the fine cell is not one of that region's fine obstacles. The same goals
-as the coarse step (receding_horizon.goals) are then scored with fine distances, counted in coarse cells
-(fine steps / R), and the route runs to the first fine cell of the chosen coarse target.
+When the coarse local step finds no reachable target, or none whose score reaches the known cost-to-go
+J(c, p) (receding_horizon.py: a fine region in the window lies on the shortest path, which the coarse window
+cannot fly), and a fine-resolution region lies in the sensing window, every coarse cell of the window is
+split into R^3 fine cells, R the least common multiple of the refinements of the regions there (2, 3 or
+6). A fine cell is free when its coarse cell is free, or when its coarse cell is a fine region and the
+fine cell is not one of that region's fine obstacles. The same goals as the coarse step
+(receding_horizon.goals) are then scored with fine local distances, counted in coarse cells (fine steps /
+R), plus the same cost-to-go d, and the route runs to the first fine cell of the chosen coarse target.
 
 Speed contract: a FineRoute is flown with the same vector fields on cells of size h/R, at the vehicle's
 slow speed (the scenario's `slow_speed`): the tracking-error bound 2*v_max/k scales with the speed and must
@@ -106,7 +108,7 @@ def resolve(
     enabled: frozenset[str] = frozenset(),
 ) -> FineRoute | None:
     """A fine route toward the receding horizon's goals from the vehicle at `position` (m) in coarse cell
-    `cell`, or None when no fine region lies in the window or the refined grid has no route either."""
+    `cell`, or None when no fine region lies in the window, or the refined grid's best route crosses none."""
     window = Window.around(env, cell, sensor_range)
     r = refinement_near(env, window)
     if r is None:
@@ -122,11 +124,13 @@ def resolve(
     entry: dict[Cell, Cell] = {}
     for f in sorted(dist, key=lambda f: (dist[f], f)):
         entry.setdefault(coarse_of(f, r), f)
-    choice = choose(g, cell, {c: dist[f] / r for c, f in entry.items()})
-    if choice.kind is TargetKind.NONE or choice.target is None:
+    choice = choose(g, {c: dist[f] / r for c, f in entry.items()}, product.ts.fields)
+    if choice.kind in (TargetKind.NONE, TargetKind.HOLD) or choice.target is None:
         return None
-    route = trace(parent, start, entry[choice.target])
-    return FineRoute(route, r, fine_size, choice.target, choice)
+    route = FineRoute(trace(parent, start, entry[choice.target]), r, fine_size, choice.target, choice)
+    if not any(env.fine_region(c) is not None for c in route.coarse_cells()):
+        return None  # a route that crosses no fine region is the coarse step's
+    return route
 
 
 class FineResolutionSupervisor:

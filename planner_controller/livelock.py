@@ -1,16 +1,26 @@
 """Live-lock detection for the receding horizon, and the global A* fallback out of the trap.
 
 Sources: thesis section 3.2 (figures 7 and 8: the local step can oscillate between two plans of equal
-score), section 5.4 (the fallback: record d*, follow a global A* route to the next target until the
-distance to it is below d*, then resume the receding horizon). The thesis leaves the detection open; here a
-live-lock is declared when, while heading for the same product successor, either
+score), section 5.4 (the fallback: follow a global A* route to the next target until the vehicle has gained
+ground, then resume the receding horizon).
 
-- the plan's cost-to-go (local distance + |b - cell(p')|_1 + V(p'), the receding horizon's own estimate
-  of the remaining path to acceptance, in cells) has not decreased for `patience` replans, or
+On the obstacle-aware cost-to-go J(c, p) (receding_horizon.py) the local step cannot live-lock in a static
+known world: J drops by at least one per cell entered. What d does not know can still trap it: a sensed
+local request is a cell the window must not cross (a sink), and a fine-resolution region is blocked at
+coarse resolution. The detector watches J in one product state (a visit or a served local request starts
+afresh) and declares a live-lock when
+
+- J has not reached a new low for `patience` replans, or
 - the vehicle is back in a cell it already replanned in, with the same product state, or
 - the local step finds no target at all inside the window.
 
-Serving a local request is a deliberate detour: it clears the detector's memory.
+An *episode* starts at a detection. With the fallback, the vehicle flies a global A* route toward the
+successor that achieves J, and the episode ends, back to the receding horizon, only once J is strictly
+below the lowest value it had reached before the detection (at most its value in the detection cell), or
+the route's goal is reached. J is a non-negative integer and every episode ends at a new low, so a
+product state has at most J episodes: the fallback cannot ping-pong with the receding horizon. Without
+the fallback an episode ends the same way, when the receding horizon itself beats that value; until then
+the detector's further alarms belong to the same episode and are not counted again.
 """
 
 from __future__ import annotations
@@ -21,8 +31,8 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 from planner_controller.environment import Cell, Environment, manhattan
-from planner_controller.product import PlanningError, ProductState
-from planner_controller.receding_horizon import LocalPlan, ModeSwitch, PlannerMode, TargetKind
+from planner_controller.product import PlanningError, Product, ProductState
+from planner_controller.receding_horizon import LocalPlan, ModeSwitch, PlannerMode, TargetKind, cost_to_go
 
 
 class LivelockReason(Enum):
@@ -50,16 +60,25 @@ class LivelockDetector:
 
     params: LivelockParams = field(default_factory=LivelockParams)
     _seen: set[tuple[Cell, ProductState]] = field(default_factory=set, init=False)
-    _heading: ProductState | None = field(default=None, init=False)
+    _state: ProductState | None = field(default=None, init=False)
     _best: float = field(default=math.inf, init=False)
     _stale: int = field(default=0, init=False)
     _last_cell: Cell | None = field(default=None, init=False)
 
+    @property
+    def best(self) -> float:
+        """The lowest cost-to-go J seen since the last reset (cells)."""
+        return self._best
+
     def reset(self) -> None:
-        """Forget the plans seen so far."""
+        """Forget the plans seen so far (a new product state, or a local request served)."""
+        self.resume(math.inf)
+        self._state = None
+
+    def resume(self, best: float) -> None:
+        """Start watching afresh after a fallback episode that ended with the cost-to-go `best` (cells)."""
         self._seen.clear()
-        self._heading = None
-        self._best = math.inf
+        self._best = best
         self._stale = 0
         self._last_cell = None
 
@@ -68,14 +87,14 @@ class LivelockDetector:
 
         A replan in the same cell as the previous one (the sensed requests changed) is not a repetition.
         """
-        if plan.kind is TargetKind.LOCAL_REQUEST:
+        if plan.kind in (TargetKind.LOCAL_REQUEST, TargetKind.HOLD):
             self.reset()
             return None
+        if p != self._state:
+            self.reset()
+            self._state = p
         if plan.kind is TargetKind.NONE:
             return LivelockReason.NO_LOCAL_ROUTE
-        if plan.product_target != self._heading:
-            self.reset()
-            self._heading = plan.product_target
         if cell == self._last_cell:
             return None
         self._last_cell = cell
@@ -83,8 +102,8 @@ class LivelockDetector:
         if key in self._seen:
             return LivelockReason.REPEATED_STATE
         self._seen.add(key)
-        if plan.choice.cost < self._best:
-            self._best = plan.choice.cost
+        if plan.choice.cost_to_go < self._best:
+            self._best = plan.choice.cost_to_go
             self._stale = 0
         else:
             self._stale += 1
@@ -123,65 +142,105 @@ def global_route(env: Environment, start: Cell, goal: Cell, avoid: frozenset[Cel
 
 
 @dataclass(frozen=True)
+class Episode:
+    """One detected live-lock (module docstring), for the run's record."""
+
+    cell: Cell  # where it was detected
+    product_state: ProductState
+    reason: LivelockReason
+    cost_to_go: float  # cells: the value J must go strictly below to end the episode
+
+
+@dataclass(frozen=True)
 class FallbackRoute:
     """The global route the vehicle follows out of a live-lock."""
 
     route: tuple[Cell, ...]  # face-adjacent free coarse cells, from the cell where the live-lock was found
-    goal: Cell  # cell(p') of the product successor the receding horizon was heading for
-    d_star: int  # cells: leave the fallback once |cell - goal|_1 < d_star (thesis section 5.4)
-    reason: LivelockReason
+    target: ProductState  # the product successor p' that achieves the cost-to-go at the detection
+    episode: Episode
+
+    @property
+    def goal(self) -> Cell:
+        """cell(p'), where the route ends."""
+        return self.target[0]
+
+    def remaining(self, cell: Cell) -> int:
+        """Route steps left from `cell`, a cell of the route."""
+        return len(self.route) - 1 - self.route.index(cell)
 
 
 class LivelockSupervisor:
     """The mode machine between the receding horizon and the global fallback (thesis section 5.4).
 
-    In RECEDING_HORIZON mode, call `on_replan` with each local plan; it may switch to GLOBAL_FALLBACK. In
-    GLOBAL_FALLBACK mode, call `on_cell` whenever the vehicle enters a cell and fly `route_from(cell)`;
-    `on_cell` switches back once the Manhattan distance to the goal is below d* (or the goal is reached).
-    The fallback does not serve local requests (as in the thesis), but its route, like the local step's,
-    enters no request cell other than its goal: it avoids every global and local request cell of the
-    environment. Every switch is returned as a ModeSwitch.
+    In RECEDING_HORIZON mode, call `on_replan` with each local plan; it may start an episode and switch to
+    GLOBAL_FALLBACK (only when `fallback` is on). In GLOBAL_FALLBACK mode, call `on_cell` whenever the
+    vehicle enters a cell and fly `route_from(cell)`; `on_cell` switches back once the cost-to-go is
+    strictly below the episode's value (or the goal is reached). The fallback does not serve local
+    requests (as in the thesis), but its route, like the local step's, enters no request cell other than
+    its goal: it avoids every global and local request cell of the environment. Every switch is returned
+    as a ModeSwitch; `episodes` and `switches` count what happened.
     """
 
-    def __init__(self, env: Environment, params: LivelockParams | None = None) -> None:
+    def __init__(self, env: Environment, product: Product, params: LivelockParams | None = None,
+                 fallback: bool = True) -> None:
         self._env = env
+        self._product = product
+        self._fallback_on = fallback
         self.detector = LivelockDetector(params or LivelockParams())
         self.mode = PlannerMode.RECEDING_HORIZON
         self.fallback: FallbackRoute | None = None
+        self.episodes: list[Episode] = []
+        self.switches = 0  # mode switches into and out of the fallback
+        self._open: Episode | None = None  # the episode whose cost-to-go has not been beaten yet
         self._avoid = env.request_cells()
 
-    def on_replan(self, cell: Cell, p: ProductState, plan: LocalPlan) -> ModeSwitch | None:
-        """Watch a receding-horizon plan; on a live-lock, plan the global route and switch to it.
-
-        d* = min(|target - goal|_1, |cell - goal|_1): the thesis's distance from the local target to the
-        next target, capped by the vehicle's own so that following the route always has to gain ground.
-        """
+    def on_replan(self, cell: Cell, p: ProductState, plan: LocalPlan) -> tuple[Episode | None, ModeSwitch | None]:
+        """Watch a receding-horizon plan. Returns the episode it starts, if any, and the switch to the
+        fallback, if one is taken."""
         if self.mode is not PlannerMode.RECEDING_HORIZON:
             raise PlanningError("on_replan is for the receding-horizon mode")
+        open_ = self._open
+        if open_ is not None and (p != open_.product_state or plan.kind is TargetKind.LOCAL_REQUEST
+                                  or plan.choice.cost_to_go < open_.cost_to_go):
+            self._open = None
         reason = self.detector.observe(cell, p, plan)
-        if reason is None or plan.product_target is None:
-            return None
-        goal = plan.product_target[0]
-        route = global_route(self._env, cell, goal, self._avoid - {goal})
+        if reason is None or self._open is not None:
+            return None, None
+        episode = Episode(cell, p, reason, min(self.detector.best, plan.choice.cost_to_go))
+        self.episodes.append(episode)
+        self._open = episode
+        if not self._fallback_on:
+            return episode, None
+        _, heading = cost_to_go(self._product, p, cell)
+        if heading is None:
+            return episode, None
+        route = global_route(self._env, cell, heading[0], self._avoid - {heading[0]})
         if route is None:
-            return None
-        local_target = cell if plan.target is None else plan.target
-        d_star = min(manhattan(local_target, goal), manhattan(cell, goal))
-        self.fallback = FallbackRoute(route, goal, d_star, reason)
+            return episode, None
+        self.fallback = FallbackRoute(route, heading, episode)
         self.mode = PlannerMode.GLOBAL_FALLBACK
-        return ModeSwitch(PlannerMode.RECEDING_HORIZON, PlannerMode.GLOBAL_FALLBACK, reason.value, cell)
+        self.switches += 1
+        return episode, ModeSwitch(PlannerMode.RECEDING_HORIZON, PlannerMode.GLOBAL_FALLBACK, reason.value, cell)
 
-    def on_cell(self, cell: Cell) -> ModeSwitch | None:
-        """In the fallback, switch back to the receding horizon once out of the trap."""
-        if self.fallback is None:
+    def on_cell(self, cell: Cell, p: ProductState) -> ModeSwitch | None:
+        """In the fallback, switch back to the receding horizon once the goal is reached, or once the cost
+        of the rest of the route, steps + V(p'), is strictly below the episode's value: then so is the
+        cost-to-go J(cell, p) <= d(cell, cell(p')) + V(p'), and the receding horizon resumes from a cell
+        that what trapped it (unknown to d) no longer separates from the goal."""
+        fallback = self.fallback
+        if fallback is None:
             return None
-        dist = manhattan(cell, self.fallback.goal)
-        if dist < self.fallback.d_star or cell == self.fallback.goal:
-            reason = "route_done" if cell == self.fallback.goal else "left_trap"
-            self.fallback = None
-            self.mode = PlannerMode.RECEDING_HORIZON
-            return ModeSwitch(PlannerMode.GLOBAL_FALLBACK, PlannerMode.RECEDING_HORIZON, reason, cell)
-        return None
+        j, _ = cost_to_go(self._product, p, cell)
+        ahead = fallback.remaining(cell) + self._product.energy(fallback.target) if cell in fallback.route else math.inf
+        if cell != fallback.goal and not (j < fallback.episode.cost_to_go and ahead < fallback.episode.cost_to_go):
+            return None
+        reason = "route_done" if cell == self.fallback.goal else "left_trap"
+        self.fallback = None
+        self._open = None
+        self.mode = PlannerMode.RECEDING_HORIZON
+        self.switches += 1
+        self.detector.resume(j)
+        return ModeSwitch(PlannerMode.GLOBAL_FALLBACK, PlannerMode.RECEDING_HORIZON, reason, cell)
 
     def route_from(self, cell: Cell) -> tuple[Cell, ...]:
         """The rest of the fallback route from the vehicle's cell (replanned with A* if it left the route)."""
@@ -193,5 +252,5 @@ class LivelockSupervisor:
         replanned = global_route(self._env, cell, self.fallback.goal, self._avoid - {self.fallback.goal})
         if replanned is None:
             raise PlanningError(f"no free route from {cell} to the fallback goal {self.fallback.goal}")
-        self.fallback = FallbackRoute(replanned, self.fallback.goal, self.fallback.d_star, self.fallback.reason)
+        self.fallback = FallbackRoute(replanned, self.fallback.target, self.fallback.episode)
         return replanned

@@ -16,6 +16,10 @@ Conventions fixed here:
 - Translation runs in a forked child under a time cap and a memory cap, and its automaton is refused above
   a state cap (`bounded.SPOT_SECONDS`, `SPOT_STATES`, `MEMORY`); each formula is translated once per
   process and its automaton kept as HOA text.
+- Holding: a vehicle that stays, from some point on, in a cell without a global label reads the empty
+  letter ∅ for ever (the word visits·∅^ω). ∅ is the minterm with every proposition of `aut.ap()` false
+  (`bddtrue` when the automaton has none, e.g. for `true`). A state *accepts by holding* when some run
+  reading ∅^ω from it is accepting (`Buchi.holds`).
 """
 
 from __future__ import annotations
@@ -113,6 +117,7 @@ class Buchi:
     initial: int
     accepting: frozenset[int]
     live: frozenset[int]
+    holds: frozenset[int]  # states from which reading ∅ for ever is accepted (an accepting ∅-lasso)
     _aut: spot.twa_graph = field(repr=False)
     _edges: tuple[tuple[tuple[int, object], ...], ...] = field(repr=False)  # per state: (dst, BDD cond)
     _cache: dict[tuple[int, Letter], tuple[int, ...]] = field(default_factory=dict, repr=False)
@@ -188,12 +193,16 @@ def translate(formula: str) -> Buchi:
         raise SpecificationError(f"formula {formula!r}: Spot did not return a state-based Büchi automaton")
     edges = tuple(tuple((e.dst, e.cond) for e in aut.out(s)) for s in range(aut.num_states()))
     accepting = frozenset(s for s in range(aut.num_states()) if aut.state_is_accepting(s))
+    aps = tuple(str(ap) for ap in aut.ap())
+    empty = _minterm(aut.get_dict(), aps, frozenset())
+    on_empty = tuple(tuple((dst, cond) for dst, cond in out if (cond & empty) != buddy.bddfalse) for out in edges)
     return Buchi(
         formula=formula,
-        propositions=tuple(str(ap) for ap in aut.ap()),
+        propositions=aps,
         initial=aut.get_init_state_number(),
         accepting=accepting,
         live=_live_states(edges, accepting),
+        holds=_live_states(on_empty, accepting),
         _aut=aut,
         _edges=edges,
     )

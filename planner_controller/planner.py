@@ -15,14 +15,20 @@ Online (`update`, every planner period): the planner works on the coarse cell of
   While z waits there for r, nothing is replanned.
 - Otherwise a replan happens when z entered a new coarse cell, or when the set of sensed local requests
   (active, unserved, inside the sensing cube) changed.
-- Modes: the receding horizon (`receding_horizon.local_step`); when it finds no route and a fine region is
-  near, a fine route (`fine_resolution.resolve`) flown at the slow speed on cells of size h/R until its coarse
-  target cell is reached; when the live-lock detector fires, a global A* route (`livelock`) followed until the
-  vehicle is closer than d* to its goal. Neither the fine route nor the fallback reacts to local requests
-  (thesis 5.4); both enter no request cell but their own goal.
-- The run is *finished* after `cycles` returns to the first accepting product state it reached (the
-  accepting cycle of the lasso), or as soon as the visits decide the formula (a good prefix, e.g. for
-  F(a & F b)).
+- Modes: the receding horizon (`receding_horizon.local_step`); when it finds no route, or none that reaches
+  the known cost-to-go, and a fine region is near, a fine route (`fine_resolution.resolve`) flown at the
+  slow speed on cells of size h/R until its coarse target cell is reached; when the live-lock detector
+  fires, a global A* route (`livelock`) followed until the cost-to-go is strictly below its value at the
+  detection. Neither the fine route nor the fallback reacts to local requests (thesis 5.4); both enter no
+  request cell but their own goal.
+- Completion, by the kind of what is left of the formula:
+  - co-safe: *finished* as soon as the visits decide the formula (a good prefix, e.g. for F(a & F b));
+  - recurrence: *finished* after `cycles` returns to an accepting product state (the accepting cycle of
+    the lasso);
+  - safety only (the product state accepts by holding, e.g. `G !a`, or `F a & G !d` once a is visited):
+    the vehicle holds in a cell without a request (serving local requests it senses) and reads ∅ for
+    ever; `holding` is then true, and the run flies until its duration ends, with the status `held_safe`.
+    The word checked with Spot is the visits followed by ∅^ω.
 
 Events (`events`) are plain dicts ready for events.jsonl; wall-clock replan latencies are their only
 non-reproducible field (pass a constant `clock` to make the event log reproducible).
@@ -55,7 +61,7 @@ from planner_controller.ltl import (
 )
 from planner_controller.metrics import percentile_ms
 from planner_controller.product import Lasso, PlanningError, Product, ProductState, build_product
-from planner_controller.receding_horizon import ModeSwitch, PlannerMode, TargetKind, Window, local_step
+from planner_controller.receding_horizon import LocalPlan, ModeSwitch, PlannerMode, TargetKind, Window, local_step
 from planner_controller.vector_field import cell_center, cell_of
 
 DEFAULT_PATIENCE = LivelockParams().patience  # replans, the live-lock detector's default
@@ -102,6 +108,14 @@ class _Goal:
     cell: Cell
     kind: TargetKind  # GLOBAL_REQUEST or LOCAL_REQUEST
     request: LocalRequest | None  # for a local request
+
+
+def _short_of_cost_to_go(plan: LocalPlan) -> bool:
+    """Whether the window found no target, or only ones scored above the known cost-to-go J(c, p): something
+    d does not know (a fine region, a sensed local request) lies on the shortest way."""
+    if plan.kind in (TargetKind.LOCAL_REQUEST, TargetKind.HOLD):
+        return False
+    return plan.kind is TargetKind.NONE or plan.choice.cost > plan.choice.cost_to_go
 
 
 def _cells(cells: Iterable[Cell]) -> list[list[int]]:
@@ -166,7 +180,7 @@ class MissionPlanner:
         self._p: ProductState = self.product.initial_state()
         # accepting product states visited since the last completed cycle: one coming back closes a cycle
         self._cycle_seen: set[ProductState] = {self._p} if self._p in self.product.accepting else set()
-        self._livelock = LivelockSupervisor(env, LivelockParams(mission.patience))
+        self._livelock = LivelockSupervisor(env, self.product, LivelockParams(mission.patience), mission.fallback)
         self._fine = FineResolutionSupervisor()
         self._mode = PlannerMode.RECEDING_HORIZON
         self._goal: _Goal | None = None
@@ -177,7 +191,7 @@ class MissionPlanner:
         self._served_set: set[LocalRequest] = set()
         self._together: dict[LocalRequest, set[LocalRequest]] = {}  # requests serviceable at the same time
         self._in_priority_order = True
-        self._livelocks: set[ProductState] = set()  # product states whose live-lock was reported
+        self._held: ProductState | None = None  # the product state the last "hold" event was for
         self._events: list[dict[str, Any]] = []
         self._latencies: list[float] = []  # s, wall time of each call (start, update) that returned a route
         self._replans = 0
@@ -199,6 +213,11 @@ class MissionPlanner:
         return self._p
 
     @property
+    def holding(self) -> bool:
+        """Whether only a safety obligation is left: the vehicle holds, and the run flies to its duration."""
+        return not self._finished and self.product.holds(self._p)
+
+    @property
     def finished(self) -> bool:
         """Whether the mission flew its `cycles` accepting cycles (or its visits decided the formula)."""
         return self._finished
@@ -212,7 +231,7 @@ class MissionPlanner:
         prefix, cycle = _cells(p[0] for p in lasso.prefix), _cells(p[0] for p in lasso.cycle)
         self._emit(t, "plan", prefix=prefix, cycle=cycle,
                    prefix_word=_words(lasso.prefix_word), cycle_word=_words(lasso.cycle_word),
-                   cost=lasso.prefix_cost + lasso.cycle_cost, verified=self.plan_verified)
+                   cost=lasso.prefix_cost + lasso.cycle_cost, holds=lasso.holds, verified=self.plan_verified)
         cell = self.start_cell
         self._record_visit(t, cell, start=True)
         z = cell_center(cell, self.env.cell_size)
@@ -262,13 +281,12 @@ class MissionPlanner:
         if self._mode is PlannerMode.GLOBAL_FALLBACK:
             if not entered:
                 return None
-            self._switch(t, self._livelock.on_cell(cell))
+            self._switch(t, self._livelock.on_cell(cell, self._p))
             if self._mode is PlannerMode.GLOBAL_FALLBACK:
                 fallback = self._livelock.fallback
                 if fallback is not None and cell in fallback.route:
                     return None  # still on the A* route: keep flying it
                 return self._fallback_route(t, cell)
-            self._livelock.detector.reset()
             return self._replan(t, z, cell)
         if not entered and self._sensed_at(t, cell) == self._sensed:
             return None
@@ -282,8 +300,12 @@ class MissionPlanner:
     def verification(self) -> dict[str, Any]:
         """What metrics.json reports about the mission (module docstring and `verify_visits`)."""
         checked = verify_visits(self.mission.formula, self._visits)
+        if self.holding:  # the run reads ∅ for ever from here: is visits·∅^ω a word of the formula?
+            checked["mission_satisfied"] = lasso_satisfies(self.mission.formula, self._visits, (frozenset(),))
+        episodes = self._livelock.episodes
         return {
             **checked,
+            "holding": self.holding,
             "plan_verified": self.plan_verified,
             "visits": [sorted(v) for v in self._visits],
             "cycles": self._cycles,
@@ -291,7 +313,9 @@ class MissionPlanner:
             "local_requests_served": [dict(s) for s in self._served],
             "local_requests_in_priority_order": self._in_priority_order,
             "replans": self._replans,
-            "livelocks_detected": len(self._livelocks),
+            "livelocks_detected": len(episodes),
+            "livelock_cells": [list(e.cell) for e in episodes],
+            "fallback_switches": self._livelock.switches,
             "replan_latency_p50_ms": percentile_ms(self._latencies, 50),
             "replan_latency_p99_ms": percentile_ms(self._latencies, 99),
         }
@@ -302,10 +326,10 @@ class MissionPlanner:
         """z and r are both in the goal's cell: leave the fallback or fine mode, then visit or serve."""
         self._goal = None
         if self._mode is PlannerMode.GLOBAL_FALLBACK:
-            self._switch(t, self._livelock.on_cell(goal.cell))
-            self._livelock.detector.reset()
+            self._switch(t, self._livelock.on_cell(goal.cell, self._p))
         elif self._mode is PlannerMode.FINE_RESOLUTION:
             self._switch(t, self._fine.on_cell(goal.cell))
+        self._livelock.detector.reset()
         if goal.kind is TargetKind.GLOBAL_REQUEST:
             self._p = self.product.advance(self._p, goal.cell)
             self._record_visit(t, goal.cell, start=False)
@@ -378,25 +402,24 @@ class MissionPlanner:
         pending = self._pending(t)
         rng = self.mission.sensor_range
         plan = local_step(self.env, self.product, self._p, cell, rng, pending, enabled)
-        if plan.kind is TargetKind.NONE and self.mission.fine_resolution:
+        if self.mission.fine_resolution and _short_of_cost_to_go(plan):
             fine = resolve(self.env, self.product, self._p, cell, z, rng, pending, enabled)
-            if fine is not None:
+            if fine is not None and fine.choice.cost < plan.choice.cost:
                 self._switch(t, self._fine.engage(fine, cell))
                 self._set_goal(fine.choice.kind, fine.target, fine.choice.local_request)
                 update = PlanUpdate(fine.cells, fine.cell_size, self.v_slow, self._mode.value)
                 self._replanned(t, cell, fine.choice.kind, fine.target, update)
                 return update
-        if self.mission.fallback:
-            switch = self._livelock.on_replan(cell, self._p, plan)
-            if switch is not None:
-                self._livelocks.add(self._p)
-                self._switch(t, switch)
-                return self._fallback_route(t, cell)
-        else:
-            reason = self._livelock.detector.observe(cell, self._p, plan)
-            if reason is not None and self._p not in self._livelocks:
-                self._livelocks.add(self._p)
-                self._emit(t, "livelock", reason=reason.value, cell=list(cell), product_state=_state(self._p))
+        episode, switch = self._livelock.on_replan(cell, self._p, plan)
+        if episode is not None:
+            self._emit(t, "livelock", reason=episode.reason.value, cell=list(cell), product_state=_state(self._p),
+                       cost_to_go=episode.cost_to_go, episode=len(self._livelock.episodes))
+        if switch is not None:
+            self._switch(t, switch)
+            return self._fallback_route(t, cell)
+        if plan.kind is TargetKind.HOLD and self._held != self._p:
+            self._held = self._p
+            self._emit(t, "hold", cell=list(plan.target), product_state=_state(self._p))
         if plan.kind is TargetKind.NONE or plan.target is None:
             self._goal = None
             self._call_event = self._emit(t, "no_route", cell=list(cell), product_state=_state(self._p),

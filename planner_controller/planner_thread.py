@@ -40,6 +40,9 @@ class Planner(Protocol):
     @property
     def finished(self) -> bool: ...
 
+    @property
+    def holding(self) -> bool: ...
+
 
 class PlannerThread:
     """Runs `planner.update` every `period` seconds on absolute deadlines (module docstring).
@@ -69,6 +72,7 @@ class PlannerThread:
         self._version = 0
         self._done = False  # the thread has ended
         self._finished = planner.finished
+        self._holding = planner.holding
         self._events: list[dict[str, Any]] = []
         self._thread = threading.Thread(target=self._run, name="planner", daemon=True)
         self.lateness: list[float] = []  # s, each wake-up's delay past its deadline
@@ -107,6 +111,12 @@ class PlannerThread:
         """Whether the planner's mission was finished after the last update."""
         with self._lock:
             return self._finished
+
+    @property
+    def holding(self) -> bool:
+        """Whether the planner held, only a safety obligation left, after the last update."""
+        with self._lock:
+            return self._holding
 
     def start(self) -> None:
         """Start the thread; its first update is one period from now."""
@@ -160,8 +170,10 @@ class PlannerThread:
         self.updates += 1
         events = self.planner.events()
         finished = self.planner.finished
+        holding = self.planner.holding
         with self._published:
             self._finished = finished
+            self._holding = holding
             self._events.extend(events)
             if update is not None:
                 self._latest = update

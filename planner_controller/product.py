@@ -8,10 +8,12 @@ Sources: thesis section 2.4 (T, P and F_P); Ulusoy & Belta, IJRR 2014 (energy fu
   length in cell steps. A request cell's self-loop has weight 1 (it re-reads the cell's label).
 - P: states (cell, q). (s, q) -> (s', q') when s -> s' in T and B reads L(s') from q to q'; the weight is
   that of s -> s'. The initial states fold in L(s0): {(s0, q') | q0 --L(s0)--> q'}. (s, q) is accepting
-  when q is. Accepting states that cannot reach themselves are removed, and so are the states from which
-  no accepting state is reachable (their energy is infinite).
-- Energy V(p): the least weight of a path from p to an accepting state (0 on accepting states), computed
-  by one reverse Dijkstra from a virtual sink joined to every accepting state by a 0-weight edge.
+  when q is. (s, q) *accepts by holding* when the vehicle can hold next to s in a cell without a global
+  label (`can_hold`) and q accepts the empty letter for ever (`Buchi.holds`): holding is a move, whose
+  word is ∅^ω (ltl.py, "Holding"). Accepting states that cannot reach themselves are removed, and so are
+  the states from which neither an accepting state nor a holding state is reachable (infinite energy).
+- Energy V(p): the least weight of a path from p to an accepting or a holding state (0 on those),
+  computed by one reverse Dijkstra from a virtual sink joined to each of them by a 0-weight edge.
 """
 
 from __future__ import annotations
@@ -23,9 +25,8 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 import networkx as nx
-import numpy as np
 
-from planner_controller.environment import Cell, Environment
+from planner_controller.environment import Cell, Environment, GoalFields
 from planner_controller.ltl import Buchi, EmptyLanguageError, Letter, check_propositions, translate
 
 ProductState = tuple[Cell, int]  # (cell of T, state of B)
@@ -43,36 +44,55 @@ class TransitionSystem:
     states: tuple[Cell, ...]  # the start cell first, then the other request cells in sorted order
     labels: Mapping[Cell, Letter]  # h_T: the global request names on each state's cell
     weights: Mapping[Cell, Mapping[Cell, int]]  # w_T: u -> v -> path length (cell steps)
+    fields: GoalFields  # the cost-to-go: path lengths from every cell to each request cell (cell steps)
+    holds: frozenset[Cell]  # states next to (or on) a cell without a global label, where the vehicle can hold
+
+
+def can_hold(env: Environment, cell: Cell) -> bool:
+    """Whether the vehicle at `cell` can hold in a cell with no global label: the cell itself or a free
+    face neighbour (holding there reads the empty letter for ever)."""
+    return not env.labels(cell) or any(not env.labels(n) for n in env.neighbours(cell))
 
 
 def build_transition_system(env: Environment, start: Cell) -> TransitionSystem:
-    """T for a start cell: request-avoiding obstacle-aware path lengths between its states."""
+    """T for a start cell: request-avoiding obstacle-aware path lengths between its states.
+
+    One distance field per request cell, to it, with the request cells as sinks: its value at another state
+    is that edge's weight, and its value at any cell is the receding horizon's cost-to-go.
+    """
     start = env.check_start(start)
     requests = sorted(env.global_request_cells())
     sinks = frozenset(requests)
     states = (start, *[c for c in requests if c != start])
+    fields = env.goal_fields(requests, sinks)
     weights: dict[Cell, Mapping[Cell, int]] = {}
     for u in states:
-        field = env.distance_field(u, sinks)
-        out = {v: int(field[v]) for v in requests if v != u and np.isfinite(field[v])}
+        out = {v: int(d) for v in requests if v != u and math.isfinite(d := fields.distance(u, v))}
         if u in sinks:
             out[u] = 1
         weights[u] = MappingProxyType(dict(sorted(out.items())))
     labels = {s: env.labels(s) for s in states}
-    return TransitionSystem(start, states, MappingProxyType(labels), MappingProxyType(weights))
+    holds = frozenset(s for s in states if can_hold(env, s))
+    return TransitionSystem(start, states, MappingProxyType(labels), MappingProxyType(weights), fields, holds)
 
 
 @dataclass(frozen=True)
 class Lasso:
-    """An accepting run prefix·cycle^ω of P. `prefix_word`/`cycle_word` are the letters it reads, ready
-    for `ltl.lasso_satisfies`; the first letter is L(s0)."""
+    """An accepting run prefix·cycle^ω of P, or a prefix then a hold (`holds`). `prefix_word`/`cycle_word`
+    are the letters it reads, ready for `ltl.lasso_satisfies`; the first letter is L(s0)."""
 
     prefix: tuple[ProductState, ...]  # from the start state, up to (excluding) the first cycle state
-    cycle: tuple[ProductState, ...]  # starts at an accepting state; its last state returns to cycle[0]
+    cycle: tuple[ProductState, ...]  # starts at an accepting state; its last state returns to cycle[0];
+    # () when the run ends by holding after the prefix's last state (its cycle word is then (∅,))
     prefix_cost: int  # cell steps
     cycle_cost: int  # cell steps
     prefix_word: tuple[Letter, ...]
     cycle_word: tuple[Letter, ...]
+
+    @property
+    def holds(self) -> bool:
+        """Whether the run ends by holding (reading ∅ for ever) after its prefix."""
+        return not self.cycle
 
     @property
     def cells(self) -> tuple[Cell, ...]:
@@ -111,6 +131,7 @@ class Product:
     buchi: Buchi
     initial: tuple[ProductState, ...]  # sorted by (energy, state)
     accepting: frozenset[ProductState]
+    holding: frozenset[ProductState]  # the states that accept by holding (module docstring)
     edges: Mapping[ProductState, tuple[tuple[ProductState, int], ...]]  # p -> ((p', weight), ...), sorted
     energies: Mapping[ProductState, int]  # V(p), cell steps
 
@@ -133,6 +154,10 @@ class Product:
     def energy(self, p: ProductState) -> float:
         """V(p) in cell steps: 0 on accepting states, inf for a state not in the pruned product."""
         return self.energies.get(p, math.inf)
+
+    def holds(self, p: ProductState) -> bool:
+        """Whether the mission is accepted by holding from p on (only a safety obligation is left)."""
+        return p in self.holding
 
     def initial_state(self) -> ProductState:
         """The initial state of least energy (ties: the smallest state)."""
@@ -171,16 +196,16 @@ class Product:
             total = to[f] + back[f]
             if best is None or total < best[0]:
                 best = (total, f, [f, *reversed(chain)], back[f])
-        if best is None:
-            raise PlanningError(f"no accepting cycle is reachable from {p0}")
-        _, f, cycle, cycle_cost = best
-        prefix = []
-        node = f
-        while node != p0:
-            node = parent[node]
-            prefix.append(node)
-        prefix.reverse()
+        hold = min(((to[h], h) for h in self.holding if h in to), default=None)
         labels = self.ts.labels
+        if hold is not None and (best is None or hold[0] <= best[0]):
+            # holding costs no more steps: the run ends in h and reads ∅ for ever
+            prefix = self._path(parent, p0, hold[1])
+            return Lasso(tuple(prefix), (), hold[0], 0, tuple(labels[p[0]] for p in prefix), (frozenset(),))
+        if best is None:
+            raise PlanningError(f"no accepting cycle and no holding state is reachable from {p0}")
+        _, f, cycle, cycle_cost = best
+        prefix = self._path(parent, p0, f)[:-1]
         return Lasso(
             prefix=tuple(prefix),
             cycle=tuple(cycle),
@@ -189,6 +214,14 @@ class Product:
             prefix_word=tuple(labels[p[0]] for p in prefix),
             cycle_word=tuple(labels[p[0]] for p in cycle),
         )
+
+    @staticmethod
+    def _path(parent: Mapping[ProductState, ProductState], p0: ProductState, end: ProductState) -> list[ProductState]:
+        """The states of a shortest path p0 .. end (both included) from a Dijkstra's predecessor map."""
+        path = [end]
+        while path[-1] != p0:
+            path.append(parent[path[-1]])
+        return path[::-1]
 
 
 def build_product(env: Environment, start: Cell, formula: str) -> Product:
@@ -223,11 +256,13 @@ def product_of(ts: TransitionSystem, buchi: Buchi) -> Product:
         if len(component) > 1:
             cyclic |= component
     cyclic |= {p for p in graph if graph.has_edge(p, p)}
-    graph.remove_nodes_from(accepting - cyclic)
+    holding = {p for p in graph if p[1] in buchi.holds and p[0] in ts.holds}
+    graph.remove_nodes_from(accepting - cyclic - holding)
     accepting &= cyclic
-    # Energy: one reverse Dijkstra; seeding every accepting state at 0 is the virtual sink's first step.
+    # Energy: one reverse Dijkstra; seeding every accepting and holding state at 0 is the virtual sink's
+    # first step.
     reverse = {p: [(u, graph[u][p]["weight"]) for u in graph.predecessors(p)] for p in graph}
-    energies, _ = _dijkstra(reverse, {f: 0 for f in accepting})
+    energies, _ = _dijkstra(reverse, {f: 0 for f in accepting | holding})
     graph.remove_nodes_from([p for p in list(graph) if p not in energies])
     alive_initial = sorted((p for p in initial if p in energies), key=lambda p: (energies[p], p))
     if not alive_initial:
@@ -240,6 +275,7 @@ def product_of(ts: TransitionSystem, buchi: Buchi) -> Product:
         buchi=buchi,
         initial=tuple(alive_initial),
         accepting=frozenset(accepting),
+        holding=frozenset(holding),
         edges=MappingProxyType(edges),
         energies=MappingProxyType(dict(energies)),
     )

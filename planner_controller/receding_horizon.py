@@ -1,4 +1,4 @@
-"""The receding-horizon local step of Ulusoy & Belta (IJRR 2014), in 3D.
+"""The receding-horizon local step of Ulusoy & Belta (IJRR 2014), in 3D, on an obstacle-aware cost-to-go.
 
 Sources: thesis section 3.2 and figure 6; Ulusoy & Belta 2014 (algorithm "local planning"); `shared/MATH.md`,
 "Planning", "Local step".
@@ -10,15 +10,39 @@ At every replan, with the vehicle in cell c and the product automaton in state p
 2. Serviceable local requests: the sensed ones (cell in the window) whose name the local specification
    enables. If some are reachable, the target is the nearest cell among those of the highest priority
    (lowest number).
-3. Otherwise, for each successor p' of p allowed by the progress rule (V(p') < V(p), unless V(p) = 0):
-   if cell(p') is in the window it is the target, scored local distance + V(p'); else every boundary cell
-   b is, scored local distance + |b - cell(p')|_1 + V(p'). The least score wins.
-4. Routes avoid every request cell but their own target: request cells are entered only as a target, so
-   one breadth-first search per replan, with the request cells as sinks, gives every distance needed.
+3. Otherwise, when p accepts by holding (product.py: only a safety obligation is left), the target is the
+   nearest window cell without a request, and the vehicle holds there (kind HOLD).
+4. Otherwise, for each successor p' of p allowed by the progress rule (V(p') < V(p), unless V(p) = 0):
+   cell(p') itself when the window reaches it, scored local(c, cell(p')) + V(p'); and every boundary cell
+   b, scored local(c, b) + d(b, cell(p')) + V(p'). The least score wins.
+5. Routes avoid every request cell but their own target: request cells are entered only as a target, so
+   one breadth-first search per replan, with the request cells as sinks, gives every local distance.
 
-Ties are broken by (score, kind, cell, Büchi state) so that a replan is deterministic. The result is a
-route for the controller: face-adjacent free cells from c to the target (just [c] when the target is c,
-a product self-loop that re-reads c's label).
+d(x, g) is the length of a shortest free path from x to the request cell g in the known environment that
+enters no other global request cell: the same sinks as the weights of the transition system (a grid path
+a -> b that crosses the request cell c is the path a -> c -> b of T), so the product T ⊗ B plans on the same
+paths as the product of the free grid with the automaton. It is one distance field per global request cell,
+computed offline (`TransitionSystem.fields`).
+
+Why the local step cannot live-lock in a static known world. Let J(c, p) = min over allowed p' of
+d(c, cell(p')) + V(p'), the known cost-to-go (`cost_to_go`), and assume no sensed local request and no
+fine-resolution region in the window (both are unknown to d: they are what the fallback and the fine
+resolver are for). (i) Every score is >= J(c, p): a window path is a free path, so local(c, x) >= d(c, x),
+and d(c, b) + d(b, g) >= d(c, g) because b carries no request (a path through b is a path to g).
+(ii) The least score equals J(c, p): take a shortest path from c to g = cell(p'). If it stays in the
+window, local(c, g) is its length. If it leaves the window, the cell before it first leaves is a boundary
+cell b (a step changes one coordinate by one, and the clipped faces are the grid's, which no path
+crosses), its prefix lies in the window and enters no request cell, so local(c, b) + d(b, g) = d(c, g).
+(iii) J strictly decreases by >= 1 per cell entered: the route runs along a shortest window path to the
+chosen target x with local(c, x) + d(x, g) = d(c, g) (d(g, g) = 0), so its next cell c1 has
+d(c1, g) <= d(c, g) - 1, and J(c1, p) <= J(c, p) - 1. J is a non-negative integer, so within J(c, p)
+cells the vehicle enters cell(p'), and the product advances to p' with V(p') < V(p) unless p is
+accepting (the progress rule): V reaches 0, an accepting or a holding state, in finitely many visits, and
+from an accepting state again, so the run is accepting. Ties are broken by (score, kind, cell, Büchi
+state), which makes every replan deterministic.
+
+The result is a route for the controller: face-adjacent free cells from c to the target (just [c] when the
+target is c: a hold, or a product self-loop that re-reads c's label).
 """
 
 from __future__ import annotations
@@ -31,7 +55,7 @@ from enum import Enum
 
 import numpy as np
 
-from planner_controller.environment import FACE_STEPS, Cell, Environment, LocalRequest, add, manhattan
+from planner_controller.environment import FACE_STEPS, Cell, Environment, GoalFields, LocalRequest, add
 from planner_controller.product import Product, ProductState
 
 
@@ -58,7 +82,8 @@ class TargetKind(Enum):
 
     LOCAL_REQUEST = "local_request"  # a serviceable local request
     GLOBAL_REQUEST = "global_request"  # cell(p') of a product successor, inside the window
-    BOUNDARY = "boundary"  # a boundary cell toward cell(p') outside the window
+    BOUNDARY = "boundary"  # a boundary cell on the way to cell(p')
+    HOLD = "hold"  # a cell without a request to stay in: the mission accepts by holding
     NONE = "none"  # no target is reachable inside the window
 
 
@@ -99,14 +124,16 @@ class Goals:
     """What the local step may aim at in one replan, before any distance is known.
 
     Shared by the coarse local step and the fine-resolution resolver, which score them with their own
-    distances.
+    local distances and the same cost-to-go d.
     """
 
     local: tuple[tuple[LocalRequest, ...], ...]  # serviceable local requests, by priority level (urgent first)
-    inside: tuple[tuple[ProductState, float], ...]  # allowed successors p' with cell(p') in the window, V(p')
-    outside: tuple[tuple[ProductState, float], ...]  # allowed successors outside the window, V(p')
+    successors: tuple[tuple[ProductState, float], ...]  # allowed successors p' and V(p'), sorted
+    hold: bool  # p accepts by holding: stay in a cell without a request
     boundary: tuple[Cell, ...]  # free boundary cells that carry no request, sorted
     sinks: frozenset[Cell]  # request cells in the window: entered only as a target
+    cost_to_go: float  # cells: J(c, p), the known cost-to-go from the window's centre (inf: none)
+    heading: ProductState | None  # the allowed successor that achieves J(c, p)
 
 
 @dataclass(frozen=True)
@@ -115,9 +142,10 @@ class Choice:
 
     kind: TargetKind
     target: Cell | None  # the coarse cell to reach (None for NONE)
-    product_target: ProductState | None  # p' the plan heads for (for NONE: the best one by |.|_1 + V)
+    product_target: ProductState | None  # p' the plan heads for (for NONE: the one that achieves J(c, p))
     local_request: LocalRequest | None
-    cost: float  # cells: the score of the target (local distance for a local request), inf for NONE
+    cost: float  # cells: the score of the target (local distance for a local request or a hold), inf for NONE
+    cost_to_go: float = math.inf  # cells: J(c, p) of the replan's cell (module docstring)
 
 
 @dataclass(frozen=True)
@@ -146,6 +174,23 @@ def progress_allowed(product: Product, p: ProductState, q: ProductState) -> bool
     return math.isfinite(vq) and (vp == 0 or vq < vp)
 
 
+def allowed_successors(product: Product, p: ProductState) -> tuple[tuple[ProductState, float], ...]:
+    """The successors p' of p that the progress rule allows, with V(p'), sorted."""
+    return tuple((q, product.energy(q)) for q in product.successors(p) if progress_allowed(product, p, q))
+
+
+def cost_to_go(product: Product, p: ProductState, cell: Cell) -> tuple[float, ProductState | None]:
+    """J(cell, p) = min over allowed p' of d(cell, cell(p')) + V(p') (cells), and the p' that achieves it
+    (ties: the smallest state); (inf, None) when no allowed successor is reachable. 0 when p accepts by
+    holding."""
+    if product.holds(p):
+        return 0.0, None
+    fields = product.ts.fields
+    scored = [(fields.distance(cell, q[0]) + v, q) for q, v in allowed_successors(product, p)]
+    best = min(scored, default=(math.inf, None))
+    return (best[0], best[1]) if math.isfinite(best[0]) else (math.inf, None)
+
+
 def goals(
     env: Environment,
     product: Product,
@@ -155,7 +200,7 @@ def goals(
     local_requests: Sequence[LocalRequest],
     enabled: frozenset[str],
 ) -> Goals:
-    """The candidate targets of one replan (steps 1-3 of the module docstring, without distances).
+    """The candidate targets of one replan (steps 1-4 of the module docstring, without local distances).
 
     `free` are the window's free cells; `local_requests` are the requests active and not yet served;
     `enabled` is the local specification's enabled set.
@@ -165,47 +210,49 @@ def goals(
     levels: dict[int, list[LocalRequest]] = {}
     for r in serviceable:
         levels.setdefault(r.priority, []).append(r)
-    inside: list[tuple[ProductState, float]] = []
-    outside: list[tuple[ProductState, float]] = []
-    for q in product.successors(p):
-        if progress_allowed(product, p, q):
-            (inside if window.contains(q[0]) else outside).append((q, product.energy(q)))
     sinks = frozenset(c for c in env.global_request_cells() if window.contains(c)) | {r.cell for r in sensed}
     boundary = tuple(sorted(c for c in free if window.is_boundary(c) and c not in sinks))
-    return Goals(tuple(tuple(v) for _, v in sorted(levels.items())), tuple(inside), tuple(outside), boundary, sinks)
+    known, heading = cost_to_go(product, p, window.center)
+    return Goals(tuple(tuple(v) for _, v in sorted(levels.items())), allowed_successors(product, p),
+                 product.holds(p), boundary, sinks, known, heading)
 
 
-def choose(goals: Goals, center: Cell, distance: Mapping[Cell, float]) -> Choice:
-    """Select the target from the goals, given local distances (cells; a missing cell is unreachable)."""
+def choose(goals: Goals, distance: Mapping[Cell, float], fields: GoalFields) -> Choice:
+    """Select the target from the goals, given local distances (cells; a missing cell is unreachable) and
+    the cost-to-go d to each request cell."""
+    known = goals.cost_to_go
     for level in goals.local:
         reachable = [(distance[r.cell], r.cell, r) for r in level if r.cell in distance]
         if reachable:
             d, cell, req = min(reachable, key=lambda x: (x[0], x[1]))
-            return Choice(TargetKind.LOCAL_REQUEST, cell, None, req, d)
+            return Choice(TargetKind.LOCAL_REQUEST, cell, None, req, d, known)
+    if goals.hold:
+        spots = [(d, cell) for cell, d in distance.items() if cell not in goals.sinks]
+        if spots:
+            d, cell = min(spots)
+            return Choice(TargetKind.HOLD, cell, None, None, d, known)
     best: tuple[tuple[float, int, Cell, int], Choice] | None = None
 
     def offer(score: float, kind: TargetKind, cell: Cell, q: ProductState) -> None:
         nonlocal best
         key = (score, 0 if kind is TargetKind.GLOBAL_REQUEST else 1, cell, q[1])
         if best is None or key < best[0]:
-            best = (key, Choice(kind, cell, q, None, score))
+            best = (key, Choice(kind, cell, q, None, score, known))
 
-    for q, v in goals.inside:
+    reach = np.array([distance.get(b, math.inf) for b in goals.boundary])
+    seen = np.isfinite(reach)
+    cells = tuple(np.array(goals.boundary, dtype=np.intp)[seen].T) if seen.any() else None
+    for q, v in goals.successors:
         if q[0] in distance:
             offer(distance[q[0]] + v, TargetKind.GLOBAL_REQUEST, q[0], q)
-    if goals.outside and goals.boundary:
-        cells = np.array(goals.boundary)
-        reach = np.array([distance.get(b, math.inf) for b in goals.boundary])
-        if np.isfinite(reach).any():
-            for q, v in goals.outside:
-                scores = reach + np.abs(cells - np.array(q[0])).sum(axis=1) + v
-                i = int(np.argmin(scores))
-                offer(float(scores[i]), TargetKind.BOUNDARY, goals.boundary[i], q)
+        if cells is not None:
+            scores = reach[seen] + fields.distances(cells, q[0]) + v
+            i = int(np.argmin(scores))  # the first of equal scores: the smallest cell (boundary is sorted)
+            if math.isfinite(scores[i]):
+                offer(float(scores[i]), TargetKind.BOUNDARY, (int(cells[0][i]), int(cells[1][i]), int(cells[2][i])), q)
     if best is not None:
         return best[1]
-    allowed = goals.inside + goals.outside
-    heading = min(allowed, key=lambda qv: (manhattan(center, qv[0][0]) + qv[1], qv[0])) if allowed else None
-    return Choice(TargetKind.NONE, None, None if heading is None else heading[0], None, math.inf)
+    return Choice(TargetKind.NONE, None, goals.heading, None, math.inf, known)
 
 
 def window_search(
@@ -260,6 +307,6 @@ def local_step(
     free = window.free_cells(env)
     g = goals(env, product, p, window, free, local_requests, enabled)
     dist, parent = window_search(free, cell, g.sinks)
-    choice = choose(g, cell, dist)
+    choice = choose(g, dist, product.ts.fields)
     route = () if choice.target is None else trace(parent, cell, choice.target)
     return LocalPlan(route, choice)

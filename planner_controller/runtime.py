@@ -302,7 +302,7 @@ class FlightRun:
         if self.source.finished:
             return ExitStatus.GOAL
         if self.sim_time >= self.scenario.run.duration - 1e-9:
-            return ExitStatus.TIMEOUT
+            return ExitStatus.HELD_SAFE if self.source.holding else ExitStatus.TIMEOUT
         return ExitStatus.RUNNING
 
     def control(self, k: int, t: float, r: np.ndarray, r_dot: np.ndarray, att) -> Command:
@@ -411,7 +411,7 @@ class FlightRun:
             if state is not None:
                 self.status = self.check(state)
             elif self.sim_time >= self.scenario.run.duration:
-                self.status = ExitStatus.TIMEOUT
+                self.status = ExitStatus.HELD_SAFE if self.source.holding else ExitStatus.TIMEOUT
 
 
 def make_planner(scenario: Scenario):

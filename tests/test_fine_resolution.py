@@ -51,7 +51,9 @@ def test_fine_route_through_a_cell_blocked_at_coarse_resolution(region: FineRegi
     product = build_product(env, START, "F goal")
     p = product.initial_state()
     coarse = local_step(env, product, p, START, 3)
-    assert coarse.kind is TargetKind.NONE  # the goal is in the window but the window has no way to it
+    # the goal is in the window, 3 cells away through the fine region, but the coarse window can only head
+    # for the gap at y = 6: its best score falls short of the known cost-to-go
+    assert coarse.choice.cost_to_go == 3 and coarse.choice.cost > coarse.choice.cost_to_go
     route = resolve(env, product, p, START, POSITION, 3)
     assert route is not None
     r = region.refinement
@@ -70,11 +72,12 @@ def test_fine_route_through_a_cell_blocked_at_coarse_resolution(region: FineRegi
 
 def test_no_route_without_refinement() -> None:
     # The same wall with a plain obstacle in place of the fine region: the goal is still reachable (the gap
-    # at y = 6), but neither the coarse window nor the resolver has a way.
+    # at y = 6), and the coarse window heads for it at the known cost-to-go; the resolver has nothing to do.
     env = _world(None)
     product = build_product(env, START, "F goal")
     p = product.initial_state()
-    assert local_step(env, product, p, START, 3).kind is TargetKind.NONE
+    coarse = local_step(env, product, p, START, 3)
+    assert coarse.kind is TargetKind.BOUNDARY and coarse.choice.cost == coarse.choice.cost_to_go == 5 + 3 + 5
     assert refinement_near(env, Window.around(env, START, 3)) is None
     assert resolve(env, product, p, START, POSITION, 3) is None
 

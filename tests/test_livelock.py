@@ -7,7 +7,7 @@ from itertools import pairwise
 import numpy as np
 import pytest
 
-from planner_controller.environment import Box, Environment, manhattan
+from planner_controller.environment import Box, Environment, LocalRequest, manhattan
 from planner_controller.livelock import (
     LivelockDetector,
     LivelockParams,
@@ -18,14 +18,21 @@ from planner_controller.livelock import (
 from planner_controller.product import build_product
 from planner_controller.receding_horizon import Choice, LocalPlan, PlannerMode, TargetKind, local_step
 
-# The trap: a cup opening west, its bottom at x = 10, the goal east of it. With a sensing range of 3 the
-# best boundary cell seen from (6, 7) lies in the cup, and from (7, 7) the best one lies behind: the
-# local step alone moves back and forth (thesis figures 7 and 8).
+# The trap: a cup opening west, its bottom at x = 10, the goal east of it. With a sensing range of 3 and
+# the Manhattan distance as the cost-to-go, the best boundary cell seen from (6, 7) lay in the cup, and from
+# (7, 7) the best one lay behind: the local step moved back and forth (thesis figures 7 and 8). On the
+# obstacle-aware cost-to-go it flies around the cup on a shortest path.
 GOAL = (16, 7, 0)
 START = (2, 7, 0)
 CUP = [Box((10, 3, 0), (10, 11, 0)), Box((4, 3, 0), (10, 3, 0)), Box((4, 11, 0), (10, 11, 0))]
 TRAP = Environment((20, 15, 1), obstacle_boxes=CUP, global_requests={"goal": [GOAL]})
 RANGE = 3
+# What the known map cannot foresee: a wall at x = 10 with gaps at y = 1 and y = 7, and a local request the
+# local specification never enables parked in the gap at y = 7, on the shortest way. Routes must not cross
+# it, d does not know it: the receding horizon alone moves back and forth in front of it.
+PARKED = LocalRequest("assist", (10, 7, 0), 0.0)
+GAPS = [Box((10, 0, 0), (10, 0, 0)), Box((10, 2, 0), (10, 6, 0)), Box((10, 8, 0), (10, 14, 0))]
+BLOCKED = Environment((20, 15, 1), obstacle_boxes=GAPS, global_requests={"goal": [GOAL]}, local_requests=[PARKED])
 
 
 def fly(env: Environment, supervisor: LivelockSupervisor | None, steps: int = 80):
@@ -38,14 +45,14 @@ def fly(env: Environment, supervisor: LivelockSupervisor | None, steps: int = 80
     switches = []
     for _ in range(steps):
         if supervisor is not None and supervisor.mode is PlannerMode.GLOBAL_FALLBACK:
-            switch = supervisor.on_cell(cell)
+            switch = supervisor.on_cell(cell, p)
             if switch:
                 switches.append(switch)
         if supervisor is not None and supervisor.mode is PlannerMode.GLOBAL_FALLBACK:
             route = supervisor.route_from(cell)
         else:
-            plan = local_step(env, product, p, cell, RANGE)
-            switch = supervisor.on_replan(cell, p, plan) if supervisor is not None else None
+            plan = local_step(env, product, p, cell, RANGE, env.local_requests, frozenset())
+            _, switch = supervisor.on_replan(cell, p, plan) if supervisor is not None else (None, None)
             if switch:
                 switches.append(switch)
                 route = supervisor.route_from(cell)
@@ -53,7 +60,7 @@ def fly(env: Environment, supervisor: LivelockSupervisor | None, steps: int = 80
                 route = plan.route
         assert len(route) >= 2, "stuck"
         cell = route[1]
-        assert env.is_free(cell)
+        assert env.is_free(cell) and cell not in env.request_cells() - {GOAL}
         visited.append(cell)
         if cell == GOAL:
             p = product.advance(p, cell)
@@ -61,34 +68,38 @@ def fly(env: Environment, supervisor: LivelockSupervisor | None, steps: int = 80
     return visited, False, switches
 
 
-def test_receding_horizon_alone_live_locks_in_the_trap() -> None:
+def test_receding_horizon_alone_flies_around_the_trap_on_a_shortest_path() -> None:
     visited, reached, _ = fly(TRAP, supervisor=None)
+    assert reached
+    assert len(visited) - 1 == TRAP.shortest_path_length(START, GOAL)
+
+
+def test_receding_horizon_alone_live_locks_in_front_of_an_unforeseen_blocker() -> None:
+    visited, reached, _ = fly(BLOCKED, supervisor=None)
     assert not reached
-    tail = visited[-10:]
-    assert set(tail) == {(6, 7, 0), (7, 7, 0)}  # back and forth between two cells
+    assert set(visited[-10:]) == {(6, 7, 0), (7, 7, 0)}  # back and forth between two cells
 
 
-def test_fallback_gets_out_of_the_trap_and_resumes_the_receding_horizon() -> None:
-    supervisor = LivelockSupervisor(TRAP)
-    visited, reached, switches = fly(TRAP, supervisor)
+def test_fallback_gets_past_the_blocker_in_one_episode_and_resumes_the_receding_horizon() -> None:
+    supervisor = LivelockSupervisor(BLOCKED, build_product(BLOCKED, START, "F goal"))
+    visited, reached, switches = fly(BLOCKED, supervisor)
     assert reached
     assert [(s.previous, s.mode) for s in switches] == [
         (PlannerMode.RECEDING_HORIZON, PlannerMode.GLOBAL_FALLBACK),
         (PlannerMode.GLOBAL_FALLBACK, PlannerMode.RECEDING_HORIZON),
     ]
+    assert supervisor.switches == 2
+    (episode,) = supervisor.episodes
     enter, leave = switches
-    assert enter.reason == LivelockReason.REPEATED_STATE.value and enter.cell == (6, 7, 0)
-    # The fallback hands back once the vehicle is closer to the goal than d* (thesis section 5.4), which is
-    # outside the cup, not at the goal.
-    assert leave.reason == "left_trap" and leave.cell != GOAL
-    assert manhattan(leave.cell, GOAL) < manhattan((9, 7, 0), GOAL)
-    assert leave.cell[0] > 10 or not (3 <= leave.cell[1] <= 11)
-    shortest = TRAP.shortest_path_length(START, GOAL)
-    assert len(visited) - 1 < 2 * shortest
-
-
+    assert enter.reason == LivelockReason.REPEATED_STATE.value and enter.cell == episode.cell == (6, 7, 0)
+    # The fallback hands back once the cost-to-go is strictly below its value at the detection, and the rest
+    # of its route is too: past the wall, not in front of the blocker where d alone already drops.
+    assert leave.reason == "left_trap" and leave.cell != GOAL and leave.cell[0] > 10
+    assert BLOCKED.shortest_path_length(leave.cell, GOAL) < episode.cost_to_go == 9
+    around = len(global_route(BLOCKED, START, GOAL, frozenset({PARKED.cell}))) - 1  # 26 steps, through y = 1
+    assert len(visited) - 1 <= around + 4  # plus the way back and forth before the detection
 def _plan(cost: float, target=(1, 0, 0), heading=((9, 9, 0), 1), kind=TargetKind.BOUNDARY) -> LocalPlan:
-    return LocalPlan(((0, 0, 0), target), Choice(kind, target, heading, None, cost))
+    return LocalPlan(((0, 0, 0), target), Choice(kind, target, heading, None, cost, cost))
 
 
 def test_detector_no_progress_after_patience_replans() -> None:
@@ -108,24 +119,30 @@ def test_detector_repeated_cell_and_product_state() -> None:
     assert detector.observe((1, 0, 0), p, _plan(5)) is LivelockReason.REPEATED_STATE
 
 
+P0 = ((0, 0, 0), 0)
+
+
 @pytest.mark.parametrize(
-    ("plan", "expected"),
+    ("plan", "state", "expected"),
     [
-        (_plan(1.0, kind=TargetKind.LOCAL_REQUEST, heading=None), None),  # a detour to serve: memory cleared
-        (_plan(5.0, heading=((8, 8, 0), 2)), None),  # a new product successor: a new leg
+        (_plan(1.0, kind=TargetKind.LOCAL_REQUEST, heading=None), P0, None),  # a detour to serve: memory cleared
+        (_plan(5.0), ((8, 8, 0), 2), None),  # a new product state: a new leg
+        (_plan(5.0, heading=((8, 8, 0), 2)), P0, False),  # another heading in the same state: not a new leg
         (
             LocalPlan((), Choice(TargetKind.NONE, None, ((9, 9, 0), 1), None, float("inf"))),
+            P0,
             LivelockReason.NO_LOCAL_ROUTE,
         ),
     ],
 )
-def test_detector_resets_and_no_route(plan: LocalPlan, expected) -> None:
+def test_detector_resets_and_no_route(plan: LocalPlan, state, expected) -> None:
     detector = LivelockDetector()
-    p = ((0, 0, 0), 0)
-    detector.observe((1, 0, 0), p, _plan(5))
-    detector.observe((2, 0, 0), p, _plan(4))
-    assert detector.observe((3, 0, 0), p, plan) is expected
-    assert detector.observe((1, 0, 0), p, _plan(5)) is (LivelockReason.REPEATED_STATE if expected else None)
+    detector.observe((1, 0, 0), P0, _plan(5))
+    detector.observe((2, 0, 0), P0, _plan(4))
+    assert detector.observe((3, 0, 0), state, plan) is (expected or None)
+    # the memory of (1, 0, 0) survives unless the plan started afresh
+    again = LivelockReason.REPEATED_STATE if expected is not None else None
+    assert detector.observe((1, 0, 0), P0, _plan(5)) is again
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

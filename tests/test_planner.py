@@ -205,27 +205,18 @@ def test_narrow_passage_visits_the_requests_in_the_formulas_order(formula, visit
     assert flight.of("finished")[0]["reason"] == "decided"
 
 
-def test_trap_live_locks_without_the_fallback():
-    flight = flown("trap", fallback=False)
-    assert flight.t_end > 119.0 and not flight.planner.finished
-    assert flight.verification["visits"] == [[]]  # the goal is never visited
-    (livelock,) = flight.of("livelock")
-    assert livelock["reason"] == "repeated_state" and livelock["t"] < 20.0
-    assert not flight.of("mode_switch")
-    late = {cell_of(z, 1.0) for t, z, _ in flight.calls if t > 60.0}
-    assert late <= {(6, 7, 1), (7, 7, 1)}  # back and forth at the mouth of the cup
-
-
-def test_trap_completes_with_the_fallback():
-    flight = flown("trap")
+@pytest.mark.parametrize("fallback", [False, True])
+def test_trap_completes_on_a_shortest_path_without_a_live_lock(fallback):
+    # With the Manhattan distance as the cost-to-go the cup live-locked the receding horizon (thesis figures
+    # 7 and 8) and needed the fallback; on the obstacle-aware cost-to-go it flies around the cup.
+    flight = flown("trap", fallback=fallback)
     assert flight.planner.finished and flight.verification["visits"] == [[], ["goal"]]
-    switches = [(e["previous"], e["mode"], e["reason"]) for e in flight.of("mode_switch")]
-    assert switches == [("receding_horizon", "global_fallback", "repeated_state"),
-                        ("global_fallback", "receding_horizon", "left_trap")]
-    modes = [u.mode for _, _, u in flight.updates]
-    assert "global_fallback" in modes and modes[-1] == "receding_horizon"
-    assert flight.verification["livelocks_detected"] == 1
-    assert flight.t_end < 80.0
+    assert not flight.of("livelock") and not flight.of("mode_switch")
+    assert flight.verification["livelocks_detected"] == 0 == flight.verification["fallback_switches"]
+    env = flight.planner.env
+    cells = [cell_of(z, 1.0) for _, z, _ in flight.calls] + [(16, 7, 1)]
+    entered = [c for c, d in zip(cells, cells[1:], strict=False) if c != d]
+    assert len(entered) == env.shortest_path_length((2, 7, 1), (16, 7, 1))
 
 
 def test_fine_area_is_flown_slowly_on_fine_cells_and_left_at_normal_speed():
@@ -301,7 +292,9 @@ def test_the_event_log_alone_verifies_the_run(name):
     result = flight.verification
     assert checked == {k: result[k] for k in ("mission_consistent", "mission_satisfied")}
     plan = flight.of("plan")[0]
-    assert plan["verified"] is True and plan["cycle"]
+    # a lasso: a cycle, or a hold reading the empty letter for ever (the co-safe missions: nothing is left)
+    assert plan["verified"] is True and bool(plan["cycle"]) != plan["holds"]
+    assert plan["holds"] is (name in ("narrow_passage", "fine_area", "trap"))
 
 
 # ---- the planner's rules on a small world ----------------------------------------------------------------
@@ -413,6 +406,7 @@ class FakePlanner:
         self.times: list[float] = []
         self.seen: list[float] = []
         self.finished = False
+        self.holding = False
         self.done = threading.Event()
 
     def update(self, t, z, r):

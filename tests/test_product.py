@@ -70,11 +70,12 @@ def test_product_and_energy_by_hand() -> None:
 def test_global_plan_by_hand_and_checked_by_spot() -> None:
     product = build_product(STRIP, S, SEQUENCE)
     plan = product.global_plan()
-    # s -> c -> a -> c -> b (2 + 1 + 1 + 5 = 9), then b's self-loop (1).
+    # s -> c -> a -> c -> b (2 + 1 + 1 + 5 = 9), then a hold next to b: nothing is left to do, and holding
+    # costs less than b's self-loop (1).
     assert plan.cells == (S, C, A, C, B)
-    assert (plan.prefix_cost, plan.cycle_cost) == (9, 1)
-    assert plan.prefix_word == (frozenset(), {"c"}, {"a"}, {"c"})
-    assert plan.cycle_word == ({"b"},)
+    assert (plan.prefix_cost, plan.cycle_cost) == (9, 0) and plan.holds
+    assert plan.prefix_word == (frozenset(), {"c"}, {"a"}, {"c"}, {"b"})
+    assert plan.cycle_word == (frozenset(),)
     assert ltl.lasso_satisfies(SEQUENCE, plan.prefix_word, plan.cycle_word)
     assert not ltl.lasso_satisfies("F(b & F a)", plan.prefix_word, plan.cycle_word)
 
@@ -105,7 +106,9 @@ def test_energy_solves_bellman_and_accepting_states_are_cyclic(world: Environmen
     product = build_product(world, start, formula)
     graph = nx.DiGraph([(p, q) for p in product.states for q in product.successors(p)])
     for p in product.states:
-        if p in product.accepting:
+        if p in product.holding:
+            assert product.energy(p) == 0 and p[1] in product.buchi.holds
+        elif p in product.accepting:
             assert product.energy(p) == 0
             assert any(nx.has_path(graph, q, p) for q in product.successors(p))  # pruning kept only cyclic ones
         else:

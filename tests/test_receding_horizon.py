@@ -96,7 +96,8 @@ def test_window_is_a_cube_in_three_dimensions() -> None:
 def test_progress_rule_refuses_a_successor_that_does_not_lower_the_energy() -> None:
     # F(a & F b): b is next to the start but visiting it first does not lower the energy, while a is
     # inside the window yet unreachable in it (the wall's gap at y = 8 is outside). The local step must
-    # not fall back on b: it reports no local target, still heading for a.
+    # not fall back on b: it heads for a through the boundary cell on the way to the gap, at the known
+    # cost-to-go (an inside target is scored through the boundary too).
     env = Environment(
         (12, 9, 1),
         obstacle_boxes=[Box((4, 0, 0), (4, 7, 0))],
@@ -108,8 +109,10 @@ def test_progress_rule_refuses_a_successor_that_does_not_lower_the_energy() -> N
     to_a = next(q for q in product.successors(p) if q[0] == (5, 4, 0))
     assert not progress_allowed(product, p, to_b) and progress_allowed(product, p, to_a)
     plan = local_step(env, product, p, (2, 4, 0), 3)
-    assert plan.kind is TargetKind.NONE and plan.route == ()
+    assert plan.kind is TargetKind.BOUNDARY and plan.target == (2, 7, 0)
     assert plan.product_target == to_a
+    # (2, 4) -> (2, 7): 3, then up to the gap (2, 8), across to (5, 8) and down to a (5, 4): 1 + 3 + 4
+    assert plan.choice.cost == plan.choice.cost_to_go == 3 + 8 + product.energy(to_a)
 
 
 def test_progress_rule_lets_an_accepting_state_move_on() -> None:
