@@ -30,6 +30,7 @@ from planner_controller.environment import Cell, Environment, GoalFields
 from planner_controller.ltl import Buchi, EmptyLanguageError, Letter, check_propositions, translate
 
 ProductState = tuple[Cell, int]  # (cell of T, state of B)
+SELF_LOOP = 1  # cell steps: the weight of a request cell's self-loop in T (it re-reads the cell's label)
 
 
 class PlanningError(RuntimeError):
@@ -69,7 +70,7 @@ def build_transition_system(env: Environment, start: Cell) -> TransitionSystem:
     for u in states:
         out = {v: int(d) for v in requests if v != u and math.isfinite(d := fields.distance(u, v))}
         if u in sinks:
-            out[u] = 1
+            out[u] = SELF_LOOP
         weights[u] = MappingProxyType(dict(sorted(out.items())))
     labels = {s: env.labels(s) for s in states}
     holds = frozenset(s for s in states if can_hold(env, s))

@@ -13,8 +13,9 @@ At every replan, with the vehicle in cell c and the product automaton in state p
 3. Otherwise, when p accepts by holding (product.py: only a safety obligation is left), the target is the
    nearest window cell without a request, and the vehicle holds there (kind HOLD).
 4. Otherwise, for each successor p' of p allowed by the progress rule (V(p') < V(p), unless V(p) = 0):
-   cell(p') itself when the window reaches it, scored local(c, cell(p')) + V(p'); and every boundary cell
-   b, scored local(c, b) + d(b, cell(p')) + V(p'). The least score wins.
+   cell(p') itself when the window reaches it, scored local(c, cell(p')) + V(p') (a self-loop of c's own
+   request cell counts its weight in T, 1); and every boundary cell b, scored local(c, b) +
+   d(b, cell(p')) + V(p'). The least score wins.
 5. Routes avoid every request cell but their own target: request cells are entered only as a target, so
    one breadth-first search per replan, with the request cells as sinks, gives every local distance.
 
@@ -56,7 +57,7 @@ from enum import Enum
 import numpy as np
 
 from planner_controller.environment import FACE_STEPS, Cell, Environment, GoalFields, LocalRequest, add
-from planner_controller.product import Product, ProductState
+from planner_controller.product import SELF_LOOP, Product, ProductState
 
 
 class PlannerMode(Enum):
@@ -186,9 +187,15 @@ def cost_to_go(product: Product, p: ProductState, cell: Cell) -> tuple[float, Pr
     if product.holds(p):
         return 0.0, None
     fields = product.ts.fields
-    scored = [(fields.distance(cell, q[0]) + v, q) for q, v in allowed_successors(product, p)]
+    scored = [(_steps_to(fields.distance(cell, q[0])) + v, q) for q, v in allowed_successors(product, p)]
     best = min(scored, default=(math.inf, None))
     return (best[0], best[1]) if math.isfinite(best[0]) else (math.inf, None)
+
+
+def _steps_to(distance: float) -> float:
+    """The steps a product transition takes for a path of `distance` cells: 0 means the self-loop of the
+    vehicle's own request cell, which T weighs SELF_LOOP."""
+    return distance if distance > 0 else SELF_LOOP
 
 
 def goals(
@@ -244,7 +251,7 @@ def choose(goals: Goals, distance: Mapping[Cell, float], fields: GoalFields) -> 
     cells = tuple(np.array(goals.boundary, dtype=np.intp)[seen].T) if seen.any() else None
     for q, v in goals.successors:
         if q[0] in distance:
-            offer(distance[q[0]] + v, TargetKind.GLOBAL_REQUEST, q[0], q)
+            offer(_steps_to(distance[q[0]]) + v, TargetKind.GLOBAL_REQUEST, q[0], q)
         if cells is not None:
             scores = reach[seen] + fields.distances(cells, q[0]) + v
             i = int(np.argmin(scores))  # the first of equal scores: the smallest cell (boundary is sorted)
