@@ -11,13 +11,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+import tomllib
 from pathlib import Path
 
 import planner_controller
 from planner_controller.bounded import CapExceeded
 from planner_controller.controller import ExitStatus
 from planner_controller.figure_style import DEFAULT_DPI, FORMATS, FigureStyle
-from planner_controller.scenario import ScenarioError, load
+from planner_controller.scenario import DEFAULT_DURATION, Scenario, ScenarioError, load
 from plant_fmu.contract import CONTRACT_NAMES, describe_names, parse_map
 from protocol.auth import KeyFileError, load_key
 
@@ -129,6 +130,37 @@ def summary(result, metrics: dict) -> str:
     return "\n".join(lines)
 
 
+MAX_CELLS_SHOWN = 6  # live-lock cells named in the summary
+
+
+def duration_source(scenario: Scenario) -> str:
+    """Where the run's duration came from: the scenario's [run] duration, or the default."""
+    run = tomllib.loads(scenario.text).get("run")
+    if isinstance(run, dict) and "duration" in run:
+        return f"[run] duration of {scenario.path.name}"
+    return f"the default {DEFAULT_DURATION:g} s: {scenario.path.name} sets no [run] duration"
+
+
+def explanation(scenario: Scenario, result, metrics: dict) -> list[str]:
+    """The summary lines that say why a run ended as it did, each problem with a one-line hint."""
+    lines = []
+    duration = f"{scenario.run.duration:g} s ({duration_source(scenario)})"
+    if result.status is ExitStatus.TIMEOUT:
+        lines.append(f"  timeout     the duration {duration} ended before the mission completed")
+        lines.append("  hint        raise [run] duration in the scenario")
+    elif result.status is ExitStatus.HELD_SAFE:
+        lines.append(f"  held        only a safety obligation was left: the vehicle held until the duration {duration}")
+    count = metrics.get("livelocks_detected") or 0
+    if count:
+        cells = [str(tuple(c)) for c in metrics.get("livelock_cells", [])]
+        shown = ", ".join(cells[:MAX_CELLS_SHOWN]) + (", ..." if len(cells) > MAX_CELLS_SHOWN else "")
+        lines.append(f"  livelock    {count} episode{'s' if count > 1 else ''} at {shown}   fallback switches "
+                     f"{metrics.get('fallback_switches', 0)}")
+        lines.append("  hint        something the map does not show (local requests, fine regions) trapped the "
+                     "receding horizon: check [mission] sensor_range and [planner] fallback")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     from planner_controller import api
@@ -165,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             except OSError as exc:  # e.g. a run folder that cannot be made
                 print(f"planner_controller: {exc}", file=sys.stderr)
                 return EXIT_BAD_INPUT
-            print(summary(result, result.metrics))
+            print("\n".join([summary(result, result.metrics), *explanation(scenario, result, result.metrics)]))
             if result.status is ExitStatus.BAD_INPUT:
                 print(f"planner_controller: {result.fault}", file=sys.stderr)
                 return EXIT_BAD_INPUT

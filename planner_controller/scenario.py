@@ -89,6 +89,7 @@ MAX_GRID_CELLS = 1_000_000  # cells of a grid; the thesis's is 14 x 16 x 8 = 1,7
 REFINEMENTS = (2, 3)  # fine cells per coarse cell edge of a fine-resolution region (thesis section 5.3)
 DEFAULT_SENSOR_RANGE = 3  # cells, Ulusoy & Belta's example
 DEFAULT_CYCLES = 2  # accepting cycles a mission flies (surveillance: two photo -> upload rounds)
+DEFAULT_DURATION = 60.0  # s, a run's simulated time limit when [run] sets no duration
 MAX_FILE_BYTES = 1 << 20  # bytes of a scenario or gains file (1 MiB: some 60,000 obstacle cells)
 
 
@@ -671,7 +672,7 @@ def _plant(r: _Reader, data: Any) -> PlantSpec:
 def _run(r: _Reader, data: Any) -> RunSpec:
     run = r.table(data, "run", ("duration", "mode", "dt", "hold"))
     return RunSpec(
-        duration=r.number(run, "duration", "run", 60.0, **RANGES["run.duration"].bounds()),
+        duration=r.number(run, "duration", "run", DEFAULT_DURATION, **RANGES["run.duration"].bounds()),
         mode=r.string(run, "mode", "run", "lockstep", MODES),
         dt=r.number(run, "dt", "run", 0.005, **RANGES["run.dt"].bounds()),
         hold=r.number(run, "hold", "run", 1.0, **RANGES["run.hold"].bounds()),

@@ -58,9 +58,11 @@ def test_new_missions_complete_without_a_live_lock(name, status, quad_plant, tmp
 
 
 @pytest.mark.parametrize(("name", "status"), [("hold_away", "held_safe"), ("anything", "goal")])
-def test_missions_that_accept_by_holding_fly_and_exit_0(name, status, quad_plant, tmp_path):
+def test_missions_that_accept_by_holding_fly_and_exit_0(name, status, quad_plant, tmp_path, capsys):
     code, m = run(MISSIONS / f"{name}.toml", quad_plant, tmp_path)
     assert code == 0 and m["status"] == status and m["completed"] is True
+    held = "held        only a safety obligation was left: the vehicle held until the duration 5 s"
+    assert (held in capsys.readouterr().out) is (status == "held_safe")
     assert m["plan_verified"] is True and m["mission_satisfied"] is True and not m["collided"]
     assert m["visits"] == [[]]  # nothing visited: the word is the empty letter for ever
 
@@ -95,3 +97,29 @@ def test_infeasible_missions_exit_2_with_one_line(wall, requests, formula, field
     assert code == 2
     assert len(err.strip().splitlines()) == 1 and field in err and says in err, err
     assert not (tmp_path / "runs").exists()  # refused before anything flies
+
+
+def test_a_live_lock_on_what_the_map_cannot_foresee_is_one_episode_named_in_the_summary(quad_plant, tmp_path,
+                                                                                       capsys):
+    code, m = run(MISSIONS / "parked.toml", quad_plant, tmp_path)
+    out = capsys.readouterr().out
+    assert code == 0 and m["status"] == "goal" and not m["collided"]
+    assert m["livelocks_detected"] == 1 and m["fallback_switches"] == 2  # in, and once out past the wall
+    (cell,) = m["livelock_cells"]
+    assert cell[0] < 10  # in front of the wall
+    assert f"livelock    1 episode at {tuple(cell)}   fallback switches 2" in out
+    assert "hint        something the map does not show" in out and "sensor_range" in out
+
+
+def test_a_timeout_names_the_duration_and_where_it_came_from(quad_plant, tmp_path, capsys):
+    short = tmp_path / "short.toml"
+    short.write_text((MISSIONS / "one_wall.toml").read_text() + "[run]\nduration = 4.0\n")
+    out_dir = tmp_path / "runs"
+    out_dir.mkdir()
+    code, m = run(short, quad_plant, out_dir)
+    out = capsys.readouterr().out
+    assert code == 1 and m["status"] == "timeout"
+    assert "timeout     the duration 4 s ([run] duration of short.toml) ended before the mission completed" in out
+    assert "hint        raise [run] duration" in out
+    default = load(MISSIONS / "one_wall.toml")
+    assert cli.duration_source(default) == "the default 60 s: one_wall.toml sets no [run] duration"
