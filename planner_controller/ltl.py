@@ -137,6 +137,10 @@ class Buchi:
             self._cache[key] = hit
         return hit
 
+    def reads(self, props: Letter) -> bool:
+        """Whether some edge of the automaton reads the letter `props` (from any state)."""
+        return any(self.successors(q, props) for q in self.states)
+
     def run(self, visits: Sequence[Letter]) -> frozenset[int]:
         """The set of states some run reaches after reading `visits` from the initial state."""
         current = frozenset({self.initial})

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
@@ -55,21 +55,27 @@ def can_hold(env: Environment, cell: Cell) -> bool:
     return not env.labels(cell) or any(not env.labels(n) for n in env.neighbours(cell))
 
 
-def build_transition_system(env: Environment, start: Cell) -> TransitionSystem:
+def build_transition_system(
+    env: Environment, start: Cell, readable: Callable[[Letter], bool] | None = None
+) -> TransitionSystem:
     """T for a start cell: request-avoiding obstacle-aware path lengths between its states.
 
     One distance field per request cell, to it, with the request cells as sinks: its value at another state
-    is that edge's weight, and its value at any cell is the receding horizon's cost-to-go.
+    is that edge's weight, and its value at any cell is the receding horizon's cost-to-go. With `readable`
+    (the automaton's `Buchi.reads`), only the cells whose label some edge of the automaton reads get edges
+    and a field: no run of the product can enter the others (e.g. the cells of d in `G !d`), which stay
+    sinks of every path.
     """
     start = env.check_start(start)
     requests = sorted(env.global_request_cells())
     sinks = frozenset(requests)
     states = (start, *[c for c in requests if c != start])
-    fields = env.goal_fields(requests, sinks)
+    targets = [c for c in requests if readable is None or readable(env.labels(c))]
+    fields = env.goal_fields(targets, sinks)
     weights: dict[Cell, Mapping[Cell, int]] = {}
     for u in states:
-        out = {v: int(d) for v in requests if v != u and math.isfinite(d := fields.distance(u, v))}
-        if u in sinks:
+        out = {v: int(d) for v in targets if v != u and math.isfinite(d := fields.distance(u, v))}
+        if u in targets:
             out[u] = SELF_LOOP
         weights[u] = MappingProxyType(dict(sorted(out.items())))
     labels = {s: env.labels(s) for s in states}
@@ -231,7 +237,7 @@ def build_product(env: Environment, start: Cell, formula: str) -> Product:
     """
     check_propositions(formula, env.global_requests)
     buchi = translate(formula)
-    return product_of(build_transition_system(env, start), buchi)
+    return product_of(build_transition_system(env, start, buchi.reads), buchi)
 
 
 def product_of(ts: TransitionSystem, buchi: Buchi) -> Product:

@@ -160,3 +160,15 @@ def test_advance_into_a_violating_cell_raises() -> None:
     after_photo = product.advance(product.initial_state(), (0, 0, 0))
     with pytest.raises(PlanningError, match="violates"):
         product.advance(after_photo, (0, 0, 0))  # photo twice in a row
+
+
+def test_cells_no_edge_reads_get_no_field_and_stay_sinks() -> None:
+    # F a & G !d: no run enters d, so T has no edge into d's cells and keeps no distance field to them; the
+    # paths to a still go around them (d at (2, 0) forces the way through y = 1).
+    env = Environment((5, 2, 1), global_requests={"a": [(4, 0, 0)], "d": [(2, 0, 0)]})
+    product = build_product(env, (0, 0, 0), "F a & G !d")
+    assert set(product.ts.fields.fields) == {(4, 0, 0)}
+    assert all((2, 0, 0) not in out for out in product.ts.weights.values())
+    assert product.ts.weights[(0, 0, 0)] == {(4, 0, 0): 6}
+    holding = product.advance(product.initial_state(), (4, 0, 0))
+    assert product.holds(holding) and product.energy(holding) == 0
