@@ -10,7 +10,7 @@
    process that ran it, each in a fresh child process; beside it, the same figures of the previous method
    (scipy's Dijkstra on a sparse face-adjacency graph, one float64 field per state of T), measured in the
    same run, and the figures issue 10 quotes for the code before it (100x100x20: 0.6 s, 177 MiB;
-   200x200x40: 7.6 s, 646 MiB). Then the p99 of 300 local steps, and the same replan done globally: a
+   200x200x40: 7.6 s, 646 MiB). Then the p99 of 300 local steps, and the first 30 of them done globally: a
    breadth-first search from the vehicle's cell over the whole grid (one copy of the grid; a product with
    the Büchi automaton would multiply it by the number of automaton states, so this baseline is a lower
    bound of the global cost). The replan p99 is wall time (what a run sees), with the thread's CPU time
@@ -44,6 +44,7 @@ WORLDS = ((50, 50, 10), (100, 100, 20), (200, 200, 40))
 BEFORE = {(100, 100, 20): (0.6, 177), (200, 200, 40): (7.6, 646)}  # s, MiB: issue 10, the code before it
 FORMULA = "GF r0 & GF r1 & GF r2 & G(r0 -> X r1) & G(r1 -> X(!r0 U r2))"
 REPLANS = 300
+GLOBAL_REPLANS = 30  # of them also done globally (a search over the whole grid is slow on 200x200x40)
 SENSOR_RANGE = 3
 
 
@@ -137,17 +138,17 @@ def scaling(shape: tuple[int, int, int]) -> dict[str, float]:
     enabled = frozenset({"extinguish", "assist"})
     states = product.states
     local, cpu, global_ = [], [], []
-    for i in rng.choice(len(free), REPLANS):
+    for n, i in enumerate(rng.choice(len(free), REPLANS)):
         cell = tuple(int(x) for x in free[i])
         p = states[int(rng.integers(len(states)))]
         c0, t0 = time.thread_time(), time.perf_counter()
         local_step(env, product, p, cell, SENSOR_RANGE, env.local_requests, enabled)
         t1, c1 = time.perf_counter(), time.thread_time()
         cpu.append(c1 - c0)
-        env.distance_field(cell)  # a breadth-first search from the cell over the whole grid
-        t2 = time.perf_counter()
         local.append(t1 - t0)
-        global_.append(t2 - t1)
+        if n < GLOBAL_REPLANS:
+            env.distance_field(cell)  # a breadth-first search from the cell over the whole grid
+            global_.append(time.perf_counter() - t1)
     return {"local_p99_ms": float(np.percentile(local, 99)) * 1e3, "cpu_p99_ms": float(np.percentile(cpu, 99)) * 1e3,
             "global_p99_ms": float(np.percentile(global_, 99)) * 1e3, "states": len(states),
             "fields_mib": product.ts.fields.nbytes / 2**20}
