@@ -183,3 +183,20 @@ def test_routes_never_cross_obstacles_or_other_requests(seed: int) -> None:
                     assert plan.target == plan.product_target[0]
             checked += 1
     assert checked > 100
+
+
+def test_a_mission_left_with_safety_only_holds() -> None:
+    # G !a from an unlabelled cell: hold right there. F a & G !d once a is visited: hold next to a, never on
+    # a request cell (d is next to a on the other side).
+    env = Environment((5, 3, 1), global_requests={"a": [(2, 1, 0)], "d": [(3, 1, 0)]})
+    product = build_product(env, (0, 1, 0), "G !a")
+    plan = local_step(env, product, product.initial_state(), (0, 1, 0), 2)
+    assert plan.kind is TargetKind.HOLD and plan.route == ((0, 1, 0),) and plan.choice.cost == 0
+    product = build_product(env, (0, 1, 0), "F a & G !d")
+    p = product.initial_state()
+    assert not product.holds(p) and local_step(env, product, p, (0, 1, 0), 2).kind is TargetKind.GLOBAL_REQUEST
+    at_a = product.advance(p, (2, 1, 0))
+    assert product.holds(at_a)
+    plan = local_step(env, product, at_a, (2, 1, 0), 2)
+    assert plan.kind is TargetKind.HOLD and len(plan.route) == 2
+    assert plan.target in {(1, 1, 0), (2, 0, 0), (2, 2, 0)} and not env.labels(plan.target)
