@@ -177,9 +177,6 @@ class FineRegion:
         return False
 
 
-MAX_FIELD_BYTES = 1 << 30  # bytes: the cap on the distance fields of one environment's request cells
-
-
 @dataclass(frozen=True, eq=False)
 class GoalFields:
     """Obstacle-aware path lengths (cell steps) to each of a set of goal cells, from every cell of the grid.
@@ -472,17 +469,11 @@ class Environment:
 
     def goal_fields(self, goals: Iterable[Cell], sinks: frozenset[Cell] = frozenset()) -> GoalFields:
         """One obstacle-aware distance field *to* each goal cell (`distance_field` from it: the grid graph is
-        undirected, so a path from the goal read backwards is a path to it), in a compact integer dtype.
-
-        Raises WorldError when the fields would take more than MAX_FIELD_BYTES (too many goal cells for
-        the grid), instead of exhausting memory.
+        undirected, so a path from the goal read backwards is a path to it), in a compact integer dtype:
+        uint16 holds every finite distance below 65535 steps, and a longer one (a maze) widens that field
+        only. The scenario loader caps goals x grid cells (`bounded.FIELD_CELLS`) before this is called.
         """
         goals = tuple(sorted(set(goals)))
-        cells = int(np.prod(self.shape))
-        # uint16 holds every finite distance below 65535 steps; a longer one (a maze) widens that field only
-        if len(goals) * cells * np.dtype(np.uint16).itemsize > MAX_FIELD_BYTES:
-            raise WorldError(f"{len(goals)} request cells on a grid of {cells} cells: their distance fields would "
-                             f"exceed {MAX_FIELD_BYTES // 2**20} MiB; use fewer request cells or a smaller grid")
         fields = []
         for goal in goals:
             steps = self._steps(goal, sinks)

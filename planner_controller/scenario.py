@@ -578,8 +578,6 @@ def _mission(r: _Reader, data: Any, planner: Any, env: Environment, start: Cell)
                       str(exc)) from None
     except SpecificationError as exc:
         raise r.error("mission.formula", "an LTL formula", str(exc)) from None
-    except WorldError as exc:  # e.g. more request cells than their distance fields can hold
-        raise r.error("requests.global", "request cells the planner can hold", str(exc)) from None
     return mission
 
 

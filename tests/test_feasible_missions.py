@@ -124,12 +124,3 @@ def test_a_timeout_names_the_duration_and_where_it_came_from(quad_plant, tmp_pat
     default = load(MISSIONS / "one_wall.toml")
     assert cli.duration_source(default) == "the default 60 s: one_wall.toml sets no [run] duration"
 
-
-def test_more_request_cells_than_their_distance_fields_can_hold_exit_2(tmp_path, capsys):
-    cells = ", ".join(f"[{i % 100}, {i // 100 % 100}, {i // 10000}]" for i in range(0, 600 * 7, 7))
-    path = tmp_path / "crowded.toml"
-    path.write_text(f'[environment]\nshape = [100, 100, 100]\n[requests]\nglobal = {{ a = [{cells}] }}\n'
-                    '[mission]\nformula = "F a"\n[vehicle]\nstart = [99, 99, 99]\n')
-    assert cli.main(["run", str(path), "--out", str(tmp_path / "runs")]) == 2
-    (line,) = capsys.readouterr().err.strip().splitlines()
-    assert "requests.global" in line and "600 request cells" in line and "1024 MiB" in line
