@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from planner_controller import runtime
-from planner_controller.environment import Environment
+from planner_controller.environment import Environment, GoalFields
 from planner_controller.ltl import prefix_consistent, translate
 from planner_controller.metrics import inside_grid, route_metrics
 from planner_controller.receding_horizon import Goals, TargetKind, choose
@@ -54,14 +54,19 @@ def test_an_exact_score_tie_prefers_the_global_request_over_a_boundary_cell():
     """The docstring's tie-break (score, kind, cell, Büchi state): GLOBAL_REQUEST before BOUNDARY. The boundary
     cell sorts before the request cell, so a key without the kind would pick the boundary."""
     center, request, boundary, beyond = (5, 5, 5), (8, 5, 5), (2, 5, 5), (0, 5, 5)
-    goals = Goals(local=(), inside=(((request, 3), 2.0),), outside=(((beyond, 1), 0.0),),
-                  boundary=(boundary,), sinks=frozenset({request}))
+    shape = (11, 11, 11)
+    grid = np.indices(shape)
+    # an open world: the cost-to-go d is the Manhattan distance
+    fields = GoalFields(shape, {g: np.abs(grid - np.array(g)[:, None, None, None]).sum(axis=0).astype(np.uint16)
+                                for g in (request, beyond)})
+    goals = Goals(local=(), successors=(((request, 3), 2.0), ((beyond, 1), 0.0)), hold=False, boundary=(boundary,),
+                  sinks=frozenset({request}), cost_to_go=5.0, heading=(request, 3))
     distance = {center: 0, request: 3, boundary: 3}
-    # request: 3 + V 2 = 5; boundary: 3 + |(2,5,5) - (0,5,5)|_1 + V 0 = 5, a tie
-    choice = choose(goals, center, distance)
+    # request: 3 + V 2 = 5; boundary: 3 + d((2,5,5), (0,5,5)) 2 + V 0 = 5, a tie
+    choice = choose(goals, distance, fields)
     assert choice.kind is TargetKind.GLOBAL_REQUEST and choice.target == request and choice.cost == 5.0
-    cheaper = dataclasses.replace(goals, outside=(((beyond, 1), -0.5),))  # the boundary strictly better
-    assert choose(cheaper, center, distance).kind is TargetKind.BOUNDARY
+    cheaper = dataclasses.replace(goals, successors=(((request, 3), 2.0), ((beyond, 1), -0.5)))  # boundary better
+    assert choose(cheaper, distance, fields).kind is TargetKind.BOUNDARY
 
 
 def test_prefix_consistent_asks_for_a_live_state():
