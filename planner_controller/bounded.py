@@ -83,7 +83,7 @@ LOCAL_SECONDS = Cap("PLANNER_LOCAL_TIMEOUT_S", 10.0, "s", "the construction of t
 LOCAL_STATES = Cap("PLANNER_LOCAL_MAX_STATES", 5000, "states", "the DFA of the local specification", "local")
 PRODUCT_EDGES = Cap("PLANNER_MAX_PRODUCT_EDGES", 5_000_000, "edges",
                     "the product automaton ((global request cells + 1)^2 x Büchi states)", "formula")
-FIELD_CELLS = Cap("PLANNER_MAX_FIELD_CELLS", 20_000_000, "cells", "the transition system's distance fields "
+FIELD_CELLS = Cap("PLANNER_MAX_FIELD_CELLS", 64_000_000, "cells", "the transition system's distance fields "
                   "((global request cells + 1) x grid cells)", "formula")
 MEMORY = Cap("PLANNER_SPEC_MEMORY_MB", 2048, "MiB", "the memory of a formula translation or DFA construction")
 CAPS = (SPOT_SECONDS, SPOT_STATES, LOCAL_SECONDS, LOCAL_STATES, PRODUCT_EDGES, FIELD_CELLS, MEMORY)

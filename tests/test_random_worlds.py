@@ -22,9 +22,6 @@ FAST_SEEDS = range(9 * len(FAMILIES))
 FAST_SIDE, FAST_HEIGHT = 9, 3  # cells: the smallest worlds the generator makes
 
 
-# The planner of origin/main fails this property (issue 10: livelocks in pockets, `G !d` and `true` refused);
-# the coordinator removes the mark once issue 10's planner is merged.
-@pytest.mark.xfail(strict=False, reason="issue 10: the planner of main livelocks, and refuses G !d and true")
 @pytest.mark.parametrize("seed", FAST_SEEDS, ids=lambda s: f"seed_{s}-{FAMILIES[s % len(FAMILIES)]}")
 def test_random_world(seed, double_integrator_fmu, tmp_path):
     outcome = fly(world(seed, max_side=FAST_SIDE, max_height=FAST_HEIGHT), double_integrator_fmu, tmp_path)
