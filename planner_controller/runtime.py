@@ -532,6 +532,8 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
     found = metrics.route_metrics(trace["t"], z, r, bound if asr else np.inf, scenario.environment, assigned)
     if not asr:
         found["bound_m"], found["bound_violated"] = None, None
+    # The state that ends a run by collision arrives after its tick's trace row, so the trace never holds it
+    found["collided"] = found["collided"] or status is ExitStatus.COLLISION
     data: dict[str, Any] = {
         "scenario": scenario.name,
         "completed": status.completed,

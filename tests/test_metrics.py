@@ -47,3 +47,16 @@ def test_a_trace_through_a_fine_obstacle_collides():
     r = np.array([point - [0.5, 0.0, 0.0], point])
     m = metrics.route_metrics(np.array([0.0, 0.005]), r, r, 1.0, env, {tuple(region.cell)})
     assert m["collided"] is True and m["min_obstacle_distance_m"] == 0.0
+
+
+def test_a_run_that_ends_in_a_collision_says_collided(tmp_path):
+    """The state that ends a run by collision comes after the last trace row: metrics.json must still say so."""
+    from planner_controller import api
+
+    overshoot = {"name": "overshoot", "environment": {"shape": [3, 2, 1], "cell_size": 1.0},
+                 "route": {"cells": [[0, 0, 0], [1, 0, 0], [2, 0, 0], [2, 1, 0]]},
+                 "vehicle": {"v_max": 2.0}, "controller": {"kind": "pd"}, "run": {"duration": 20.0},
+                 "plant": {"fmu": str(Path(__file__).parents[1] / "build/fmu/double_integrator.fmu")}}
+    run = api.fly(overshoot, link="inproc", out=tmp_path)
+    assert run.metrics["status"] == "collision"
+    assert run.metrics["collided"] is True
