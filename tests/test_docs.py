@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from check_links import REPO, broken, main, markdown_files
+from tests.check_links import REPO, broken, main, markdown_files
 
 
 def test_readme_and_docs_have_no_broken_relative_link():

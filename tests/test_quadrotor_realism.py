@@ -10,7 +10,7 @@ import math
 import fmpy
 import numpy as np
 import pytest
-from test_quadrotor_fmu import DT, START, YAW_CMD, maneuver_command
+from tests.test_quadrotor_fmu import DT, START, YAW_CMD, maneuver_command
 
 from plant_fmu.plant import FmuCallError, InitialState, Plant
 
