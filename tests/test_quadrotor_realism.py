@@ -10,9 +10,9 @@ import math
 import fmpy
 import numpy as np
 import pytest
-from tests.test_quadrotor_fmu import DT, START, YAW_CMD, maneuver_command
 
 from plant_fmu.plant import FmuCallError, InitialState, Plant
+from tests.test_quadrotor_fmu import DT, START, YAW_CMD, maneuver_command
 
 M, G = 4.0, 9.81  # kg, m/s^2
 B = 1.3234e-5  # N/(rad/s)^2, Corke's thrust coefficient
