@@ -27,8 +27,12 @@ COMPARISON := scenarios/routes/comparison.toml
 TUNE_SCENARIO = $(if $(filter command line environment,$(origin SCENARIO)),$(SCENARIO),$(COMPARISON))
 TUNE_ARGS = $(if $(SEED),--seed $(SEED)) $(if $(WORKERS),--workers $(WORKERS))
 TUNE_ARGS += $(if $(MAX_EVALS),--max-evals $(MAX_EVALS))
+# sweep: SET="KEY=VALUES ..." (each word one --set), optional SCHEDULER=tcp://HOST:PORT, WORKERS, UNTIL=KEY, OUT
+SWEEP_ARGS = $(foreach setting,$(SET),--set $(setting)) $(if $(SCHEDULER),--scheduler $(SCHEDULER))
+SWEEP_ARGS += $(if $(WORKERS),--workers $(WORKERS)) $(if $(UNTIL),--until-unsafe $(UNTIL))
+SWEEP_ARGS += $(if $(filter command line environment,$(origin OUT)),--out $(OUT))
 
-.PHONY: install fmu plant controller run replay experiments tune test lint bench clean key
+.PHONY: install fmu plant controller run replay experiments tune sweep test lint bench clean key
 
 install: $(STAMP) $(FMUS)
 
@@ -68,6 +72,11 @@ experiments: install
 tune: install
 	$(PY) -m planner_controller tune --controller $(CONTROLLER) --objective $(OBJECTIVE) \
 		--scenario $(TUNE_SCENARIO) --out $(OUT) $(FMU_ARG) $(MAP_ARG) $(TUNE_ARGS)
+
+# a scenario over the product of overrides, on Dask (a local cluster, or SCHEDULER's): table, figure, resumable
+sweep: install
+	@test -n "$(SET)" || { echo 'make sweep: set SET="KEY=VALUES ...", e.g. SET="vehicle.v_max=0.4:1.6:0.2"'; exit 2; }
+	$(PY) -m planner_controller sweep $(SCENARIO) $(SWEEP_ARGS)
 
 test: install
 	$(PY) -m pytest -q

@@ -10,6 +10,7 @@ from bench import (
     random_worlds,
     recording,
     route_run,
+    sweep,
     tune,
 )
 
@@ -24,3 +25,4 @@ if __name__ == "__main__":
     link.main()
     inproc_link.main()
     random_worlds.main([])
+    sweep.main()

@@ -1,33 +1,32 @@
-"""Many lockstep runs over worker processes: the machinery of the `experiments` command.
+"""Many lockstep runs on the engine (engine.py, Dask): the jobs and studies of the `experiments` command.
 
-A `Job` is one run (a scenario file flown at a speed with a controller, on an FMU). Worker processes (`serve`)
-fly jobs against plant processes of their own, one per FMU, reused across their runs (`WorkerPlants`). A
-`Study` is a group of jobs that asks for them in batches (all at once, or one after another as in a sweep
-that stops at its first unsafe speed, `until_unsafe`); the `Scheduler` feeds the studies' jobs to the
-workers, flies each distinct run once, and draws the progress bar.
+A `Job` is one run (a scenario file flown at a speed with a controller, on an FMU); `run_job` flies it
+against a worker's plant of its FMU. A `Study` is a group of jobs that asks for them in batches (all at
+once, or one after another as in a sweep that stops at its first unsafe speed, `until_unsafe`). The
+`Runner` hands the studies' jobs to the engine, flies each distinct run once (sequential sweeps first,
+since their next run waits on the last one, then the longest runs), and moves the progress bar, whose total
+is fixed when the runs start (`Tally`).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import heapq
+import hashlib
 import json
-import multiprocessing
-import queue
-import signal
-import time
 from collections.abc import Generator, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from planner_controller import runtime
-from planner_controller.controller import ExitStatus
-from planner_controller.scenario import ControllerSpec, Scenario, load
-from protocol.auth import new_key
+from distributed import Future, wait
+from tqdm import tqdm
 
-LOCKSTEP = "lockstep"
-RESULT_TIMEOUT_S = 0.5  # s between checks on the workers while waiting for a result
+from planner_controller import bars
+from planner_controller.engine import LOCKSTEP, Engine, WorkerPlants, borrowed_plants, fly
+from planner_controller.scenario import ControllerSpec, Scenario, load
+
+RESULT_TIMEOUT_S = 0.5  # s between checks on the tuning while waiting for a result
+SEQUENTIAL_PRIORITY = 1e9  # added to a sequential study's runs' priority (the others': their cost in s)
 
 
 class ExperimentError(RuntimeError):
@@ -39,7 +38,7 @@ class ExperimentInputError(ExperimentError, ValueError):
 
 
 class WorkerDied(ExperimentError):
-    """A worker process ended without being asked to."""
+    """A run could not be flown on any worker (the workers it was given to died)."""
 
 
 # ---- one run ----------------------------------------------------------------------------------------------
@@ -102,168 +101,24 @@ def scenario_for(job: Job) -> Scenario:
         controller=job.controller, run=dataclasses.replace(base.run, duration=job.duration, mode=LOCKSTEP))
 
 
-class WorkerPlants:
-    """A worker's plant processes, one per FMU, each reused across the worker's runs.
-
-    A plant exits by itself after `IDLE_TIMEOUT_S` without a message (so none outlives a worker that died);
-    one that has been idle for half of that, or has exited, is replaced before its next run, so a run never
-    meets a plant on its way out. A worker flies both FMUs, so one of its plants can idle for minutes.
-    """
-
-    IDLE_TIMEOUT_S = 60.0  # s
-
-    def __init__(self) -> None:
-        self._plants: dict[Path, tuple[runtime.PlantProcess, tuple[str, int]]] = {}
-        self._used: dict[Path, float] = {}  # s, monotonic time each plant last finished a run
-
-    def address(self, fmu: Path) -> tuple[str, int]:
-        """The address of a live plant for `fmu`, started (or replaced) if needed."""
-        entry = self._plants.get(fmu)
-        stale = time.monotonic() - self._used.get(fmu, 0.0) > self.IDLE_TIMEOUT_S / 2
-        if entry is not None and (stale or entry[0].proc is None or entry[0].proc.poll() is not None):
-            self.discard(fmu)
-            entry = None
-        if entry is None:
-            process = runtime.PlantProcess(fmu, LOCKSTEP, idle_timeout=self.IDLE_TIMEOUT_S, key=new_key())
-            entry = self._plants[fmu] = (process, process.start())
-        return entry[1]
-
-    def key(self, fmu: Path) -> bytes | None:
-        """The link key of the plant for `fmu` (after `address`)."""
-        return self._plants[fmu][0].key
-
-    def used(self, fmu: Path) -> None:
-        """Note that the plant of `fmu` just finished a run."""
-        self._used[fmu] = time.monotonic()
-
-    def discard(self, fmu: Path) -> None:
-        """Stop the plant of `fmu` (after a fault, or before replacing it)."""
-        entry = self._plants.pop(fmu, None)
-        if entry is not None:
-            entry[0].stop()
-
-    def close(self) -> None:
-        for fmu in list(self._plants):
-            self.discard(fmu)
-
-
 def run_job(job: Job, plants: WorkerPlants) -> Outcome:
     """Fly one job against this worker's plant for its FMU."""
     try:
-        scenario = scenario_for(job)
-        address = plants.address(job.fmu)
-        result = runtime.run_route(scenario, job.out, mode=LOCKSTEP, plant=address, figures=job.figures,
-                                   key=plants.key(job.fmu))
+        result = fly(scenario_for(job), job.out, job.fmu, job.figures, plants)
     except Exception as exc:  # one broken run must not end a batch of hundreds: the report shows its message
         return Outcome(job, None, "error", None, f"{type(exc).__name__}: {exc}".splitlines()[0], False, None)
-    if result.status in (ExitStatus.PLANT_LOST, ExitStatus.PLANT_ERROR):
-        plants.discard(job.fmu)
-    else:
-        plants.used(job.fmu)
     m = result.metrics
     return Outcome(job, result.folder, result.status.value, result.fault, None, bool(m["completed"]),
                    m.get("left_assigned_cells"))
 
 
-def serve(tasks: multiprocessing.Queue, results: multiprocessing.Queue) -> None:
-    """A worker process: run jobs until the None sentinel, then stop its plant processes.
-
-    SIGINT is ignored here (and so by the plants it starts): the main process stops the workers in order.
-    """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    plants = WorkerPlants()
-    try:
-        while (job := tasks.get()) is not None:
-            results.put(run_job(job, plants))
-    finally:
-        plants.close()
+def run_on_worker(job: Job) -> Outcome:
+    """The engine's task: `run_job` with the plants of the worker it runs on."""
+    with borrowed_plants() as plants:
+        return run_job(job, plants)
 
 
-class WorkerPool:
-    """`workers` processes running jobs (`serve`); a context manager that stops them on exit."""
-
-    def __init__(self, workers: int):
-        if workers < 1:
-            raise ExperimentInputError(f"--workers: expected an integer >= 1, found {workers}")
-        context = multiprocessing.get_context("spawn")  # no fork of a process that may hold threads
-        self._tasks = context.Queue()
-        self._results = context.Queue()
-        self._procs = [context.Process(target=serve, args=(self._tasks, self._results),
-                                       name=f"experiments-{i}") for i in range(workers)]
-        for proc in self._procs:
-            proc.start()
-
-    def submit(self, job: Job) -> None:
-        """Hand a job to the next free worker."""
-        self._tasks.put(job)
-
-    def result(self, timeout: float) -> Outcome | None:
-        """The next finished job, or None after `timeout` s; raises ExperimentError if a worker died."""
-        try:
-            return self._results.get(timeout=timeout)
-        except queue.Empty:
-            dead = [p for p in self._procs if not p.is_alive()]
-            if dead:
-                proc = dead[0]
-                raise WorkerDied(f"worker process {proc.name} died (exit code {proc.exitcode})") from None
-            return None
-
-    def close(self) -> None:
-        for _ in self._procs:
-            self._tasks.put(None)
-        for proc in self._procs:
-            proc.join(runtime.PLANT_STOP_TIMEOUT_S * 2)
-            if proc.is_alive():
-                proc.terminate()
-                proc.join()
-
-    def __enter__(self) -> WorkerPool:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-# ---- progress ---------------------------------------------------------------------------------------------
-
-
-class Progress:
-    """A progress bar on a stream (stderr): redrawn in place on a terminal, one line per 10 % otherwise."""
-
-    WIDTH = 28  # characters of the bar
-
-    def __init__(self, stream: TextIO):
-        self.stream = stream
-        self.started = time.monotonic()
-        self.tty = stream.isatty()
-        self._last_tenth = -1
-        self._width = 0
-
-    def elapsed(self) -> float:
-        return time.monotonic() - self.started
-
-    def show(self, done: int, total: int, note: str) -> None:
-        """Draw the bar: `done` of `total` runs, the elapsed time, and a note (the last run's name)."""
-        fraction = done / total if total else 1.0
-        filled = int(round(self.WIDTH * fraction))
-        minutes, seconds = divmod(int(self.elapsed()), 60)
-        bar = "#" * filled + "." * (self.WIDTH - filled)
-        line = f"[{bar}] {done}/{total} runs {minutes}:{seconds:02d}  {note}"
-        if self.tty:
-            self.stream.write("\r" + line.ljust(self._width))
-            self._width = len(line)
-        elif int(fraction * 10) != self._last_tenth:
-            self._last_tenth = int(fraction * 10)
-            self.stream.write(line + "\n")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.tty and self._width:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
-# ---- studies and the scheduler ----------------------------------------------------------------------------
+# ---- studies and the runner --------------------------------------------------------------------------------
 
 Steps = Generator[list[Job], list[Outcome], list[Outcome]]
 
@@ -290,11 +145,12 @@ class Study:
 
     name: str
     steps: Steps
-    planned: int  # the most runs it may ask for (the progress bar's total)
-    sequential: bool  # its runs wait on each other: the scheduler gives them precedence
+    planned: int  # the most runs it may ask for (the progress bar's total, when `possible` is not given)
+    sequential: bool  # its runs wait on each other: the runner gives them precedence
     asked: int = 0
     batch: list[Job] = field(default_factory=list)
     outcomes: list[Outcome] | None = None  # set when it has finished
+    possible: tuple[Job, ...] = ()  # every job it may ask for, so runs shared with other studies count once
 
     def advance(self, sent: list[Outcome] | None) -> None:
         """Give the study the outcomes of its last batch (None to start it); take its next batch."""
@@ -309,27 +165,107 @@ class Study:
         return self.outcomes is not None
 
 
-class Scheduler:
-    """Feeds the studies' jobs to the workers: sequential sweeps first, then the longest runs; each once."""
+class Tally:
+    """The progress bar's count of runs, with a total that does not move while the runs go on.
 
-    def __init__(self, pool: WorkerPool, workers: int, progress: Progress):
-        self.pool = pool
-        self.workers = workers
-        self.progress = progress
+    The total is every distinct run the studies may ask for (a study without `possible` counts `planned`
+    runs of its own), plus runs `reserve`d for studies that are not known yet (E6's tuned sweeps, known when
+    the tuning ends). A run counts as done when it was flown, or when no unfinished study can ask for it any
+    more (a sweep that stopped at its first unsafe speed); a reserve that was not used counts as done once
+    `settle` says no more studies will come.
+    """
+
+    def __init__(self, desc: str, stream: TextIO | None = None):
+        self.desc = desc
+        self.stream = stream
+        self.bar: tqdm | None = None  # drawn from `start` on, once the total is known
+        self.studies: list[Study] = []
+        self.keys: set[tuple] = set()
+        self.flown: set[tuple] = set()
+        self.reserved = 0
+        self.settled = False
+
+    def start(self) -> tqdm:
+        """Draw the bar, with the runs expected so far as its total."""
+        self.bar = bars.bar(self.total, "run", self.desc, self.stream, initial=self.done)
+        return self.bar
+
+    def reserve(self, runs: int) -> None:
+        self.reserved += runs
+        self._draw()
+
+    def expect(self, study: Study) -> None:
+        """Count a study's runs in the total (drawing them from the reserve, if any is left)."""
+        new = len({job.key for job in study.possible} - self.keys) if study.possible else study.planned
+        self.keys |= {job.key for job in study.possible}
+        self.studies.append(study)
+        self.reserved = max(0, self.reserved - new)
+        self._draw()
+
+    def settle(self) -> None:
+        self.settled = True
+        self._draw()
+
+    def flew(self, key: tuple, note: str) -> None:
+        self.flown.add(key)
+        self._draw(note)
+
+    @property
+    def total(self) -> int:
+        return len(self.keys) + sum(s.planned for s in self.studies if not s.possible) + self.reserved
+
+    @property
+    def done(self) -> int:
+        open_keys = {job.key for s in self.studies if not s.finished for job in s.possible}
+        dropped = len(self.keys - self.flown - open_keys)
+        anonymous = sum(s.planned if s.finished else  # a study that asks a run again (a retry) asks past planned
+                        min(s.planned, s.asked - sum(job.key not in self.flown for job in s.batch))
+                        for s in self.studies if not s.possible)
+        return len(self.flown & self.keys) + dropped + anonymous + (self.reserved if self.settled else 0)
+
+    def close(self) -> None:
+        """The last state: the runs flown and those no study needed after all (or reserved and not used)."""
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{len(self.flown)} flown, {self.done - len(self.flown)} not needed",
+                                     refresh=False)
+            self._draw()
+            self.bar.close()
+
+    def _draw(self, note: str | None = None) -> None:
+        if self.bar is None:
+            return
+        self.bar.total = self.total
+        self.bar.n = self.done
+        if note is not None:
+            self.bar.set_postfix_str(note, refresh=False)
+        self.bar.refresh()
+
+
+def task_key(job: Job) -> str:
+    """The engine's name for a job's task: the same run into the same folder is one task."""
+    return "run-" + hashlib.sha256(repr((job.key, str(job.out))).encode()).hexdigest()[:24]
+
+
+class Runner:
+    """Hands the studies' jobs to the engine: each distinct run once, sequential sweeps first, then the
+    longest runs (Dask priorities); gives each study its outcomes as they come back."""
+
+    def __init__(self, engine: Engine, tally: Tally):
+        self.engine = engine
+        self.tally = tally
         self.studies: list[Study] = []
         self.outcomes: dict[tuple, Outcome] = {}
-        self._queue: list[tuple[int, float, int, Job]] = []
+        self.running: dict[Future, Job] = {}
         self._known: set[tuple] = set()
-        self._in_flight = 0
-        self._ran = 0
 
     def add(self, study: Study) -> None:
+        """Start a study (its runs are counted in the tally by whoever made it: `Tally.expect`)."""
         study.advance(None)
         self.studies.append(study)
         self._settle()
 
     def _settle(self) -> None:
-        """Queue the jobs the studies ask for; hand back every batch whose runs are all done."""
+        """Submit the jobs the studies ask for; hand back every batch whose runs are all done."""
         moved = True
         while moved:
             moved = False
@@ -339,34 +275,29 @@ class Scheduler:
                 for job in study.batch:
                     if job.key not in self._known:
                         self._known.add(job.key)
-                        rank = (0 if study.sequential else 1, -job.cost, len(self._known))
-                        heapq.heappush(self._queue, (*rank, job))
+                        priority = job.cost + (SEQUENTIAL_PRIORITY if study.sequential else 0.0)
+                        future = self.engine.submit(run_on_worker, job, key=task_key(job), priority=priority)
+                        self.running[future] = job
                 if all(job.key in self.outcomes for job in study.batch):
                     study.advance([self.outcomes[job.key] for job in study.batch])
                     moved = True
 
-    @property
-    def total(self) -> int:
-        """Runs done, running, queued, and still possible (a sweep that stops early lowers it)."""
-        later = sum(s.planned - s.asked for s in self.studies if not s.finished)
-        return self._ran + self._in_flight + len(self._queue) + max(later, 0)
-
-    def step(self, note: str = "") -> bool:
-        """Start what the workers can take, wait (briefly) for one result; False when nothing is running."""
-        while self._in_flight < self.workers and self._queue:
-            self.pool.submit(heapq.heappop(self._queue)[-1])
-            self._in_flight += 1
-        if not self._in_flight:
+    def step(self, timeout: float | None = None) -> bool:
+        """Wait (at most `timeout` s, None: until one ends) for runs; False when nothing is running."""
+        if not self.running:
             return False
-        outcome = self.pool.result(RESULT_TIMEOUT_S)
-        if outcome is not None:
-            self._in_flight -= 1
-            self._ran += 1
-            self.outcomes[outcome.job.key] = outcome
+        try:
+            done = wait(list(self.running), timeout=timeout, return_when="FIRST_COMPLETED").done
+        except TimeoutError:
+            self.tally.bar.refresh()  # the elapsed time and the ETA go on
+            return True
+        for future in done:
+            job = self.running.pop(future)
+            try:
+                outcome = future.result()
+            except Exception as exc:  # the engine gave up on it: the workers it went to died
+                raise WorkerDied(f"run {job.name} was lost: {type(exc).__name__}: {exc}".splitlines()[0]) from None
+            self.outcomes[job.key] = outcome
             self._settle()
-            note = note or outcome.job.name
-        self.show(note)
+            self.tally.flew(job.key, job.name)
         return True
-
-    def show(self, note: str) -> None:
-        self.progress.show(self._ran, self.total, note)

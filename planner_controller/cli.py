@@ -79,6 +79,18 @@ def parser() -> argparse.ArgumentParser:
     experiments.add_argument("--out", type=Path, help="its folder (default: runs/experiments-<UTC stamp>/)")
     experiments.add_argument("--workers", type=int, default=2, help="worker processes, one plant each (2)")
     sub.add_parser("limits", help="the ranges of the scenario's numbers and the caps on a mission's automata")
+    sweep = sub.add_parser("sweep", help="fly a scenario over a grid of overrides on Dask (resumable)")
+    sweep.add_argument("scenario", type=Path)
+    sweep.add_argument("--set", action="append", default=[], metavar="KEY=VALUES",
+                       help="a:b:step or a,b,c for any scenario key, e.g. vehicle.v_max=0.4:1.6:0.2 (repeatable)")
+    sweep.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a running Dask scheduler (default: a local "
+                       "cluster)")
+    sweep.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    sweep.add_argument("--out", type=Path, help="the sweep folder; a rerun into it flies only the missing runs "
+                       "(default: runs/sweep-<scenario>-<digest of the grid>)")
+    sweep.add_argument("--until-unsafe", metavar="KEY", help="stop each series of KEY's values at its first unsafe "
+                       "run")
+    sweep.add_argument("--figures", action="store_true", help="each run writes its own PNGs")
     return p
 
 
@@ -219,6 +231,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "limits":
             print(limits())
             return EXIT_OK
+        if args.command == "sweep":
+            from planner_controller import sweep
+
+            return sweep.main(args)
         from planner_controller import replay
 
         return replay.main(args.run_dir, args.fmu, args.map)

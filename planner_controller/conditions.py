@@ -19,7 +19,7 @@ one (never more than 5 cm outside: the thesis judged by eye from its plots, wher
 line's width). The verdicts at the top of the report come from these results (`verdicts`).
 
 The runs are `batch.Job`s (one scenario file per plant condition, written into the experiments folder) fed to
-batch.py's Scheduler, after E1-E6, so their wall time is measured on its own.
+the engine (batch.Runner), after E1-E6, so their wall time is measured on its own.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@
 Every run is a lockstep run with its own run folder under one experiments folder. The runs are spread over
 worker processes; each worker keeps one plant process per FMU and reuses it for all its runs. Once every run
 is done, `collect` reads every number back from the run folders into results.json, `report_figures` draws the
-figures and `report` writes report.md. The machinery (jobs, workers, scheduler, progress bar) is in batch.py.
+figures and `report` writes report.md. The jobs and studies are in batch.py, the engine (Dask) in engine.py.
 
 "Safe" (E1, E6) means the run completed (reached its goal) and the vehicle never left the assigned cells;
 the highest safe v_max of a sweep is the highest grid speed at which the run, and the run at every lower grid
@@ -38,14 +38,14 @@ from planner_controller.batch import (
     ExperimentInputError,
     Job,
     Outcome,
-    Progress,
-    Scheduler,
+    Runner,
     Study,
+    Tally,
     WorkerDied,
-    WorkerPool,
     all_at_once,
     until_unsafe,
 )
+from planner_controller.engine import Engine, EngineInputError
 from planner_controller.runlog import new_run_dir
 from planner_controller.scenario import REPO_ROOT, ControllerSpec, Scenario, ScenarioError, load
 from planner_controller.vector_field import DEFAULT_GAINS
@@ -244,7 +244,8 @@ def e1_studies(plan: Plan) -> dict[str, Study]:
         controller = dataclasses.replace(plan.scenario(COMPARISON).controller, kind=kind)
         shown = (*THESIS_E1_SPEEDS[kind], *(THESIS_E1_ERROR_SPEEDS if kind == "asr" else ()))
         jobs = plan.sweep(controller, "e1", figures=shown)
-        studies[f"E1 {kind}"] = Study(f"E1 {kind}", all_at_once(jobs), len(jobs), sequential=False)
+        studies[f"E1 {kind}"] = Study(f"E1 {kind}", all_at_once(jobs), len(jobs), sequential=False,
+                                      possible=tuple(jobs))
     return studies
 
 
@@ -252,7 +253,7 @@ def e2_study(plan: Plan) -> Study:
     """E2: the ASR on every Appendix-A route at every E2 speed."""
     jobs = [plan.route_job(ROUTES_DIR / route, v, plan.asr(ROUTES_DIR / route), "e2")
             for v in plan.config.e2_speeds for route in plan.config.routes]
-    return Study("E2", all_at_once(jobs), len(jobs), sequential=False)
+    return Study("E2", all_at_once(jobs), len(jobs), sequential=False, possible=tuple(jobs))
 
 
 def e3_source(plan: Plan) -> tuple[Path, str | None]:
@@ -270,14 +271,15 @@ def e3_study(plan: Plan) -> Study:
                                figures=True) for kind in ("asr", "pd")]
     else:
         jobs = [plan.mission_job(path, "e3", kind, E3_SPEED) for kind in ("asr", "pd")]
-    return Study("E3", all_at_once(jobs), len(jobs), sequential=False)
+    return Study("E3", all_at_once(jobs), len(jobs), sequential=False, possible=tuple(jobs))
 
 
 def mission_study(plan: Plan, name: str, path: Path, out: str) -> Study | None:
     """E4 or E5: the scenario as its file says (None when it cannot be flown, `optional_scenario`)."""
     if optional_scenario(plan, path):
         return None
-    return Study(name, all_at_once([plan.mission_job(path, out)]), 1, sequential=False)
+    jobs = (plan.mission_job(path, out),)
+    return Study(name, all_at_once(jobs), 1, sequential=False, possible=jobs)
 
 
 def k_sweeps(plan: Plan, base: ControllerSpec, label: str, ks: Iterable[float]) -> dict[str, Study]:
@@ -286,7 +288,7 @@ def k_sweeps(plan: Plan, base: ControllerSpec, label: str, ks: Iterable[float]) 
     for k in ks:
         jobs = plan.sweep(dataclasses.replace(base, kind="asr", k=k), "e6", tag=f"-{label}")
         name = f"E6 {label} k={k:g}"
-        studies[name] = Study(name, until_unsafe(jobs), len(jobs), sequential=True)
+        studies[name] = Study(name, until_unsafe(jobs), len(jobs), sequential=True, possible=tuple(jobs))
     return studies
 
 
@@ -300,7 +302,8 @@ def tuned_studies(plan: Plan, tuned: Mapping[str, Tuned]) -> dict[str, Study]:
     pd = tuned.get("pd")
     if pd is not None and pd.controller is not None:
         jobs = plan.sweep(dataclasses.replace(pd.controller, kind="pd"), "e6", tag="-tuned")
-        studies["E6 pd tuned"] = Study("E6 pd tuned", until_unsafe(jobs), len(jobs), sequential=True)
+        studies["E6 pd tuned"] = Study("E6 pd tuned", until_unsafe(jobs), len(jobs), sequential=True,
+                                       possible=tuple(jobs))
     return studies
 
 
@@ -309,7 +312,7 @@ def di_study(plan: Plan) -> Study:
     jobs = [plan.route_job(ROUTES_DIR / route, v, plan.asr(ROUTES_DIR / route, k=k), "e6-di", tag="-di",
                            fmu="double_integrator")
             for k in plan.config.di_k for v in plan.config.di_speeds for route in plan.config.routes]
-    return Study("E6 double integrator", all_at_once(jobs), len(jobs), sequential=False)
+    return Study("E6 double integrator", all_at_once(jobs), len(jobs), sequential=False, possible=tuple(jobs))
 
 
 def experiment_folder(out: Path | None) -> Path:
@@ -337,7 +340,7 @@ def run_experiments(out: Path | None = None, config: ExperimentConfig = FULL, wo
                     gains: Mapping[str, Path] | None = None, stream: TextIO = sys.stderr) -> ExperimentResult:
     """Run every experiment and write the report; `gains` (kind -> gains file) replaces the tuning command."""
     folder = experiment_folder(out)
-    progress = Progress(stream)
+    started = time.monotonic()
     fmus = {name: build.build(name) for name in build.MODELS}
     plan = Plan(folder, config, fmus)
     studies = {**e1_studies(plan), "E2": e2_study(plan), "E3": e3_study(plan)}
@@ -358,32 +361,48 @@ def run_experiments(out: Path | None = None, config: ExperimentConfig = FULL, wo
     pending = {kind: executor.submit(tune, kind, folder) for kind in TUNED_KINDS} if (
         gains is None and tuning_note is None) else {}
     later = tuned_studies(plan, tuned)
+    tally = Tally("experiments", stream)
+    for study in (*studies.values(), *later.values()):
+        tally.expect(study)
+    if pending:  # the tuned sweeps: the ASR's at every k and at its tuned k, and PD's, each over the grid
+        tally.reserve((len(config.e6_k) + 2) * len(config.grid))
+    else:
+        tally.settle()
     try:
-        with WorkerPool(workers) as pool:
-            scheduler = Scheduler(pool, workers, progress)
+        with Engine(workers) as engine:  # before the bar: a bad --workers is one line and nothing else
+            tally.start()
+            runner = Runner(engine, tally)
             for study in studies.values():
-                scheduler.add(study)
+                runner.add(study)
             while True:
                 for kind in [kind for kind, future in pending.items() if future.done()]:
                     tuned[kind] = pending.pop(kind).result()
-                    later.update(tuned_studies(plan, {kind: tuned[kind]}))
+                    arrived = tuned_studies(plan, {kind: tuned[kind]})
+                    for study in arrived.values():
+                        tally.expect(study)
+                    later.update(arrived)
+                    if not pending:
+                        tally.settle()
                 for study in later.values():
                     studies[study.name] = study
-                    scheduler.add(study)
+                    runner.add(study)
                 later = {}
-                note = f"tuning {', '.join(pending)} ..." if pending else ""
-                if not scheduler.step(note):
+                if pending:
+                    tally.bar.set_postfix_str(f"tuning {', '.join(pending)} ...")
+                if not runner.step(RESULT_TIMEOUT_S):
                     if not pending:
                         break
                     concurrent.futures.wait(pending.values(), RESULT_TIMEOUT_S,
                                             concurrent.futures.FIRST_COMPLETED)
-                    scheduler.show(note)
+                    tally.bar.refresh()
+    except EngineInputError as exc:
+        raise ExperimentInputError(str(exc)) from None
     finally:
         executor.shutdown(wait=True, cancel_futures=True)
-        progress.close()
+        tally.close()
     outcomes = {name: study.outcomes or [] for name, study in studies.items()}
-    wall = progress.elapsed()
-    results = collect(plan, outcomes, tuned, tuning_note, workers, wall)
+    print("experiments: reading the runs back, drawing the figures, writing the report", file=stream, flush=True)
+    results = collect(plan, outcomes, tuned, tuning_note, workers, time.monotonic() - started)
     results["E7"] = run_e7(plan, workers, stream)
     results["figures"] = report_figures.draw(folder, results)
     e7_figure = folder / report.FIGURES / "e7_conditions.png"
@@ -391,7 +410,7 @@ def run_experiments(out: Path | None = None, config: ExperimentConfig = FULL, wo
         results["figures"]["E7"] = [{"file": f"{report.FIGURES}/{e7_figure.name}",
                                      "caption": "E7: highest safe v_max, ASR / PD, per condition"}]
     report_path = report.write(folder, results)
-    return ExperimentResult(folder, report_path, results, progress.elapsed(), len(results["errors"]))
+    return ExperimentResult(folder, report_path, results, time.monotonic() - started, len(results["errors"]))
 
 
 # ---- E7, the conditions map (conditions.py), after E1-E6 so that its wall time is its own ------------------
@@ -406,22 +425,27 @@ def e7_e4_job(plan: Plan, alpha: float) -> Job:
 
 def run_e7(plan: Plan, workers: int, stream: TextIO,
            config: conditions.ConditionsConfig | None = None) -> dict[str, Any]:
-    """Fly E7's sweeps and E4 at the thesis-implied alpha on batch.py's scheduler; results.json's "E7".
+    """Fly E7's sweeps and E4 at the thesis-implied alpha on the engine; results.json's "E7".
     `config`: the grid (default: conditions.QUICK for a quick plan, else conditions.FULL)."""
     config = config or (conditions.QUICK if plan.config.quick else conditions.FULL)
     studies = conditions.studies(plan, config, plan.scenario(COMPARISON).controller, COMPARISON)
     if optional_scenario(plan, SURVEILLANCE) is None:
         studies["E7 E4"] = Study("E7 E4", all_at_once([e7_e4_job(plan, config.e4_alpha)]), 1, sequential=False)
-    progress = Progress(stream)
+    tally = Tally("E7", stream)
+    for study in studies.values():
+        tally.expect(study)
+    tally.settle()
+    started = time.monotonic()
     try:
-        with WorkerPool(workers) as pool:
-            scheduler = Scheduler(pool, workers, progress)
+        with Engine(workers) as engine:
+            tally.start()
+            runner = Runner(engine, tally)
             for study in studies.values():
-                scheduler.add(study)
-            while scheduler.step("E7"):
+                runner.add(study)
+            while runner.step(RESULT_TIMEOUT_S):
                 pass
     finally:
-        progress.close()
+        tally.close()
     found = {name: study.outcomes or [] for name, study in studies.items()}
     e4 = None
     for o in found.pop("E7 E4", []):
@@ -431,7 +455,7 @@ def run_e7(plan: Plan, workers: int, stream: TextIO,
             e4["folder"] = report.relative(o.folder / "metrics.json", plan.folder)  # no table links it
     unique = {o.job.key: o for group in found.values() for o in group}
     ran = sum(o.folder is not None for o in unique.values()) + (e4 is not None)
-    return conditions.collect(plan.folder, found, config, e4, progress.elapsed(), ran)
+    return conditions.collect(plan.folder, found, config, e4, time.monotonic() - started, ran)
 
 
 # ---- results.json -----------------------------------------------------------------------------------------

@@ -32,7 +32,7 @@ plateau where the clamp makes the response minimum-time, so a population method 
 also evaluates a whole generation at once, which is what parallel workers need, and its only randomness
 is its seeded Generator: with ``updating="deferred"`` every generation is scored as a batch and the
 result depends only on the seed, not on the number of workers or on which worker finishes first
-(`Pool.map` returns results in input order). No polish: L-BFGS-B on these costs stopped at once on its
+(`Engine.map` returns results in input order). No polish: L-BFGS-B on these costs stopped at once on its
 projected-gradient test (kinks, and the kp bound is active), so it only spent evaluations.
 
 Stepping: each worker process steps its own `plant_fmu.plant.Plant` in-process. Measured on this
@@ -46,7 +46,6 @@ bit-identical trajectories, so the fastest one is used: 3 to 13 times faster tha
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -554,7 +553,7 @@ class Problem:
 
     def __call__(self, x: Sequence[float]) -> float:
         """The cost of point x. A PlantError becomes PlantFailure: exceptions with several constructor
-        arguments do not survive the trip from a worker back through Pool.map."""
+        arguments do not survive the trip from a worker process back to the client."""
         try:
             return self.evaluate(x).cost
         except PlantError as exc:
@@ -708,25 +707,22 @@ class TuneResult:
 
 @contextmanager
 def evaluation_map(workers: int) -> Iterator[Callable]:
-    """A map-like callable scoring points in `workers` processes (the built-in map for 1).
-
-    Fork where the platform has it (a worker starts in milliseconds, not in the second a fresh interpreter
-    takes), spawn elsewhere. Pool.map keeps input order.
-    """
+    """A map-like callable scoring points on the engine's `workers` local processes (engine.py, the one the
+    sweeps and the experiments fly on; the built-in map for 1). `Engine.map` keeps input order, and each
+    worker process opens the FMU once (`_plant`)."""
     if workers == 1:
         yield map
         return
-    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-    pool = multiprocessing.get_context(method).Pool(workers)
-    try:
-        yield pool.map
-    except BaseException:
-        pool.terminate()
-        raise
-    else:
-        pool.close()
-    finally:
-        pool.join()
+    from planner_controller.engine import Engine
+
+    with Engine(workers) as engine:
+        yield engine.map
+
+
+def plan_for(problem: Problem, options: TuneOptions) -> Plan:
+    """How DE spends the options' budget (or the objective's default) on the problem."""
+    budget = options.max_evals or DEFAULT_MAX_EVALS[problem.objective]
+    return plan(len(problem.bounds), budget, options.popsize or POPSIZE[problem.objective])
 
 
 def tune(problem: Problem, options: TuneOptions | None = None,
@@ -742,8 +738,7 @@ def tune(problem: Problem, options: TuneOptions | None = None,
     started = time.monotonic()
     start_x = problem.start()
     start = problem.evaluate(start_x)
-    budget = options.max_evals or DEFAULT_MAX_EVALS[problem.objective]
-    how = plan(len(problem.bounds), budget, options.popsize or POPSIZE[problem.objective])
+    how = plan_for(problem, options)
     generations: list[Generation] = []
 
     def record(intermediate_result) -> None:

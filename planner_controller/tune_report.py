@@ -23,6 +23,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from planner_controller import bars  # noqa: E402
 from planner_controller.cli import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK  # noqa: E402
 from planner_controller.runlog import dump_json, new_run_dir  # noqa: E402
 from planner_controller.scenario import PD_TABLE_1, Scenario, ScenarioError, load  # noqa: E402
@@ -38,6 +39,7 @@ from planner_controller.tune import (  # noqa: E402
     TuneResult,
     close_plants,
     fly_ramp,
+    plan_for,
     problem_for,
     tune,
 )
@@ -70,29 +72,23 @@ WHY_TABLE_1_DIFFERS = """\
 
 
 class ProgressBar:
-    """One line on a terminal stream, rewritten after each DE generation."""
+    """The tune command's bar (`progress.bar`): DE's evaluations out of the most its plan allows, moved after
+    each generation, with the generation and the best cost so far. A search that meets its tolerance first
+    ends short of the total and says so."""
 
-    def __init__(self, stream: TextIO | None = None, width: int = 30):
-        self.stream = stream if stream is not None else sys.stderr
-        self.width = width
-        self.done = 0.0  # fraction drawn, never decreasing
-        self.drawn = False
+    def __init__(self, how: Plan, stream: TextIO | None = None):
+        self.bar = bars.bar(how.members * (how.maxiter + 1), "eval", "tune", stream)
 
     def __call__(self, gen: Generation, plan: Plan) -> None:
-        """Redraw after a generation; the bar fills with the budget spent or DE's convergence measure,
-        whichever is further along (the search ends when either is full)."""
-        self.done = max(self.done, min(1.0, gen.nfev / plan.budget), min(1.0, gen.convergence))
-        filled = int(round(self.done * self.width))
-        bar = "#" * filled + "-" * (self.width - filled)
-        self.stream.write(f"\rtune [{bar}] {self.done:4.0%}  generation {gen.index:>3}  {gen.nfev:>5}/"
-                          f"{plan.budget} evaluations  best {gen.cost:<11.5g} {gen.wall_time:6.1f} s")
-        self.stream.flush()
-        self.drawn = True
+        self.bar.n = min(gen.nfev, self.bar.total)
+        self.bar.set_postfix_str(f"generation {gen.index}, best {gen.cost:.5g}", refresh=False)
+        self.bar.refresh()
 
-    def finish(self) -> None:
-        if self.drawn:
-            self.stream.write("\n")
-            self.stream.flush()
+    def finish(self, converged: bool = False) -> None:
+        if converged:
+            self.bar.set_postfix_str(f"{self.bar.postfix}: converged, the rest of the budget not needed",
+                                     refresh=False)
+        self.bar.close()
 
 
 # ---- the gains file ----------------------------------------------------------------------------------------
@@ -378,7 +374,6 @@ def main(args: argparse.Namespace) -> int:
     """`python -m planner_controller tune ...`: 0 done, 2 bad input, 3 the plant failed or was stopped."""
     if args.workers is None:
         args.workers = os.cpu_count() or 1
-    bar = ProgressBar()
     try:
         options = TuneOptions(seed=args.seed, workers=args.workers, max_evals=args.max_evals)
         if args.fmu is not None and not args.fmu.is_file():
@@ -389,10 +384,12 @@ def main(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise TuneError(f"--map: {exc}") from None
         problem = problem_for(args.controller, args.objective, scenario, args.fmu, names=names)
+        bar = ProgressBar(plan_for(problem, options))
+        result = None
         try:
             result = tune(problem, options, bar)
         finally:
-            bar.finish()
+            bar.finish(result is not None and result.converged)
         folder = new_run_dir(args.out, f"tune-{problem.controller}-{problem.objective}")
         write_outputs(folder, result, command_line(args), scenario)
         print(summary(result, folder))

@@ -3,8 +3,10 @@ the stop rule of a sweep, the steady error after turns and the other derived num
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +15,10 @@ import pytest
 from planner_controller import cli, conditions, experiments, report
 from planner_controller.scenario import ControllerSpec, ScenarioError, load
 
+REFERENCE = Path(__file__).parent / "data" / "experiments_quick_reference.json"
+STAMP = re.compile(r"-\d{8}T\d{6}Z(-\d+)?$")  # a run folder's UTC stamp
+FAULTS = ("plant_lost", "plant_error")
+CLOCK = ("wall", "compute", "lateness", "latency", "workers", "link")  # the machine's numbers, not the runs'
 SECTIONS = ("## Verdicts", "## Summary", "## E1.", "## E2.", "## E3.", "## E4.", "## E5.", "## E6.", "## E7.",
             "## Where our numbers differ from the thesis's, and why")
 TUNED_ALPHA = 2.0  # the hand-written "tuned" gains of the fixture, to see them arrive in E6's runs
@@ -30,6 +36,45 @@ def quick(tmp_path_factory, fmu_paths):
     result = experiments.run_experiments(root / "out", experiments.QUICK, workers=2,
                                          gains={"asr": asr, "pd": pd}, stream=stream)
     return result, stream.getvalue()
+
+
+def flown_e1_e6(progress: str) -> int:
+    """The runs E1-E6's bar says it flew."""
+    return int(re.findall(r"experiments:[^\r\n]*?(\d+) flown, \d+ not needed", progress)[-1])
+
+
+def numbers(node, path: str = ""):
+    """Every number (and boolean, and null) of results.json with its path, but those of the wall clock."""
+    if isinstance(node, dict):
+        for key, value in node.items():
+            yield from numbers(value, f"{path}.{key}" if path else key)
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            yield from numbers(value, f"{path}[{i}]")
+    elif (node is None or isinstance(node, int | float)) and not any(c in path for c in CLOCK):
+        yield path, node
+
+
+def digest(folder: Path) -> dict:
+    """What must not change when the machinery around the runs does: per run (its folder without the stamp)
+    the metrics that do not depend on the wall clock and the sha256 of its trace, and the numbers of
+    results.json."""
+    runs = {}
+    for path in sorted(folder.rglob("metrics.json")):
+        metrics = json.loads(path.read_text())
+        if metrics["status"] in FAULTS:  # a plant starved on a loaded machine: E7 flies the run again
+            continue
+        entry = {k: v for k, v in metrics.items() if not any(c in k for c in CLOCK)}
+        entry["trace_sha256"] = hashlib.sha256((path.parent / "trace.csv").read_bytes()).hexdigest()
+        runs[f"{path.parent.parent.name}/{STAMP.sub('', path.parent.name)}"] = entry
+    return {"runs": runs, "results": dict(numbers(json.loads((folder / "results.json").read_text())))}
+
+
+def write_reference(folder: Path) -> None:
+    """Record the reference from a `quick` fixture's folder (after a deliberate change of the numbers):
+    `python -c "import sys; sys.path[:0] = ['tests']; import test_experiments as t; from pathlib import Path;
+    t.write_reference(Path('<root>/out'))"`, the folder made by this module's fixture code."""
+    REFERENCE.write_text(json.dumps(digest(folder), indent=1, sort_keys=True) + "\n")
 
 
 def table_rows(node):
@@ -63,12 +108,28 @@ def test_report_exists_with_every_section_and_figure(quick):
     for name in figures:
         assert (result.folder / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
         assert f"]({name})" in text, name
-    lines = progress.strip().splitlines()  # E1-E6's progress bar, then E7's (its note is "E7")
-    for rows, count in (([x for x in lines if not x.endswith("E7")], result.results["run_count"]),
-                        ([x for x in lines if x.endswith("E7")], result.results["E7"]["run_count"])):
-        last = rows[-1].split("] ")[1].split(" runs")[0]
-        done, total = (int(x) for x in last.split("/"))
-        assert done == total == count > 0
+    for desc, count in (("experiments", result.results["run_count"]), ("E7", result.results["E7"]["run_count"])):
+        bars = re.findall(rf"{desc}: +\d+%\|[^|\r\n]*\| *(\d+)/(\d+) \[", progress)
+        counts = [(int(n), int(total)) for n, total in bars]
+        assert counts and len({total for _, total in counts}) == 1, desc  # the total never moved
+        assert counts[-1][0] == counts[-1][1], desc
+        flown, skipped = (int(x) for x in re.findall(rf"{desc}:[^\r\n]*?(\d+) flown, (\d+) not needed", progress)[-1])
+        assert flown + skipped == counts[-1][1], desc
+        assert flown >= count > 0, desc  # E7 flies a run again when its plant faulted: once more, one run
+    assert flown_e1_e6(progress) == result.results["run_count"]  # sweeps stopped early: higher speeds not needed
+
+
+def test_the_runs_and_the_report_s_numbers_are_those_of_the_reference(quick):
+    """Lockstep runs are deterministic: the engine that flies them must not change one number (the reference
+    was recorded on origin/main fc9f805, with the hand-written scheduler the engine replaced). Runs and numbers
+    added since are not checked."""
+    result, _ = quick
+    found, reference = digest(result.folder), json.loads(REFERENCE.read_text())
+    assert reference["runs"].keys() <= found["runs"].keys()
+    for name, expected in reference["runs"].items():
+        assert found["runs"][name] == expected, name
+    for path, expected in reference["results"].items():
+        assert found["results"].get(path) == expected, path
 
 
 def test_every_table_row_matches_its_runs_metrics(quick):
@@ -330,6 +391,13 @@ def test_a_config_grid_must_ascend():
                                      mission_duration=None, tune=False)
 
 
+@pytest.mark.parametrize("workers", ["0", "100000"])
+def test_a_worker_count_out_of_range_is_one_line_and_exit_code_2(tmp_path, capsys, workers):
+    assert cli.main(["experiments", "--quick", "--out", str(tmp_path / "e"), "--workers", workers]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("--workers: expected an integer in [1, 256]"), err
+
+
 def test_a_non_empty_out_folder_is_refused_with_exit_code_2(tmp_path, capsys):
     (tmp_path / "something").write_text("x")
     assert cli.main(["experiments", "--quick", "--out", str(tmp_path)]) == 2
@@ -497,3 +565,45 @@ def test_a_faulted_run_is_flown_again_and_then_counts(tmp_path):
         outcomes = stop.value
     assert asked == conditions.RETRIES
     assert [o.status for o in outcomes] == ["goal", "plant_lost"]
+
+
+def test_the_progress_total_is_fixed_and_reached_when_sweeps_stop_early():
+    """Runs shared by two studies count once; a sweep that stops at its first unsafe speed counts its higher
+    speeds as not needed once no open study asks for them; a reserve for studies still to come is drawn
+    from as they come, and what is left of it is settled."""
+    stream = io.StringIO()
+    low, high = [job(v) for v in (0.2, 0.3)], [job(v) for v in (0.7, 0.8, 0.9)]
+
+    def outcome(j, safe):
+        return experiments.Outcome(j, None, "goal", None, None, True, not safe)
+
+    e1 = experiments.Study("E1", experiments.all_at_once(low), 2, sequential=False, possible=tuple(low))
+    e6 = experiments.Study("E6", experiments.until_unsafe([*low, *high]), 5, sequential=True,
+                           possible=(*low, *high))
+    tally = experiments.Tally("test", stream)
+    for study in (e1, e6):
+        tally.expect(study)
+        study.advance(None)
+    tally.reserve(4)
+    tally.start()
+    assert (tally.total, tally.done) == (5 + 4, 0)  # E6's low speeds are E1's runs: counted once
+    later = [job(v) for v in (1.1, 1.2)]
+    tally.expect(experiments.Study("tuned", experiments.all_at_once(later), 2, sequential=False,
+                                   possible=tuple(later)))
+    assert tally.total == 9  # drawn from the reserve
+    for j in low:
+        tally.flew(j.key, j.name)
+    e1.advance([outcome(j, True) for j in low])
+    e6.advance([outcome(low[0], True)])
+    e6.advance([outcome(low[1], True)])
+    tally.flew(high[0].key, high[0].name)
+    assert tally.done == 3 and not e6.finished
+    e6.advance([outcome(high[0], False)])  # unsafe at 0.7: 0.8 and 0.9 are not needed
+    assert e6.finished and tally.done == 5
+    for j in later:
+        tally.flew(j.key, j.name)
+    assert tally.done == 7
+    tally.settle()  # no more studies: the two runs left in the reserve are not needed either
+    assert tally.done == tally.total == 9
+    tally.close()
+    assert "9/9" in stream.getvalue() and "5 flown, 4 not needed" in stream.getvalue()

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -271,12 +272,14 @@ def test_tune_writes_a_gains_file_that_a_scenario_loads(tmp_path, quadrotor_fmu,
     assert code == cli.EXIT_OK, err
     (folder,) = tmp_path.glob(f"tune-{controller}-ramp-*")
     assert f"tune folder: {folder}" in out
-    assert "tune [" in err and "evaluations" in err
     for name in ("gains.toml", "report.md", "result.json", "convergence.png", "ramp_response.png",
                  "error_envelope.png"):
         assert (folder / name).is_file(), name
     result = json.loads((folder / "result.json").read_text())
     assert result["cost"] < result["start_cost"]
+    counts = [(int(n), int(total)) for n, total in re.findall(r"\| *(\d+)/(\d+) \[", err)]
+    assert {total for _, total in counts} == {result["budget"]}  # the plan's evaluations, from the start
+    assert counts[-1][0] == result["nfev"] and "eval/s" in err
     scenario_file = tmp_path / "uses_gains.toml"
     include = f'gains = "{folder / "gains.toml"}"'
     scenario_file.write_text(COMPARISON.read_text().replace('kind = "asr"', include))
