@@ -126,8 +126,8 @@ def test_the_runs_and_the_report_s_numbers_are_those_of_the_reference(quick):
     result, _ = quick
     found, reference = digest(result.folder), json.loads(REFERENCE.read_text())
     assert reference["runs"].keys() <= found["runs"].keys()
-    for name, expected in reference["runs"].items():
-        assert found["runs"][name] == expected, name
+    for name, expected in reference["runs"].items():  # metrics added to metrics.json since are not checked
+        assert {key: found["runs"][name].get(key) for key in expected} == expected, name
     for path, expected in reference["results"].items():
         assert found["results"].get(path) == expected, path
 
