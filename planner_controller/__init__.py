@@ -13,7 +13,8 @@ The Python API (the same runs as `python -m planner_controller run`)::
 - `fly(scenario, fmu=..., mode=..., link="udp", ...) -> Run`: flies it, writes its run folder and, by
   default, its Rerun recording (recording.rrd);
 - `Run`, also `Run.open(folder)` for an earlier run; `replay_run(run, fmu=...)` (or `run.replay()`);
-  `tune_gains(controller, objective, scenario)`.
+  `tune_gains(controller, objective, scenario)`; `run_sweep(path, ["vehicle.v_max=0.4:1.6:0.2", ...])`, the
+  `sweep` command's grid on Dask (its table: .parquet, .csv).
 
 Importing the package is light: numpy, matplotlib, Spot and rerun load only when a function needs them.
 """
@@ -25,14 +26,14 @@ from typing import TYPE_CHECKING, Any
 
 DISTRIBUTION = "quadrotor-hybrid"  # the name pyproject.toml gives the package
 
-__all__ = ["Replay", "Run", "Scenario", "ScenarioError", "fly", "load_scenario", "replay_run", "tune_gains",
-           "__version__"]
+__all__ = ["Replay", "Run", "Scenario", "ScenarioError", "fly", "load_scenario", "replay_run", "run_sweep",
+           "tune_gains", "__version__"]
 
 _EXPORTS = {"Run": "api", "Replay": "api", "fly": "api", "load_scenario": "api", "replay_run": "api",
-            "tune_gains": "api", "Scenario": "scenario", "ScenarioError": "scenario"}
+            "tune_gains": "api", "run_sweep": "api", "Scenario": "scenario", "ScenarioError": "scenario"}
 
 if TYPE_CHECKING:
-    from planner_controller.api import Replay, Run, fly, load_scenario, replay_run, tune_gains
+    from planner_controller.api import Replay, Run, fly, load_scenario, replay_run, run_sweep, tune_gains
     from planner_controller.scenario import Scenario, ScenarioError
 
 

@@ -3,9 +3,9 @@
 Everything here is a thin layer over the modules the command line uses: `load_scenario` goes through the
 scenario reader of scenario.py (a dict is written out as TOML text and read back, so it is validated exactly
 like a file and the run folder keeps a scenario.toml that can be run again), `fly` through
-runtime.run_route, `replay_run` through replay.py and `tune_gains` through tune.py. (Those two are not
-called `replay` and `tune`: the package's modules of those names would shadow them as soon as they are
-imported.)
+runtime.run_route, `replay_run` through replay.py, `tune_gains` through tune.py and `run_sweep` through
+sweep.py. (They are not called `replay`, `tune` and `sweep`: the package's modules of those names would
+shadow them as soon as they are imported.)
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import math
 import numbers
 import re
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -29,6 +29,7 @@ from planner_controller.scenario import MAX_FILE_BYTES, Scenario, ScenarioError,
 if TYPE_CHECKING:
     import pandas
 
+    from planner_controller.sweep import SweepResult
     from planner_controller.tune import TuneResult
 
 LINKS = ("udp", "inproc")  # how the controller talks to the plant: runtime.LINKS (the plant process, or in process)
@@ -335,3 +336,26 @@ def tune_gains(controller: str, objective: str = "ramp",
         return tuning.tune(problem, options)
     finally:
         tuning.close_plants()
+
+
+def run_sweep(scenario: str | Path, settings: Sequence[str] | Mapping[str, Sequence[Any]], *,
+          out: str | Path | None = None, workers: int | None = None, scheduler: str | None = None,
+          until_unsafe: str | None = None) -> SweepResult:
+    """Fly the product grid of `settings` over a scenario file on the Dask engine, as `sweep` on the command
+    line does, and return where its table went (`.parquet`, `.csv`, `.figure`, `.folder`).
+
+    settings: "KEY=VALUES" strings as `--set` takes them ("vehicle.v_max=0.4:1.6:0.2", "controller.kind=asr,pd"),
+    or a mapping from a dotted key to its values. scheduler: "tcp://HOST:PORT" of a running Dask scheduler
+    (default: a local cluster of `workers` processes). until_unsafe: the swept key whose series stops at its
+    first unsafe run. A rerun into the same `out` flies only the missing runs. Raises sweep.SweepInputError
+    (a ValueError, one line) for a bad setting.
+    """
+    from planner_controller import sweep as sweeping
+
+    if isinstance(settings, Mapping):
+        texts = [f"{key}={','.join(str(v) for v in values)}" for key, values in settings.items()]
+    else:
+        texts = list(settings)
+    parsed = [sweeping.parse_setting(text) for text in texts]
+    return sweeping.run_sweep(Path(scenario), parsed, Path(out) if out is not None else None, workers, scheduler,
+                              until_unsafe)

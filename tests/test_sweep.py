@@ -382,3 +382,14 @@ def test_until_unsafe_keeps_each_series_up_to_its_first_unsafe_run(tmp_path, qua
         assert all(safe[:-1]) and (not safe[-1] or len(series) == len(speeds)), (k, safe)
     assert [r["vehicle.v_max"] for r in rows if r["controller.k"] == 1] == [0.9, 1.5]
     assert len([r for r in rows if r["controller.k"] == 3]) == 3
+
+
+def test_the_api_sweep_is_the_command_s_grid(tmp_path, serial, double_integrator_fmu):
+    """planner_controller.run_sweep: the same grid as `sweep --set ...`, given as a mapping of values."""
+    import planner_controller as pc
+
+    base = hop(tmp_path, double_integrator_fmu)
+    result = pc.run_sweep(base, {"vehicle.v_max": [round(v, 1) for v in SPEEDS], "controller.kind": list(KINDS)},
+                          out=tmp_path / "api-sweep", workers=1)
+    assert (result.points, result.flown, result.reused) == (len(serial), len(serial), 0)
+    check_against_serial(table(result.folder), serial)
