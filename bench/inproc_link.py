@@ -7,24 +7,17 @@ Both write the same trace.csv (tests/test_inproc.py); printed: each run's wall t
 
 from __future__ import annotations
 
-import dataclasses
 import tempfile
 from pathlib import Path
 
+from bench.route_run import SCENARIO, SIM_SECONDS, sixty_second_route
 from planner_controller import runtime
-from planner_controller.scenario import load
 from plant_fmu import build
 from protocol import new_key
 
-REPO = Path(__file__).resolve().parent.parent
-SCENARIO = REPO / "scenarios" / "routes" / "comparison.toml"
-SIM_SECONDS = 60.0
-
 
 def main() -> dict[str, float]:
-    scenario = load(SCENARIO)
-    scenario = dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, duration=SIM_SECONDS,
-                                                                      hold=SIM_SECONDS + 1.0))
+    scenario = sixty_second_route()
     fmu = build.build("double_integrator")
     process = runtime.PlantProcess(fmu, "lockstep", key=new_key())
     address = process.start()

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from planner_controller import runtime
-from planner_controller.scenario import load
+from planner_controller.scenario import Scenario, load
 from plant_fmu import build
 from protocol import new_key
 
@@ -24,11 +24,15 @@ SIM_SECONDS = 60.0
 TARGET_RTF = 30.0
 
 
-def main() -> dict[str, float]:
+def sixty_second_route() -> Scenario:
+    """The comparison route, hovering at its goal until 60 s: a route run of exactly 60 simulated seconds."""
     scenario = load(SCENARIO)
-    # hover at the goal until 60 s: a route run of exactly 60 simulated seconds
-    scenario = dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, duration=SIM_SECONDS,
-                                                                      hold=SIM_SECONDS + 1.0))
+    return dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, duration=SIM_SECONDS,
+                                                                 hold=SIM_SECONDS + 1.0))
+
+
+def main() -> dict[str, float]:
+    scenario = sixty_second_route()
     fmu = build.build("quadrotor")
     process = runtime.PlantProcess(fmu, "lockstep", key=new_key())
     started = time.monotonic()
