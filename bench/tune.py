@@ -25,7 +25,7 @@ import numpy as np
 
 from planner_controller import runtime, tune
 from planner_controller.interface import PdController
-from planner_controller.scenario import PD_TABLE_1
+from planner_controller.laws import PD_TABLE_1
 from plant_fmu import build
 from plant_fmu.plant import Plant
 from plant_fmu.server import PlantServer

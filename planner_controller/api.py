@@ -323,9 +323,9 @@ def replay_run(run: Run | str | Path, fmu: str | Path | None = None) -> Replay:
 def tune_gains(controller: str, objective: str = "ramp",
                scenario: Scenario | str | Path | Mapping[str, Any] | None = None, fmu: str | Path | None = None,
                seed: int = 1, workers: int = 1, max_evals: int | None = None) -> TuneResult:
-    """Tune the gains of "pd" or "asr" on the FMU, for the "ramp" (thesis section 6.2) or "route" objective
-    (the fastest safe v_max on the scenario's route). The result's `.gains` is a dict of the tuned keys.
-    Raises tune.TuneError (a ValueError, one line) for bad input."""
+    """Tune the gains of a registered law ("asr", "pd": laws.py) on the FMU, for the "ramp" (thesis section
+    6.2) or "route" objective (the fastest safe v_max on the scenario's route). The result's `.gains` is a
+    dict of the tuned keys. Raises tune.TuneError (a ValueError, one line) for bad input."""
     from planner_controller import tune as tuning
 
     if scenario is not None and not isinstance(scenario, Scenario):

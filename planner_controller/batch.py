@@ -89,10 +89,9 @@ def scenario_for(job: Job) -> Scenario:
     what was flown.
     """
     base = load(job.scenario)
-    controller = {k: v for k, v in dataclasses.asdict(job.controller).items() if k != "gains_file"}
     overrides = {"name": job.name, "vehicle.v_max": job.v_max,
                  "vehicle.v_slow": min(base.vehicle.v_slow, job.v_max), "run.duration": job.duration,
-                 "controller": controller}
+                 "controller": job.controller.table()}
     note = "\n# experiments: this run overrides the file above with\n" + "".join(
         f"#   {key} = {json.dumps(value)}\n" for key, value in overrides.items())
     return dataclasses.replace(

@@ -37,7 +37,7 @@ import numpy as np
 from planner_controller import report
 from planner_controller.batch import Job, Outcome, Steps, Study
 from planner_controller.controller import ExitStatus
-from planner_controller.interface import disturbed_tracking_bound, sufficient_bound
+from planner_controller.interface import sufficient_bound
 from planner_controller.scenario import ControllerSpec
 from plant_fmu.configurations import MODERATE_WIND
 
@@ -152,7 +152,7 @@ def until_beyond_tolerance(jobs: Iterable[Job], tolerance: float = TOLERANCE_M) 
 class Sweep:
     """One E7 sweep: a controller on a plant condition."""
 
-    kind: str  # "asr" or "pd"
+    kind: str  # the law's name: the ASR or PD (experiments.THESIS_LAWS)
     alpha: float | None  # 1, None for PD
     u_max: float  # m/s^2
     plant: PlantCondition
@@ -193,10 +193,10 @@ def studies(plan: Any, config: ConditionsConfig, base: ControllerSpec, route: Pa
     files = {plant: scenario_file(route, plant, folder) for plant in config.plants}
     out = {}
     for sweep in sweeps(config):
-        changes: dict[str, Any] = {"kind": sweep.kind, "u_max": sweep.u_max}
+        changes: dict[str, Any] = {"u_max": sweep.u_max}
         if sweep.alpha is not None:
             changes["alpha"] = sweep.alpha
-        controller = dataclasses.replace(base, **changes)
+        controller = base.changed(sweep.kind, **changes)
         tag = f"-u{sweep.u_max:g}-{files[sweep.plant].stem.split('-', 1)[1]}"
         if sweep.alpha is not None:
             tag = f"-a{sweep.alpha:g}{tag}"
@@ -225,20 +225,21 @@ def wind_d_max(peak_speed: float, wind: Mapping[str, float] = MODERATE_WIND) -> 
 
 
 def run_entry(folder: Path, o: Outcome, wind: bool) -> dict[str, Any]:
-    """What E7 keeps of a run; for the ASR in wind, its error against the bound with the disturbance term."""
+    """What E7 keeps of a run; in wind, for a law with a tracking bound (the ASR), its error against the
+    bound with the disturbance term."""
     entry: dict[str, Any] = {"v_max": o.job.v_max, "status": o.status, "excursion_m": excursion(o),
                              "safe": o.safe, "name": o.job.name,
                              "folder": report.relative(o.folder / "metrics.json", folder) if o.folder else None}
-    if o.folder is None or not (wind and o.job.controller.kind == "asr"):
+    law = o.job.controller.law()
+    if o.folder is None or not wind or law.tracking_bound(o.job.v_max) is None:
         return entry
     run = report.RunFolder(o.folder, folder)
     trace = run.trace()
     peak = float(max(np.linalg.norm(np.column_stack([trace[f"rdot_{a}"] for a in "xyz"]), axis=1), default=0.0))
     d_max = wind_d_max(peak)
-    c = o.job.controller
     entry.update({"max_error_m": run.metric("max_tracking_error_m"), "d_max": d_max,
-                  "bound_m": 2.0 * o.job.v_max / c.k,
-                  "disturbed_bound_m": disturbed_tracking_bound(c.alpha, c.k, o.job.v_max, d_max)})
+                  "bound_m": law.tracking_bound(o.job.v_max),
+                  "disturbed_bound_m": law.disturbed_tracking_bound(o.job.v_max, d_max)})
     return entry
 
 

@@ -46,6 +46,7 @@ from planner_controller.batch import (
     until_unsafe,
 )
 from planner_controller.engine import Engine, EngineInputError
+from planner_controller.laws import law_class
 from planner_controller.runlog import new_run_dir
 from planner_controller.scenario import REPO_ROOT, ControllerSpec, Scenario, ScenarioError, load
 from planner_controller.vector_field import DEFAULT_GAINS
@@ -60,13 +61,17 @@ SURVEILLANCE = SCENARIOS / "surveillance.toml"
 FINE_AREA = SCENARIOS / "fine_area.toml"
 
 GRID = tuple(round(0.1 * n, 1) for n in range(2, 31))  # m/s, v_max of Sigma_k: 0.2, 0.3, ..., 3.0
-THESIS_MAX_SAFE = {"asr": 1.4, "pd": 0.9}  # m/s, thesis section 6.2
-THESIS_E1_SPEEDS = {"asr": (0.4, 0.8, 1.2, 1.4), "pd": (0.4, 0.6, 0.8, 0.9)}  # m/s, figures 16-19 and 25-28
+ASR, PD = law_class("asr").name, law_class("pd").name  # the thesis's two laws, which E1, E3, E6 and E7 compare
+THESIS_LAWS = (ASR, PD)
+THESIS_MAX_SAFE = {ASR: 1.4, PD: 0.9}  # m/s, thesis section 6.2
+THESIS_E1_SPEEDS = {ASR: (0.4, 0.8, 1.2, 1.4), PD: (0.4, 0.6, 0.8, 0.9)}  # m/s, figures 16-19 and 25-28
 THESIS_E1_ERROR_SPEEDS = (0.3, 1.4)  # m/s, figures 33 and 34 (ASR)
+# m/s, the E1 runs that draw their own figures
+E1_FIGURES = {ASR: (*THESIS_E1_SPEEDS[ASR], *THESIS_E1_ERROR_SPEEDS), PD: THESIS_E1_SPEEDS[PD]}
 THESIS_STEADY_ERROR = 0.15  # m, section 6.3 ("the error tends to be stabilized at about 0.15")
 E3_SPEED = 0.8  # m/s, figures 35 and 36
 MARGIN_S = 15.0  # s added to a route's expected flight time for its time limit
-TUNED_KINDS = ("asr", "pd")
+TUNED_KINDS = THESIS_LAWS
 TUNE_OBJECTIVE = "ramp"  # the thesis's own objective (section 6.2): independent of the E6 sweeps it feeds
 
 
@@ -134,7 +139,7 @@ def controller_from_gains(gains: Path, probe: Path) -> ControllerSpec:
 class Tuned:
     """What the tuning command gave for one controller kind."""
 
-    kind: str  # "asr" or "pd"
+    kind: str  # a registered law's name
     controller: ControllerSpec | None  # None when tuning failed
     gains: Path | None  # the gains file it wrote
     log: Path | None  # its output
@@ -197,17 +202,18 @@ class Plan:
 
     def route_job(self, path: Path, v_max: float, controller: ControllerSpec, out: str, tag: str = "",
                   fmu: str = "quadrotor", figures: bool = False) -> Job:
-        """A fixed route at v_max, with a time limit of its expected flight time plus MARGIN_S."""
+        """A fixed route at v_max, with a time limit of its expected flight time plus MARGIN_S. Its name gives
+        the interface's time scale k, which the E6 sweeps vary (the section's k, whatever the kind)."""
         s = self.scenario(path)
         flight = len(s.route) * s.environment.cell_size / (DEFAULT_GAINS.exit_ratio * v_max)
-        name = f"{s.name}-{controller.kind}{tag}-v{v_max:g}-k{controller.k:g}"
+        name = f"{s.name}-{controller.kind}{tag}-v{v_max:g}-k{controller.params['k']:g}"
         return Job(path, name, self.folder / out, self.fmus[fmu], v_max, controller,
                    round(flight + MARGIN_S, 3), figures, flight)
 
     def mission_job(self, path: Path, out: str, kind: str | None = None, v_max: float | None = None) -> Job:
         """A scenario flown as its file says, except for the controller kind, v_max and the quick cap."""
         s = self.scenario(path)
-        controller = dataclasses.replace(s.controller, kind=kind or s.controller.kind)
+        controller = s.controller.changed(kind)
         speed = v_max or s.vehicle.v_max
         cap = self.config.mission_duration
         duration = s.run.duration if cap is None else min(cap, s.run.duration)
@@ -216,7 +222,7 @@ class Plan:
 
     def asr(self, path: Path, **changes: Any) -> ControllerSpec:
         """The scenario's controller section as the ASR interface, with `changes` (e.g. k)."""
-        return dataclasses.replace(self.scenario(path).controller, kind="asr", **changes)
+        return self.scenario(path).controller.changed(ASR, **changes)
 
     def sweep(self, controller: ControllerSpec, out: str, tag: str = "",
               figures: Iterable[float] = ()) -> list[Job]:
@@ -240,10 +246,9 @@ def optional_scenario(plan: Plan, path: Path) -> str | None:
 def e1_studies(plan: Plan) -> dict[str, Study]:
     """E1: the full grid on the comparison route, for ASR and for PD (figures at the thesis's speeds)."""
     studies = {}
-    for kind in ("asr", "pd"):
-        controller = dataclasses.replace(plan.scenario(COMPARISON).controller, kind=kind)
-        shown = (*THESIS_E1_SPEEDS[kind], *(THESIS_E1_ERROR_SPEEDS if kind == "asr" else ()))
-        jobs = plan.sweep(controller, "e1", figures=shown)
+    for kind in THESIS_LAWS:
+        controller = plan.scenario(COMPARISON).controller.changed(kind)
+        jobs = plan.sweep(controller, "e1", figures=E1_FIGURES[kind])
         studies[f"E1 {kind}"] = Study(f"E1 {kind}", all_at_once(jobs), len(jobs), sequential=False,
                                       possible=tuple(jobs))
     return studies
@@ -267,10 +272,10 @@ def e3_study(plan: Plan) -> Study:
     path, _ = e3_source(plan)
     s = plan.scenario(path)
     if path == NARROW_ROUTE:
-        jobs = [plan.route_job(path, E3_SPEED, dataclasses.replace(s.controller, kind=kind), "e3",
-                               figures=True) for kind in ("asr", "pd")]
+        jobs = [plan.route_job(path, E3_SPEED, s.controller.changed(kind), "e3", figures=True)
+                for kind in THESIS_LAWS]
     else:
-        jobs = [plan.mission_job(path, "e3", kind, E3_SPEED) for kind in ("asr", "pd")]
+        jobs = [plan.mission_job(path, "e3", kind, E3_SPEED) for kind in THESIS_LAWS]
     return Study("E3", all_at_once(jobs), len(jobs), sequential=False, possible=tuple(jobs))
 
 
@@ -286,7 +291,7 @@ def k_sweeps(plan: Plan, base: ControllerSpec, label: str, ks: Iterable[float]) 
     """E6: one sweep per time scale k, each stopping at its first unsafe speed."""
     studies = {}
     for k in ks:
-        jobs = plan.sweep(dataclasses.replace(base, kind="asr", k=k), "e6", tag=f"-{label}")
+        jobs = plan.sweep(base.changed(ASR, k=k), "e6", tag=f"-{label}")
         name = f"E6 {label} k={k:g}"
         studies[name] = Study(name, until_unsafe(jobs), len(jobs), sequential=True, possible=tuple(jobs))
     return studies
@@ -295,13 +300,13 @@ def k_sweeps(plan: Plan, base: ControllerSpec, label: str, ks: Iterable[float]) 
 def tuned_studies(plan: Plan, tuned: Mapping[str, Tuned]) -> dict[str, Study]:
     """E6 with the tuned gains: the ASR's tuned alpha at every k (and at its tuned k), PD's tuned gains."""
     studies: dict[str, Study] = {}
-    asr = tuned.get("asr")
+    asr = tuned.get(ASR)
     if asr is not None and asr.controller is not None:
-        ks = sorted({*plan.config.e6_k, asr.controller.k})
+        ks = sorted({*plan.config.e6_k, asr.controller.params["k"]})
         studies.update(k_sweeps(plan, asr.controller, "tuned", ks))
-    pd = tuned.get("pd")
+    pd = tuned.get(PD)
     if pd is not None and pd.controller is not None:
-        jobs = plan.sweep(dataclasses.replace(pd.controller, kind="pd"), "e6", tag="-tuned")
+        jobs = plan.sweep(pd.controller.changed(PD), "e6", tag="-tuned")
         studies["E6 pd tuned"] = Study("E6 pd tuned", until_unsafe(jobs), len(jobs), sequential=True,
                                        possible=tuple(jobs))
     return studies
@@ -420,7 +425,7 @@ def e7_e4_job(plan: Plan, alpha: float) -> Job:
     """E4's mission flown again with the ASR's alpha replaced."""
     job = plan.mission_job(SURVEILLANCE, "e7")
     return dataclasses.replace(job, name=f"{job.name}-a{alpha:g}",
-                               controller=dataclasses.replace(job.controller, kind="asr", alpha=alpha))
+                               controller=job.controller.changed(ASR, alpha=alpha))
 
 
 def run_e7(plan: Plan, workers: int, stream: TextIO,
@@ -490,13 +495,14 @@ def _sweep(folder: Path, outcomes: list[Outcome], keys: Iterable[str], shown: bo
 
 
 def _steady(run: report.RunFolder) -> dict[str, Any]:
-    """The steady error after turns of a run (`report.steady_error`), with the ASR's predicted steady lag."""
+    """The steady error after turns of a run (`report.steady_error`), with its law's predicted steady lag
+    (`Law.steady_lag`: the ASR's; None for a law without one)."""
     v_max = run.metric("v_max")
     found = report.steady_error(run.trace(), report.MOVING_FRACTION * DEFAULT_GAINS.exit_ratio * v_max)
     lag = None
-    if run.metric("controller") == "asr" and found["median_speed"] is not None:
-        alpha, k = run.metric("interface.alpha"), run.metric("interface.k")
-        lag = report.asr_steady_lag(alpha, k, found["median_speed"])
+    if found["median_speed"] is not None:
+        law = law_class(run.metric("controller")).build(run.metric("interface"))
+        lag = law.steady_lag(found["median_speed"])
     return {**found, "predicted_lag_m": lag}
 
 
@@ -516,7 +522,7 @@ def collect(plan: Plan, outcomes: Mapping[str, list[Outcome]], tuned: Mapping[st
     }
     shape = report.route_shape(plan.scenario(COMPARISON).route)
     e1 = {"route": rel(COMPARISON, REPO_ROOT), "route_shape": shape, "grid": list(config.grid), "sweeps": {}}
-    for kind in ("asr", "pd"):
+    for kind in THESIS_LAWS:
         e1["sweeps"][kind] = {"thesis_max_safe_v_max": THESIS_MAX_SAFE[kind],
                               **_sweep(folder, outcomes[f"E1 {kind}"], report.E1_BOUNDARY_KEYS, shown=True)}
         e1["sweeps"][kind]["tolerant_max_safe_v_max"] = conditions.highest(
@@ -558,15 +564,15 @@ def collect(plan: Plan, outcomes: Mapping[str, list[Outcome]], tuned: Mapping[st
     for name, group in outcomes.items():
         if not name.startswith("E6 ") or name == "E6 double integrator" or not group:
             continue
-        kind = group[0].job.controller.kind
-        entry = {"study": name, "gains": "tuned" if "tuned" in name else "defaults", "kind": kind,
-                 "k": group[0].job.controller.k if kind == "asr" else None,
-                 **_sweep(folder, group, report.E6_ASR_KEYS if kind == "asr" else report.E6_PD_KEYS,
-                          shown=False)}
+        controller = group[0].job.controller
+        time_scale = "k" in law_class(controller.kind).parameters()  # the ASR's k, which the E6 sweeps vary
+        entry = {"study": name, "gains": "tuned" if "tuned" in name else "defaults", "kind": controller.kind,
+                 "k": controller.params["k"] if time_scale else None,
+                 **_sweep(folder, group, report.E6_KEYS[controller.kind], shown=False)}
         sweeps.append(entry)
     di_groups: dict[tuple[float, float], list[Outcome]] = {}
     for o in outcomes["E6 double integrator"]:
-        di_groups.setdefault((o.job.controller.k, o.job.v_max), []).append(o)
+        di_groups.setdefault((o.job.controller.params["k"], o.job.v_max), []).append(o)
     di_rows = []
     for (k, v), group in sorted(di_groups.items()):
         rows = [{**_row(folder, o, report.DI_KEYS), "route": o.job.scenario.stem} for o in group]
@@ -577,10 +583,10 @@ def collect(plan: Plan, outcomes: Mapping[str, list[Outcome]], tuned: Mapping[st
                         "runs": [_listed_only(r) for r in rows]})
     results["E6"] = {
         "route": rel(COMPARISON, REPO_ROOT), "k": list(config.e6_k), "grid": list(config.grid),
-        "u_max": plan.scenario(COMPARISON).controller.u_max,
+        "u_max": plan.scenario(COMPARISON).controller.params["u_max"],
         "tuning": {"objective": TUNE_OBJECTIVE, "note": tuning_note,
                    **{kind: _tuned(t, folder) for kind, t in tuned.items()}},
-        "sweeps": sweeps, "pd_table_1": results["E1"]["sweeps"]["pd"]["max_safe_v_max"],
+        "sweeps": sweeps, "pd_table_1": results["E1"]["sweeps"][PD]["max_safe_v_max"],
         "double_integrator": {"speeds": list(config.di_speeds), "k": list(config.di_k), "rows": di_rows},
     }
     results["errors"] = [{**_row(folder, o, report.FAILURE_KEYS), "error": o.error or o.fault}
@@ -590,9 +596,7 @@ def collect(plan: Plan, outcomes: Mapping[str, list[Outcome]], tuned: Mapping[st
 
 def _tuned(t: Tuned, folder: Path) -> dict[str, Any]:
     """What results.json says of a tuned controller; a gains file given from outside keeps its full path."""
-    spec = None
-    if t.controller is not None:
-        spec = {k: v for k, v in dataclasses.asdict(t.controller).items() if k not in ("gains_file", "kind")}
+    spec = dict(t.controller.params) if t.controller is not None else None
     inside = t.gains is not None and t.gains.resolve().is_relative_to(folder.resolve())
     return {"gains_file": (report.relative(t.gains, folder) if inside else str(t.gains)) if t.gains else None,
             "log": report.relative(t.log, folder) if t.log else None,
@@ -607,7 +611,7 @@ def summary(result: ExperimentResult) -> str:
         lines.append(f"  E1 {kind}: highest safe v_max {report.speed(sweep['max_safe_v_max'])} m/s "
                      f"(thesis {sweep['thesis_max_safe_v_max']} m/s)")
     for s in r["E6"]["sweeps"]:
-        if s["kind"] == "asr":
+        if s["k"] is not None:
             best = report.speed(s["max_safe_v_max"])
             lines.append(f"  E6 asr {s['gains']} k={s['k']:.4g}: highest safe v_max {best} m/s")
     di = r["E6"]["double_integrator"]["rows"]

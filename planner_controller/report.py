@@ -21,6 +21,7 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 
 from planner_controller.interface import DEFAULT_ALPHA  # noqa: E402
+from planner_controller.laws import kinds, law_class  # noqa: E402
 from planner_controller.runlog import dump_json, read_trace  # noqa: E402
 
 SETTLE_S = 2.0  # s after a turn before the error counts as steady
@@ -128,15 +129,6 @@ def steady_error(trace: Mapping[str, np.ndarray], moving_speed: float,
     return {"median_m": float(np.median(trace["error"][mask])) if found else None, "ticks": int(mask.sum()),
             "windows": windows, "median_speed": float(np.median(speed[mask])) if found else None,
             "settle_s": settle, "moving_speed": moving_speed}
-
-
-def asr_steady_lag(alpha: float, k: float, speed: float) -> float:
-    """|r - z| (m) of the ASR interface on r'' = u_a on a straight leg at constant speed (m/s).
-
-    From u_a = 0 with r' = v: (k/2) v - k^2 (1 + alpha)/(4 alpha) e - k v = 0, so
-    |e| = 2 alpha |v| / (k (1 + alpha)) (MATH.md "Interface of the approximate simulation relation").
-    """
-    return 2.0 * alpha * speed / (k * (1.0 + alpha))
 
 
 def route_shape(route: Sequence[Sequence[int]]) -> dict[str, int]:
@@ -252,7 +244,7 @@ E6_PD_KEYS = ("interface.kp_xy", "interface.kd_xy", "interface.kp_z", "interface
               "max_excursion_m", "max_tracking_error_m")
 DI_KEYS = ("interface.k", "v_max", "max_tracking_error_m", "bound_m", "interface.tight_holds")
 FAILURE_KEYS = ("status",)
-TUNED_KEYS = {"asr": ("alpha", "k", "u_max"), "pd": ("kp_xy", "kd_xy", "kp_z", "kd_z", "u_max")}  # each tunes
+E6_KEYS = {"asr": E6_ASR_KEYS, "pd": E6_PD_KEYS}  # the E6 table's columns for each law's sweeps
 
 
 # ---- report.md --------------------------------------------------------------------------------------------
@@ -570,14 +562,14 @@ def _e5(md: Markdown, r: Mapping[str, Any], figures: Mapping[str, list]) -> None
 
 
 def _tuning(md: Markdown, tuning: Mapping[str, Any]) -> None:
-    for kind in ("asr", "pd"):
+    for kind in kinds():
         t = tuning.get(kind)
         if t is None:
             continue
         if t["error"]:
             md.add(f"- Tuning {kind.upper()} failed: {t['error']}")
             continue
-        keys = TUNED_KEYS[kind]
+        keys = law_class(kind).parameters()  # its parameters, in the law's order
         gains = ", ".join(f"{k} = {t['controller'][k]:.4g}" for k in keys if k in t["controller"])
         where = f" (`{t['gains_file']}`)" if t["gains_file"] else ""
         md.add(f"- Tuned {kind.upper()} ({t['wall_time_s']:.0f} s): {gains}{where}")

@@ -27,7 +27,6 @@ import numpy as np
 
 from planner_controller import metrics
 from planner_controller.controller import ExitStatus, FixedRoute, PlanUpdate, RouteFollower, Tick
-from planner_controller.interface import AsrInterface
 from planner_controller.planner_thread import PlannerThread
 from planner_controller.runlog import SESSION_FILE, RunLog, dump_json, new_run_dir, read_trace
 from planner_controller.scenario import Scenario
@@ -258,8 +257,7 @@ class FlightRun:
         self.log = log
         self.session = session
         self.planner = planner
-        self.law = scenario.controller.law()
-        self.asr = isinstance(self.law, AsrInterface)
+        self.law = scenario.controller.law(scenario.run.dt)
         self.status = ExitStatus.RUNNING
         self.last_cell = None
         self.lateness: list[float] = []  # s, realtime ticks behind their deadline
@@ -278,7 +276,8 @@ class FlightRun:
         h, grid = plan.h, self.scenario.environment.cell_size
         for cell in plan.cells:
             self.assigned.add(cell_of((np.array(cell) + 0.5) * h, grid))
-        self.bound = self.law.tracking_bound(plan.v_max) if self.asr else float("nan")
+        bound = self.law.tracking_bound(plan.v_max)
+        self.bound = float("nan") if bound is None else bound
         self.plan_mode = plan.mode  # read by observers (the progress line)
         self._events(t)
 
@@ -525,12 +524,12 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
     trace = read_trace(folder / "trace.csv")
     z = np.column_stack([trace["z_x"], trace["z_y"], trace["z_z"]])
     r = np.column_stack([trace["r_x"], trace["r_y"], trace["r_z"]])
-    law = scenario.controller.law()
-    asr = isinstance(law, AsrInterface)
-    bound = law.tracking_bound(scenario.vehicle.v_max) if asr else None
+    law = scenario.controller.law(scenario.run.dt)
+    bound = law.tracking_bound(scenario.vehicle.v_max)
     assigned = run.assigned if run else set(scenario.route or ())
-    found = metrics.route_metrics(trace["t"], z, r, bound if asr else np.inf, scenario.environment, assigned)
-    if not asr:
+    found = metrics.route_metrics(trace["t"], z, r, np.inf if bound is None else bound, scenario.environment,
+                                  assigned)
+    if bound is None:
         found["bound_m"], found["bound_violated"] = None, None
     # The state that ends a run by collision arrives after its tick's trace row, so the trace never holds it
     found["collided"] = found["collided"] or status is ExitStatus.COLLISION
@@ -558,12 +557,7 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
     }
     if run is not None:
         data.update(run.planner.verification())
-    if asr:
-        data["interface"] = {"alpha": law.alpha, "k": law.k, "u_max": law.u_max,
-                             **law.check(scenario.vehicle.v_max).as_dict()}
-    else:
-        data["interface"] = {"kp_xy": law.kp_xy, "kd_xy": law.kd_xy, "kp_z": law.kp_z, "kd_z": law.kd_z,
-                             "u_max": law.u_max}
+    data["interface"] = law.metrics(scenario.vehicle.v_max)  # the law's parameters and input bounds
     dump_json(folder / "metrics.json", data)
     return data
 

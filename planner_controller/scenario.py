@@ -11,7 +11,8 @@ request names), ``sensor_range`` (cells), ``cycles``; ``[planner]`` ``fallback``
 (switches), ``patience`` (replans); ``[requests]`` ``global`` (name -> cells) and ``[[requests.local]]``
 (``name``, ``cell``, ``appear`` and ``disappear`` in s, ``priority``: lower is more urgent); ``[vehicle]``
 ``start`` cell, ``v_max`` and ``v_slow`` (m/s, speeds of the kinematic model), ``yaw`` (rad);
-``[controller]`` ``kind`` (``asr`` or ``pd``), ``u_max`` (m/s^2), ``alpha``, ``k`` (1/s), PD gains,
+``[controller]`` ``kind`` (a registered law of `laws.py`: ``asr`` or ``pd``), the laws' parameters
+(``u_max`` in m/s^2, ``alpha``, ``k`` in 1/s, PD gains: every registered law's keys, `laws.table_ranges`),
 ``gains`` (a TOML file of these keys, relative to the scenario; the scenario's own keys override it);
 ``[plant]`` ``fmu`` (relative to the scenario; default: this repo's quadrotor), ``config`` (a named
 parameter set of the quadrotor FMU, plant_fmu/configurations.py), ``parameters`` (FMU
@@ -57,14 +58,8 @@ from planner_controller.environment import (
     WorldError,
     is_request_name,
 )
-from planner_controller.interface import (
-    DEFAULT_ALPHA,
-    DEFAULT_K,
-    DEFAULT_U_MAX,
-    AccelerationLaw,
-    AsrInterface,
-    PdController,
-)
+from planner_controller.interface import AccelerationLaw
+from planner_controller.laws import DEFAULT_KIND, Range, kinds, law_class, table_defaults, table_ranges
 from planner_controller.local_spec import LocalSpecError
 from planner_controller.ltl import (
     EmptyLanguageError,
@@ -78,13 +73,11 @@ from planner_controller.planner import DEFAULT_PATIENCE, MissionSpec, check_miss
 from planner_controller.vector_field import RouteError, exit_facet
 from plant_fmu.configurations import CONFIGURATIONS
 from plant_fmu.contract import CONTRACT_NAMES
-from protocol.messages import ACC_CAP, MAX_NAME_LEN, MAX_PARAMS, PARAM_CAP, POS_CAP, TIME_MAX
+from protocol.messages import MAX_NAME_LEN, MAX_PARAMS, PARAM_CAP, POS_CAP, TIME_MAX
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_FMU = REPO_ROOT / "build" / "fmu" / "quadrotor.fmu"
 MODES = ("lockstep", "realtime")
-CONTROLLERS = ("asr", "pd")
-PD_TABLE_1 = {"kp_xy": 1.061, "kd_xy": 0.911, "kp_z": 0.966, "kd_z": 1.061}  # thesis Table 1
 MAX_GRID_CELLS = 1_000_000  # cells of a grid; the thesis's is 14 x 16 x 8 = 1,792
 REFINEMENTS = (2, 3)  # fine cells per coarse cell edge of a fine-resolution region (thesis section 5.3)
 DEFAULT_SENSOR_RANGE = 3  # cells, Ulusoy & Belta's example
@@ -93,43 +86,15 @@ DEFAULT_DURATION = 60.0  # s, a run's simulated time limit when [run] sets no du
 MAX_FILE_BYTES = 1 << 20  # bytes of a scenario or gains file (1 MiB: some 60,000 obstacle cells)
 
 
-@dataclass(frozen=True)
-class Range:
-    """The values a number of a scenario may take: [lo, hi], or (lo, hi] when lo_open."""
-
-    noun: str  # what the number is, for messages ("a speed")
-    lo: float  # in `unit`
-    hi: float  # in `unit`
-    unit: str = ""  # "" for a dimensionless number
-    lo_open: bool = False
-
-    def expected(self) -> str:
-        def show(x: float) -> str:
-            return str(int(x)) if x == int(x) and abs(x) < 1e15 else f"{x:g}"
-
-        unit = f" {self.unit}" if self.unit else ""
-        return f"{self.noun} in {'(' if self.lo_open else '['}{show(self.lo)}, {show(self.hi)}]{unit}"
-
-    def bounds(self) -> dict[str, Any]:
-        """Keyword arguments of _Reader.number."""
-        return {"lo": self.lo, "hi": self.hi, "lo_open": self.lo_open, "what": self.expected()}
-
-
 # Physical ranges of the scenario's numbers: wide enough for every research value we know of (the thesis,
 # our tuner's boxes, racing quadrotors), narrow enough that no value overflows the laws, the bound 2 v_max / k
-# or the run's files. Integers are counts.
+# or the run's files. Integers are counts. The [controller] keys are the registered laws' (`laws.py`).
 RANGES = {
     "environment.cell_size": Range("a length", 0.01, 1000.0, "m"),
     "vehicle.v_max": Range("a speed", 0.001, 50.0, "m/s"),
     "vehicle.v_slow": Range("a speed", 0.001, 50.0, "m/s"),
     "vehicle.yaw": Range("an angle", -math.pi, math.pi, "rad"),
-    "controller.u_max": Range("an acceleration", 0.01, ACC_CAP, "m/s^2"),
-    "controller.alpha": Range("a number", 1e-3, 1e3),
-    "controller.k": Range("a time scale", 0.01, 100.0, "1/s"),
-    "controller.kp_xy": Range("a gain", 1e-3, 1e4, "1/s^2"),
-    "controller.kd_xy": Range("a gain", 1e-3, 1e3, "1/s"),
-    "controller.kp_z": Range("a gain", 1e-3, 1e4, "1/s^2"),
-    "controller.kd_z": Range("a gain", 1e-3, 1e3, "1/s"),
+    **{f"controller.{key}": limits for key, limits in table_ranges().items()},
     "run.duration": Range("a duration", 0.0, 86400.0, "s", lo_open=True),
     "run.dt": Range("a tick", 1e-4, 0.1, "s"),
     "run.hold": Range("a duration", 0.0, 3600.0, "s"),
@@ -167,26 +132,35 @@ class VehicleSpec:
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    kind: str  # "asr" (approximate simulation relation interface) or "pd" (Table 1 baseline)
-    u_max: float  # m/s^2, acceleration limit
-    alpha: float  # 1, ASR interface parameter
-    k: float  # 1/s, ASR time scale
-    kp_xy: float  # 1/s^2
-    kd_xy: float  # 1/s
-    kp_z: float  # 1/s^2
-    kd_z: float  # 1/s
+    """The [controller] section: which registered law flies, and the numbers of the table.
+
+    `params` holds every registered law's parameters (the file's value, else the law's default), so a study
+    that switches the kind (`changed`) flies the other law with the keys the file gave it.
+    """
+
+    kind: str  # a registered law's name (laws.kinds())
+    params: Mapping[str, float] = field(default_factory=dict, hash=False)  # units: laws.table_ranges()
     gains_file: Path | None = None  # the included gains file, if any
 
     def __post_init__(self) -> None:
-        if self.kind not in CONTROLLERS:
-            raise ValueError(f"controller kind must be one of {', '.join(CONTROLLERS)}, got {self.kind!r}")
+        law_class(self.kind)  # raises LawError (a ValueError) naming the registered kinds
+        defaults = table_defaults()
+        unknown = sorted(set(self.params) - set(defaults))
+        if unknown:
+            raise ValueError(f"controller params must be among {', '.join(defaults)}, got {', '.join(unknown)}")
+        object.__setattr__(self, "params", {**defaults, **self.params})
 
-    def law(self) -> AccelerationLaw:
-        """The acceleration law this section describes (thesis section 5.2 for asr, Table 1 for pd)."""
-        if self.kind == "asr":
-            return AsrInterface(alpha=self.alpha, k=self.k, u_max=self.u_max)
-        return PdController(kp_xy=self.kp_xy, kd_xy=self.kd_xy, kp_z=self.kp_z, kd_z=self.kd_z,
-                            u_max=self.u_max)
+    def law(self, dt: float | None = None) -> AccelerationLaw:
+        """A fresh law of this kind with its parameters from `params`; dt (s) is the control tick."""
+        return law_class(self.kind).build(self.params, dt)
+
+    def changed(self, kind: str | None = None, **params: float) -> ControllerSpec:
+        """This section with another kind and/or some parameters replaced."""
+        return replace(self, kind=kind or self.kind, params={**self.params, **params})
+
+    def table(self) -> dict[str, Any]:
+        """The [controller] keys that give this section (without its gains file)."""
+        return {"kind": self.kind, **self.params}
 
 
 @dataclass(frozen=True)
@@ -602,33 +576,32 @@ def _vehicle(r: _Reader, data: Any, env: Environment, route: tuple[Cell, ...] | 
     return VehicleSpec(start=start, v_max=v_max, v_slow=v_slow, yaw=yaw)
 
 
-CONTROLLER_KEYS = ("kind", "u_max", "alpha", "k", "kp_xy", "kd_xy", "kp_z", "kd_z", "gains")
-_NUMBERS = {  # key: (default, bounds and what is expected)
-    key: (default, RANGES[f"controller.{key}"].bounds())
-    for key, default in {"u_max": DEFAULT_U_MAX, "alpha": DEFAULT_ALPHA, "k": DEFAULT_K, **PD_TABLE_1}.items()
-}
+def controller_keys() -> tuple[str, ...]:
+    """The keys of a [controller] table: the kind, every registered law's parameters, the gains file."""
+    return ("kind", *table_ranges(), "gains")
 
 
 def _controller_values(r: _Reader, c: dict[str, Any], path: str) -> dict[str, Any]:
     """The validated values of the controller keys present in `c` (of one file)."""
     values: dict[str, Any] = {}
     if "kind" in c:
-        values["kind"] = r.string(c, "kind", path, None, CONTROLLERS)
-    for key, (_, bounds) in _NUMBERS.items():
+        values["kind"] = r.string(c, "kind", path, None, kinds())
+    for key, limits in table_ranges().items():
         if key in c:
-            values[key] = r.number(c, key, path, **bounds)
+            values[key] = r.number(c, key, path, **limits.bounds())
     return values
 
 
 def _controller(r: _Reader, data: Any) -> ControllerSpec:
-    c = r.table(data, "controller", CONTROLLER_KEYS)
+    c = r.table(data, "controller", controller_keys())
     gains_file = r.path(c, "gains", "controller", None)
-    values = {"kind": "asr", **{key: default for key, (default, _) in _NUMBERS.items()}}
+    values = {"kind": DEFAULT_KIND}
     if gains_file is not None:
         r.existing_file(gains_file, "controller.gains", "an existing gains file")
         values.update(_load_gains(gains_file))
     values.update(_controller_values(r, c, "controller"))  # the scenario's own keys win
-    return ControllerSpec(**values, gains_file=gains_file)
+    kind = values.pop("kind")
+    return ControllerSpec(kind, values, gains_file=gains_file)
 
 
 def _load_gains(path: Path) -> dict[str, Any]:
@@ -638,7 +611,7 @@ def _load_gains(path: Path) -> dict[str, Any]:
     prefix = "controller" if "controller" in data else ""
     if prefix:
         g.table(data, "", ("controller",))
-    table = g.table(data.get("controller", data), prefix, tuple(k for k in CONTROLLER_KEYS if k != "gains"))
+    table = g.table(data.get("controller", data), prefix, tuple(k for k in controller_keys() if k != "gains"))
     return _controller_values(g, table, prefix)
 
 

@@ -16,14 +16,10 @@ Objectives (both minimized):
   vehicle coming closer than `margin` (m) to any cell outside the route, found by bisection. The speed
   returned is the lower end of the final bracket: one that was flown and passed, never a midpoint guess.
 
-Search spaces: PD tunes kp and kd for x and y (shared) and for z. The box keeps the outer loop a
-time-scale below the attitude loop (MATH.md: natural frequency 39.9 rad/s): sqrt(kp) <= 39.9 / 5 gives
-kp <= 64 1/s^2, and kd <= 2 * 8 = 16 1/s (damping ratio <= 1 at that frequency); the usual cascade rule is
-an inner loop 3 to 10 times faster. ASR tunes alpha (on a log scale) and the time scale k, under the tight
-input bound of MATH.md, k v_max (1 + 1/(2 alpha)) <= u_max (`interface.input_bound`): on the ramp, k is
-searched as a fraction of the largest k the bound allows at `bound_speed`, so every candidate satisfies it;
-on a route, k is searched directly and the bisection's speeds are capped where the bound would break.
-Either way no evaluated, let alone returned, point violates it, and `tune` checks the returned one.
+Search spaces: each law declares its own box (`laws.Law.search_space`; the PD and ASR boxes, and why they
+are what they are, are in laws.py). A law with an input bound (the ASR's) keeps every point of its ramp box
+inside it, and its `speed_limit` caps the route bisection's speeds, so no evaluated, let alone returned,
+point violates it; `tune` checks the returned one (`Law.input_check`).
 
 Optimizer: `scipy.optimize.differential_evolution`. The costs are not smooth (the clamp |u_a| <= u_max,
 the tilt and thrust limits, the envelope's corner, and a step function of the gains for the route's
@@ -60,19 +56,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner_controller.controller import FixedRoute, RouteFollower
-from planner_controller.interface import (
-    DEFAULT_ALPHA,
-    DEFAULT_K,
-    DEFAULT_U_MAX,
-    AccelerationLaw,
-    AsrInterface,
-    BoundReport,
-    PdController,
-    check_input_bound,
-)
-from planner_controller.interface import input_bound as asr_input_bound
+from planner_controller.interface import AccelerationLaw, BoundReport
+from planner_controller.laws import SearchSpace, kinds, law_class, table_defaults
 from planner_controller.runtime import PLANNER_PERIOD_TICKS
-from planner_controller.scenario import DEFAULT_FMU, PD_TABLE_1, Scenario
+from planner_controller.scenario import DEFAULT_FMU, Scenario
 from planner_controller.vector_field import DEFAULT_GAINS, Cell, Route
 from plant_fmu.contract import frame_offset
 from plant_fmu.plant import InitialState, Plant, PlantError
@@ -80,20 +67,10 @@ from plant_fmu.plant import InitialState, Plant, PlantError
 FloatArray = NDArray[np.float64]
 
 OBJECTIVES = ("ramp", "route")
-CONTROLLERS = ("pd", "asr")
 DEFAULT_MAX_EVALS = {"ramp": 4000, "route": 160}  # evaluations; the ramp converges in about 600
 POPSIZE = {"ramp": 8, "route": 5}  # DE population per parameter; a route evaluation is ~7 flights
 MIN_MEMBERS = 5  # scipy's smallest DE population
 ROUTE_SLACK_S = 10.0  # s a route flight may take beyond its nominal duration
-BOUND_RTOL = 1e-12  # k and v are kept this much inside the input bound, so rounding cannot cross it
-
-# PD box (see the module docstring): kp (1/s^2), kd (1/s)
-PD_KP = (0.1, 64.0)
-PD_KD = (0.1, 16.0)
-# ASR box: log10(alpha) and, on the ramp, k as a fraction of its bound; on a route, k itself (1/s)
-ASR_LOG_ALPHA = (math.log10(0.05), math.log10(20.0))
-ASR_K_FRACTION = (0.02, 1.0)
-ASR_K = (0.1, 10.0)
 
 
 class TuneError(ValueError):
@@ -105,7 +82,7 @@ class PlantFailure(RuntimeError):
 
 
 class ConstraintViolation(RuntimeError):
-    """A point of the ASR search that breaks the interface's input bound (a bug, never a user error)."""
+    """A point of the search that breaks its law's input bound (a bug, never a user error)."""
 
 
 def _check_choice(option: str, value: str, choices: tuple[str, ...]) -> None:
@@ -450,16 +427,6 @@ class Evaluation:
     flights: tuple[tuple[float, bool], ...] = ()  # route objective: the bisection's flights
 
 
-def asr_k_limit(alpha: float, v_max: float, u_max: float) -> float:
-    """The largest time scale k (1/s) with k v_max (1 + 1/(2 alpha)) <= u_max (MATH.md), less BOUND_RTOL."""
-    return u_max / asr_input_bound(alpha, 1.0, v_max) * (1.0 - BOUND_RTOL)
-
-
-def asr_speed_limit(alpha: float, k: float, u_max: float) -> float:
-    """The largest v_max (m/s) with k v_max (1 + 1/(2 alpha)) <= u_max (MATH.md), less BOUND_RTOL."""
-    return u_max / asr_input_bound(alpha, k, 1.0) * (1.0 - BOUND_RTOL)
-
-
 @dataclass(frozen=True)
 class Problem:
     """One tuning problem: a controller, an objective, the plant it runs on, and the search box.
@@ -468,7 +435,7 @@ class Problem:
     score points: each opens the FMU once (`_plant`).
     """
 
-    controller: str  # "pd" or "asr"
+    controller: str  # a registered law's name (laws.kinds())
     objective: str  # "ramp" or "route"
     fmu: Path  # plant FMU
     u_max: float  # m/s^2, acceleration limit of the law
@@ -476,12 +443,12 @@ class Problem:
     parameters: tuple[tuple[str, float], ...] = ()  # FMU parameter overrides
     variables: tuple[tuple[str, str], ...] = ()  # contract name -> FMU variable name
     yaw: float = 0.0  # rad, held yaw command
-    bound_speed: float = 0.6  # m/s, v_max at which the ASR input bound must hold on the ramp objective
+    bound_speed: float = 0.6  # m/s, v_max at which a law's input bound must hold on the ramp objective
     ramp: Ramp = field(default_factory=Ramp)
     route: RouteTask | None = None  # the route objective's route
 
     def __post_init__(self) -> None:
-        _check_choice("--controller", self.controller, CONTROLLERS)
+        _check_choice("--controller", self.controller, kinds())
         _check_choice("--objective", self.objective, OBJECTIVES)
         for name in ("u_max", "bound_speed"):
             value = getattr(self, name)
@@ -491,63 +458,47 @@ class Problem:
             raise TuneError("the route objective needs a route (a scenario with a [route] section)")
 
     @property
+    def space(self) -> SearchSpace:
+        """The law's search space for this objective (`laws.Law.search_space`)."""
+        return law_class(self.controller).search_space(self.objective, self.u_max, self.bound_speed)
+
+    @property
     def names(self) -> tuple[str, ...]:
         """The coordinates of the search space."""
-        if self.controller == "pd":
-            return ("kp_xy", "kd_xy", "kp_z", "kd_z")
-        return ("log10_alpha", "k_fraction" if self.objective == "ramp" else "k")
+        return self.space.names
 
     @property
     def bounds(self) -> list[tuple[float, float]]:
-        if self.controller == "pd":
-            return [PD_KP, PD_KD, PD_KP, PD_KD]
-        return [ASR_LOG_ALPHA, ASR_K_FRACTION if self.objective == "ramp" else ASR_K]
+        return list(self.space.bounds)
 
     def point(self, gains: dict[str, float]) -> FloatArray:
-        """The point of the box for gains (alpha and k for asr, kp and kd for pd), clipped into the box."""
-        if self.controller == "pd":
-            x = [gains[name] for name in self.names]
-        else:
-            alpha, k = gains["alpha"], gains["k"]
-            x = [math.log10(alpha), k / self.k_limit(alpha) if self.objective == "ramp" else k]
+        """The point of the box for the law's parameters `gains`, clipped into the box."""
         lo, hi = np.array(self.bounds).T
-        return np.clip(np.array(x, dtype=float), lo, hi)
+        return np.clip(np.array(self.space.point(gains), dtype=float), lo, hi)
 
     def start(self) -> FloatArray:
         return self.point(dict(self.start_gains))
 
-    def k_limit(self, alpha: float) -> float:
-        """Ramp objective: the largest k (1/s) the input bound allows at bound_speed."""
-        return asr_k_limit(alpha, self.bound_speed, self.u_max)
-
     def gains(self, x: Sequence[float]) -> dict[str, float]:
         """The controller keys of a gains file for point x."""
-        if self.controller == "pd":
-            return {name: float(value) for name, value in zip(self.names, x, strict=True)}
-        alpha = float(10.0 ** x[0])
-        k = float(x[1]) * self.k_limit(alpha) if self.objective == "ramp" else float(x[1])
-        return {"alpha": alpha, "k": k}
+        return self.space.gains(x)
 
     def law(self, x: Sequence[float]) -> AccelerationLaw:
-        gains = self.gains(x)
-        if self.controller == "pd":
-            return PdController(**gains, u_max=self.u_max)
-        return AsrInterface(**gains, u_max=self.u_max)
+        """A fresh law for one flight at point x, with the problem's u_max."""
+        dt = self.ramp.dt if self.objective == "ramp" else self.route.dt
+        return law_class(self.controller).build({**self.gains(x), "u_max": self.u_max}, dt)
 
     def stepper(self) -> PlantStepper:
         return PlantStepper(_plant(self.fmu, self.variables), dict(self.parameters), self.yaw)
 
     def evaluate(self, x: Sequence[float]) -> Evaluation:
-        law = self.law(x)
         stepper = self.stepper()
         if self.objective == "ramp":
-            cost = ramp_cost(self.ramp, fly_ramp(law, self.ramp, stepper).error)
+            cost = ramp_cost(self.ramp, fly_ramp(self.law(x), self.ramp, stepper).error)
             return Evaluation(cost=cost.total, ramp=cost)
         task, search = self.route, self.route.search
-        hi = search.v_hi
-        if isinstance(law, AsrInterface):
-            hi = min(hi, asr_speed_limit(law.alpha, law.k, self.u_max))
-        found = max_safe_speed(lambda v: fly_route(law, task, v, stepper) is FlightOutcome.GOAL,
+        hi = min(search.v_hi, self.law(x).speed_limit())  # where the law's input bound would break
+        found = max_safe_speed(lambda v: fly_route(self.law(x), task, v, stepper) is FlightOutcome.GOAL,
                                search.v_lo, hi, search.tolerance)
         return Evaluation(cost=-found.v_safe, v_max=found.v_safe, flights=found.flights)
 
@@ -560,15 +511,12 @@ class Problem:
             raise PlantFailure(f"the plant failed at {self.gains(x)}: {exc}") from None
 
     def bound_report(self, x: Sequence[float], evaluation: Evaluation) -> BoundReport | None:
-        """ASR: the input bounds at the speed the gains are meant for (bound_speed on the ramp, the safe
-        v_max on a route); None for PD, or for a route point that found no safe speed."""
-        if self.controller != "asr":
-            return None
+        """The law's input bounds at the speed the gains are meant for (bound_speed on the ramp, the safe
+        v_max on a route); None for a law without one, or for a route point that found no safe speed."""
         speed = self.bound_speed if self.objective == "ramp" else evaluation.v_max
         if not speed:
             return None
-        gains = self.gains(x)
-        return check_input_bound(gains["alpha"], gains["k"], speed, self.u_max)
+        return self.law(x).input_check(speed)
 
 
 def problem_for(controller: str, objective: str, scenario: Scenario | None = None, fmu: Path | None = None,
@@ -581,7 +529,7 @@ def problem_for(controller: str, objective: str, scenario: Scenario | None = Non
     with its cell size, hold and dt; `names` (--map) go over its name map. Raises TuneError, one line, for what
     the user can fix.
     """
-    _check_choice("--controller", controller, CONTROLLERS)
+    _check_choice("--controller", controller, kinds())
     _check_choice("--objective", objective, OBJECTIVES)
     ramp = ramp or Ramp()
     if scenario is None:
@@ -603,17 +551,13 @@ def problem_for(controller: str, objective: str, scenario: Scenario | None = Non
                             "found none")
         task = RouteTask(cells=scenario.route, h=scenario.environment.cell_size, hold=scenario.run.hold,
                          dt=scenario.run.dt, search=search or SpeedSearch())
-    if spec is None:
-        start, u_max = {**PD_TABLE_1, "alpha": DEFAULT_ALPHA, "k": DEFAULT_K}, DEFAULT_U_MAX
-    else:
-        start = {"kp_xy": spec.kp_xy, "kd_xy": spec.kd_xy, "kp_z": spec.kp_z, "kd_z": spec.kd_z,
-                 "alpha": spec.alpha, "k": spec.k}
-        u_max = spec.u_max
-    keys = ("kp_xy", "kd_xy", "kp_z", "kd_z") if controller == "pd" else ("alpha", "k")
+    start = table_defaults() if spec is None else spec.params
+    u_max, bound_speed = start["u_max"], max(v_max, ramp.speed)
+    keys = law_class(controller).search_space(objective, u_max, bound_speed).keys
     return Problem(controller=controller, objective=objective, fmu=fmu, u_max=u_max,
                    start_gains=tuple((key, float(start[key])) for key in keys),
                    parameters=tuple(sorted(params.items())), variables=tuple(sorted(variables.items())),
-                   yaw=yaw, bound_speed=max(v_max, ramp.speed), ramp=ramp, route=task)
+                   yaw=yaw, bound_speed=bound_speed, ramp=ramp, route=task)
 
 
 # ---- the optimizer -----------------------------------------------------------------------------------------

@@ -25,8 +25,9 @@ import numpy as np  # noqa: E402
 
 from planner_controller import bars  # noqa: E402
 from planner_controller.cli import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK  # noqa: E402
+from planner_controller.laws import PD_TABLE_1, PdLaw  # noqa: E402
 from planner_controller.runlog import dump_json, new_run_dir  # noqa: E402
-from planner_controller.scenario import PD_TABLE_1, Scenario, ScenarioError, load  # noqa: E402
+from planner_controller.scenario import Scenario, ScenarioError, load  # noqa: E402
 from planner_controller.tune import (  # noqa: E402
     Evaluation,
     Generation,
@@ -51,6 +52,7 @@ GAINS_FILE = "gains.toml"
 ENVELOPE_LINES = 8  # generations drawn in the figure-24 plot
 AT_EDGE_RTOL = 0.02  # a gain this close to its upper bound counts as stopped by the box
 AXES = ((0, "x (and y)"), (2, "z"))  # x and y have the same gains and the same reference
+TABLE_1_KIND = PdLaw.name  # the law whose defaults are the thesis's Table 1 (the Table 1 check)
 
 WHY_TABLE_1_DIFFERS = """\
 - **The objective.** Simulink Design Optimization's signal-bound check is a feasibility search: it stops at
@@ -299,11 +301,11 @@ def report_md(result: TuneResult, command: str, scenario: Scenario | None, folde
              f"| wall time | {result.wall_time:.1f} s; the thesis's Simulink Design Optimization took about "
              f"2 h, {THESIS_TUNING_S / result.wall_time:.0f}x longer |",
              "", "## Objective", "", _objective_text(problem)]
-    if problem.controller == "asr":
+    constraint = problem.space.constraint()
+    if constraint is not None:
         at = (f"v_max = {problem.bound_speed:g} m/s (the larger of the scenario's and the ramp's speed)"
               if problem.objective == "ramp" else "every speed the bisection flies")
-        lines += ["", f"ASR constraint: k v_max (1 + 1/(2 alpha)) <= u_max = {problem.u_max:g} m/s² "
-                      f"(MATH.md), at {at}."]
+        lines += ["", f"{problem.controller.upper()} constraint: {constraint}, at {at}."]
     start, tuned = problem.gains(result.start_x), result.gains
     lines += ["", "## Result", "", "| | start | tuned |", "|---|---|---|"]
     lines += [f"| {key} | {_fmt(start[key])} | {_fmt(tuned[key])} |" for key in tuned]
@@ -320,10 +322,10 @@ def report_md(result: TuneResult, command: str, scenario: Scenario | None, folde
               "## Using the gains", "", "In a scenario file:", "", "```toml", "[controller]",
               f'gains = "{folder.resolve() / GAINS_FILE}"', "```", ""]
     if problem.objective == "route":
-        bound = " (and the input bound holds up to there)" if problem.controller == "asr" else ""
+        bound = " (and the input bound holds up to there)" if constraint is not None else ""
         lines.append(f"The route stayed inside its cells up to [vehicle] v_max = {_fmt(result.best.v_max)} "
                      f"m/s{bound}.")
-    elif problem.controller == "asr":
+    elif constraint is not None:
         lines.append(f"The input bound holds up to [vehicle] v_max = {problem.bound_speed:g} m/s.")
     return "\n".join(lines) + "\n"
 
@@ -337,7 +339,7 @@ def write_outputs(folder: Path, result: TuneResult, command: str, scenario: Scen
     plot_convergence(folder / "convergence.png", result)
     plot_ramp_response(folder / "ramp_response.png", problem, before, after)
     plot_error_envelope(folder / "error_envelope.png", problem, stages)
-    thesis = problem.controller == "pd" and problem.objective == "ramp"
+    thesis = problem.controller == TABLE_1_KIND and problem.objective == "ramp"
     table_1 = table_1_section(result, after) if thesis else []
     (folder / "report.md").write_text(report_md(result, command, scenario, folder, table_1))
     dump_json(folder / "result.json", {

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from planner_controller import cli, conditions, experiments, report
+from planner_controller.laws import AsrLaw
 from planner_controller.scenario import ControllerSpec, ScenarioError, load
 
 REFERENCE = Path(__file__).parent / "data" / "experiments_quick_reference.json"
@@ -211,7 +212,7 @@ def test_double_integrator_keeps_the_bound_and_its_steady_error_is_the_interface
     v_max, alpha, k = run.metric("v_max"), run.metric("interface.alpha"), run.metric("interface.k")
     found = report.steady_error(run.trace(), report.MOVING_FRACTION * 0.8 * v_max)
     assert found["ticks"] > 200
-    lag = report.asr_steady_lag(alpha, k, found["median_speed"])
+    lag = AsrLaw(alpha=alpha, k=k).steady_lag(found["median_speed"])
     assert found["median_m"] == pytest.approx(lag, rel=0.02)
 
 
@@ -330,7 +331,8 @@ def test_max_safe_speed(safe, expected):
 
 def job(v_max: float) -> experiments.Job:
     return experiments.Job(Path("s.toml"), f"v{v_max}", Path("."), Path("f.fmu"), v_max,
-                           ControllerSpec("asr", 4.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0), 10.0, False, 1.0)
+                           ControllerSpec("asr", {"u_max": 4.0, "alpha": 1.0, "k": 1.0, "kp_xy": 1.0, "kd_xy": 1.0,
+                                                 "kp_z": 1.0, "kd_z": 1.0}), 10.0, False, 1.0)
 
 
 @pytest.mark.parametrize(("safe", "flown"), [([True, False, True], 2), ([True, True, True], 3), ([False], 1)])
@@ -384,7 +386,7 @@ def test_steady_error_skips_the_settling_after_each_turn():
 
 def test_asr_steady_lag_is_the_interfaces_equilibrium():
     alpha, k, v = 3.0, 2.0, 0.5
-    lag = report.asr_steady_lag(alpha, k, v)
+    lag = AsrLaw(alpha=alpha, k=k).steady_lag(v)
     gain = k**2 * (1 + alpha) / (4 * alpha)
     assert 0.5 * k * v - gain * (-lag) - k * v == pytest.approx(0.0)  # u_a = 0 with r' = v, e = r - z = -lag
 
@@ -414,7 +416,7 @@ def test_a_gains_file_loads_through_the_scenario_loader_and_a_scenario_is_not_on
     gains = tmp_path / "gains.toml"
     gains.write_text("[controller]\nalpha = 0.5\nk = 2.5\n")
     spec = experiments.controller_from_gains(gains, tmp_path / "probe.toml")
-    assert (spec.alpha, spec.k, spec.gains_file) == (0.5, 2.5, gains.resolve())
+    assert (spec.params["alpha"], spec.params["k"], spec.gains_file) == (0.5, 2.5, gains.resolve())
     with pytest.raises(ScenarioError, match="controller"):  # the tuning folder also holds scenarios
         experiments.controller_from_gains(experiments.COMPARISON, tmp_path / "probe.toml")
 

@@ -218,7 +218,7 @@ def test_fmi3_and_model_exchange_fly_the_route_as_the_fmi2_cosimulation_does(dou
     for name, fmu in (("cs", double_integrator_fmu), ("fmi3", swap_fmus["double_integrator_fmi3"]),
                       ("me", swap_fmus["double_integrator_me"])):
         scenario = dataclasses.replace(base, plant=dataclasses.replace(base.plant, fmu=fmu),
-                                       controller=dataclasses.replace(base.controller, kind=kind),
+                                       controller=base.controller.changed(kind),
                                        vehicle=dataclasses.replace(base.vehicle, v_max=1.4))
         result = runtime.run_route(scenario, tmp_path / name, figures=False)
         assert result.status is ExitStatus.GOAL, (name, result.fault)

@@ -38,7 +38,7 @@ def with_speed(path: Path, v_max: float, kind: str = "asr", k: float = 1.0):
         s,
         name=f"{s.name}-{kind}-v{v_max}-k{k}",
         vehicle=dataclasses.replace(s.vehicle, v_max=v_max, v_slow=min(s.vehicle.v_slow, v_max)),
-        controller=dataclasses.replace(s.controller, kind=kind, k=k),
+        controller=s.controller.changed(kind, k=k),
         run=dataclasses.replace(s.run, duration=duration),
     )
 

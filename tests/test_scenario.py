@@ -10,9 +10,9 @@ import pytest
 
 from planner_controller.interface import DEFAULT_ALPHA, DEFAULT_K, DEFAULT_U_MAX, AsrInterface, PdController
 from planner_controller.kinematic import fly
+from planner_controller.laws import PD_TABLE_1
 from planner_controller.scenario import (
     DEFAULT_FMU,
-    PD_TABLE_1,
     ControllerSpec,
     RunSpec,
     ScenarioError,
@@ -464,9 +464,9 @@ def test_a_gains_file_is_included_and_the_scenarios_own_keys_override_it(tmp_pat
     spec = load(path).controller
     assert spec.gains_file == (tmp_path / "tuned" / "gains.toml").resolve()
     assert spec.kind == "pd"  # from the gains file
-    assert (spec.kp_xy, spec.kp_z) == (2.0, 3.0)  # from the gains file
-    assert (spec.kd_xy, spec.u_max) == (0.5, 3.0)  # the scenario's own keys win
-    assert spec.kd_z == PD_TABLE_1["kd_z"]  # in neither file: Table 1
+    assert (spec.params["kp_xy"], spec.params["kp_z"]) == (2.0, 3.0)  # from the gains file
+    assert (spec.params["kd_xy"], spec.params["u_max"]) == (0.5, 3.0)  # the scenario's own keys win
+    assert spec.params["kd_z"] == PD_TABLE_1["kd_z"]  # in neither file: Table 1
 
 
 def test_paths_are_relative_to_the_scenario_not_the_working_directory(tmp_path, monkeypatch):
@@ -487,8 +487,9 @@ def test_defaults_are_the_thesis_asr_with_table_1_gains_in_lockstep(tmp_path):
     scenario = load(path)
     assert scenario.name == "plain"  # the file's stem when there is no name
     spec = scenario.controller
-    assert (spec.kind, spec.alpha, spec.k, spec.u_max) == ("asr", DEFAULT_ALPHA, DEFAULT_K, DEFAULT_U_MAX)
-    assert {key: getattr(spec, key) for key in PD_TABLE_1} == PD_TABLE_1
+    assert (spec.kind, spec.params["alpha"], spec.params["k"], spec.params["u_max"]) == (
+        "asr", DEFAULT_ALPHA, DEFAULT_K, DEFAULT_U_MAX)
+    assert {key: spec.params[key] for key in PD_TABLE_1} == PD_TABLE_1
     assert spec.gains_file is None
     assert scenario.plant.fmu == DEFAULT_FMU
     assert (scenario.run.mode, scenario.run.dt) == ("lockstep", 0.005)
@@ -496,7 +497,7 @@ def test_defaults_are_the_thesis_asr_with_table_1_gains_in_lockstep(tmp_path):
 
 
 def test_law_builds_the_asr_interface_with_the_sections_parameters():
-    spec = ControllerSpec(kind="asr", u_max=3.5, alpha=2.0, k=1.5, **PD_TABLE_1)
+    spec = ControllerSpec(kind="asr", params={"u_max": 3.5, "alpha": 2.0, "k": 1.5, **PD_TABLE_1})
     law = spec.law()
     assert isinstance(law, AsrInterface)
     assert (law.alpha, law.k, law.u_max) == (2.0, 1.5, 3.5)
@@ -507,7 +508,8 @@ def test_law_builds_the_asr_interface_with_the_sections_parameters():
 
 
 def test_law_builds_the_pd_controller_with_the_sections_gains():
-    spec = ControllerSpec(kind="pd", u_max=2.0, alpha=1.0, k=1.0, kp_xy=1.0, kd_xy=0.5, kp_z=2.0, kd_z=0.25)
+    spec = ControllerSpec(kind="pd", params={"u_max": 2.0, "alpha": 1.0, "k": 1.0, "kp_xy": 1.0, "kd_xy": 0.5,
+                                             "kp_z": 2.0, "kd_z": 0.25})
     law = spec.law()
     assert isinstance(law, PdController)
     assert (law.kp_xy, law.kd_xy, law.kp_z, law.kd_z, law.u_max) == (1.0, 0.5, 2.0, 0.25, 2.0)
@@ -526,7 +528,7 @@ def test_law_of_a_loaded_pd_scenario_uses_table_1(tmp_path):
 
 
 @pytest.mark.parametrize("make", [
-    lambda: ControllerSpec(kind="lqr", u_max=4.0, alpha=1.0, k=1.0, **PD_TABLE_1),
+    lambda: ControllerSpec(kind="lqr", params={"u_max": 4.0, "alpha": 1.0, "k": 1.0, **PD_TABLE_1}),
     lambda: RunSpec(duration=10.0, mode="fast", dt=0.005, hold=1.0),
 ], ids=["controller kind", "run mode"])
 def test_specs_reject_a_choice_the_loader_would_reject(make):

@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner_controller import cli, tune, tune_report
+from planner_controller import cli, laws, tune, tune_report
 from planner_controller.interface import (
     AccelerationLaw,
     AsrInterface,
@@ -22,7 +22,8 @@ from planner_controller.interface import (
     check_input_bound,
     input_bound,
 )
-from planner_controller.scenario import PD_TABLE_1, load
+from planner_controller.laws import PD_TABLE_1
+from planner_controller.scenario import load
 
 REPO = Path(__file__).resolve().parent.parent
 COMPARISON = REPO / "scenarios" / "routes" / "comparison.toml"
@@ -172,7 +173,7 @@ def test_fly_route_overshoots_the_turn_when_the_loop_is_too_slow_or_too_weak(tmp
 
 # ---- the ASR constraint ------------------------------------------------------------------------------------
 
-ASR_POINTS = st.tuples(st.floats(*tune.ASR_LOG_ALPHA), st.floats(*tune.ASR_K_FRACTION))
+ASR_POINTS = st.tuples(st.floats(*laws.ASR_LOG_ALPHA), st.floats(*laws.ASR_K_FRACTION))
 
 
 @settings(max_examples=200, derandomize=True, deadline=None)
@@ -187,9 +188,9 @@ def test_every_point_of_the_asr_ramp_box_satisfies_the_input_bound(x, u_max, v_m
 
 
 @settings(max_examples=200, derandomize=True, deadline=None)
-@given(alpha=st.floats(0.05, 20.0), k=st.floats(*tune.ASR_K), u_max=st.floats(0.5, 20.0))
+@given(alpha=st.floats(0.05, 20.0), k=st.floats(*laws.ASR_K), u_max=st.floats(0.5, 20.0))
 def test_the_speed_limit_of_the_route_objective_is_the_input_bound_inverted(alpha, k, u_max):
-    v = tune.asr_speed_limit(alpha, k, u_max)
+    v = laws.asr_speed_limit(alpha, k, u_max)
     assert input_bound(alpha, k, v) <= u_max
     assert input_bound(alpha, k, v * 1.001) > u_max
 
@@ -207,7 +208,7 @@ def test_no_asr_point_evaluated_or_returned_violates_the_input_bound(tmp_path, q
             assert check_input_bound(gains["alpha"], gains["k"], problem.bound_speed, 2.0).tight_holds
     else:
         gains = result.gains
-        limit = tune.asr_speed_limit(gains["alpha"], gains["k"], 2.0)
+        limit = laws.asr_speed_limit(gains["alpha"], gains["k"], 2.0)
         assert limit < search.v_hi  # the bound, not the search range, caps the speeds flown
         assert all(v <= limit for v, _ in result.best.flights)
         assert 0.0 < result.best.v_max <= limit
@@ -286,7 +287,7 @@ def test_tune_writes_a_gains_file_that_a_scenario_loads(tmp_path, quadrotor_fmu,
     spec = load(scenario_file).controller
     assert spec.kind == controller and spec.gains_file == (folder / "gains.toml").resolve()
     gains = result["gains"]
-    expected = PdController(**gains) if controller == "pd" else AsrInterface(**gains)
+    expected = laws.law_class(controller)(**gains)
     assert spec.law() == expected
     report = (folder / "report.md").read_text()
     assert ("## Table 1 check" in report) is (controller == "pd")
@@ -305,7 +306,7 @@ def test_table_1_check_reports_both_gain_sets(tmp_path, quadrotor_fmu):
 @pytest.mark.parametrize(("args", "expected"), [
     pytest.param(["--controller", "pd", "--objective", "speed"], "--objective: expected one of ramp, route, "
                  "found 'speed'", id="bad objective"),
-    pytest.param(["--controller", "lqr"], "--controller: expected one of pd, asr, found 'lqr'",
+    pytest.param(["--controller", "lqr"], "--controller: expected one of asr, pd, found 'lqr'",
                  id="bad controller"),
     pytest.param(["--controller", "pd", "--objective", "route"], "--objective route: expected --scenario",
                  id="route without a scenario"),
