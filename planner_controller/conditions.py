@@ -38,13 +38,15 @@ from planner_controller import report
 from planner_controller.batch import Job, Outcome, Steps, Study
 from planner_controller.controller import ExitStatus
 from planner_controller.interface import sufficient_bound
+from planner_controller.laws import THESIS_LAWS
 from planner_controller.scenario import ControllerSpec
 from plant_fmu.configurations import MODERATE_WIND
 
 TOLERANCE_M = report.TOLERANCE_M  # m outside the assigned cells that the tolerant criterion allows
 THESIS_ALPHA = 0.185  # 1, from the thesis's 0.15 m steady error at 0.48 m/s (MATH.md)
-THESIS_SPEEDS = {"asr": 1.4, "pd": 0.9}  # m/s, thesis section 6.2
-THESIS_U_MAX = round(sufficient_bound(THESIS_ALPHA, 1.0, THESIS_SPEEDS["asr"]), 1)  # m/s^2, 7.0
+ASR, PD = THESIS_LAWS  # the laws E7 compares
+THESIS_SPEEDS = {ASR: 1.4, PD: 0.9}  # m/s, thesis section 6.2
+THESIS_U_MAX = round(sufficient_bound(THESIS_ALPHA, 1.0, THESIS_SPEEDS[ASR]), 1)  # m/s^2, 7.0
 STEADY_MATCH_M = 0.03  # m: a steady error within this of the thesis's 0.15 m reproduces it
 RETRIES = 2  # times a faulted run is flown again
 RETRY_STEP_S = 1e-3  # s added to a retried run's time limit
@@ -152,7 +154,7 @@ def until_beyond_tolerance(jobs: Iterable[Job], tolerance: float = TOLERANCE_M) 
 class Sweep:
     """One E7 sweep: a controller on a plant condition."""
 
-    kind: str  # the law's name: the ASR or PD (experiments.THESIS_LAWS)
+    kind: str  # the law's name: the ASR or PD (laws.THESIS_LAWS)
     alpha: float | None  # 1, None for PD
     u_max: float  # m/s^2
     plant: PlantCondition
@@ -181,8 +183,8 @@ def sweeps(config: ConditionsConfig) -> list[Sweep]:
     out = []
     for plant in config.plants:
         for u_max in config.u_maxes:
-            out.extend(Sweep("asr", alpha, u_max, plant) for alpha in config.alphas)
-            out.append(Sweep("pd", None, u_max, plant))
+            out.extend(Sweep(ASR, alpha, u_max, plant) for alpha in config.alphas)
+            out.append(Sweep(PD, None, u_max, plant))
     return out
 
 
@@ -261,17 +263,17 @@ def collect_sweeps(folder: Path, found: Mapping[str, list[Outcome]], config: Con
 
 def pairs(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """Each ASR sweep beside the PD sweep of the same u_max and plant: the ASR's margin over PD."""
-    pd = {(r["u_max"], r["plant"]): r for r in rows if r["kind"] == "pd"}
+    pd = {(r["u_max"], r["plant"]): r for r in rows if r["kind"] == PD}
     out = []
     for r in rows:
         other = pd.get((r["u_max"], r["plant"]))
-        if r["kind"] != "asr" or other is None:
+        if r["kind"] != ASR or other is None:
             continue
         entry = {"alpha": r["alpha"], "u_max": r["u_max"], "plant": r["plant"], "wind": r["wind"],
-                 "faulted": {"asr": r["faulted"], "pd": other["faulted"]}}
+                 "faulted": {ASR: r["faulted"], PD: other["faulted"]}}
         for criterion in ("strict", "tolerant"):
             asr, base = r[criterion], other[criterion]
-            entry[criterion] = {"asr": asr, "pd": base,
+            entry[criterion] = {ASR: asr, PD: base,
                                 "asr_ahead": asr is not None and (base is None or asr > base + 1e-9)}
         out.append(entry)
     return out
@@ -281,9 +283,9 @@ def closest_to_thesis(entries: Sequence[Mapping[str, Any]], criterion: str) -> d
     """The condition whose (ASR, PD) is nearest the thesis's (1.4, 0.9) m/s (sum of the two distances)."""
     def distance(e: Mapping[str, Any]) -> float:
         c = e[criterion]
-        if c["asr"] is None or c["pd"] is None:
+        if c[ASR] is None or c[PD] is None:
             return math.inf
-        return abs(c["asr"] - THESIS_SPEEDS["asr"]) + abs(c["pd"] - THESIS_SPEEDS["pd"])
+        return abs(c[ASR] - THESIS_SPEEDS[ASR]) + abs(c[PD] - THESIS_SPEEDS[PD])
 
     best = min(entries, key=distance, default=None)
     if best is None or not math.isfinite(distance(best)):
@@ -328,7 +330,7 @@ def defaults_text(r: Mapping[str, Any]) -> str:
 
 def _ordering_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
     e1 = r["E1"]["sweeps"]
-    asr, pd = e1["asr"]["max_safe_v_max"], e1["pd"]["max_safe_v_max"]
+    asr, pd = e1[ASR]["max_safe_v_max"], e1[PD]["max_safe_v_max"]
     if asr is not None and (pd is None or asr > pd):
         return REPRODUCED, (f"E1 ({defaults_text(r)}) gives ASR {report.speed(asr)} m/s against PD "
                             f"{report.speed(pd)} m/s")
@@ -337,8 +339,8 @@ def _ordering_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
     if e7 and (ahead["strict"] or ahead["tolerant"]):
         criterion = "strict" if ahead["strict"] else "tolerant"
         listed = ahead[criterion]
-        shown = "; ".join(f"{_condition_text(e)} (ASR {report.speed(e[criterion]['asr'])}, PD "
-                          f"{report.speed(e[criterion]['pd'])})" for e in listed[:4])
+        shown = "; ".join(f"{_condition_text(e)} (ASR {report.speed(e[criterion][ASR])}, PD "
+                          f"{report.speed(e[criterion][PD])})" for e in listed[:4])
         more = f", and {len(listed) - 4} more" if len(listed) > 4 else ""
         return UNDER_CONDITIONS, (f"E1 ({defaults_text(r)}) gives ASR {report.speed(asr)} against PD "
                                   f"{report.speed(pd)} m/s; the ASR is ahead ({_label(criterion)} criterion) in "
@@ -350,8 +352,8 @@ def _ordering_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
 
 def _speeds_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
     e1 = r["E1"]["sweeps"]
-    asr, pd = e1["asr"]["max_safe_v_max"], e1["pd"]["max_safe_v_max"]
-    if (asr, pd) == (THESIS_SPEEDS["asr"], THESIS_SPEEDS["pd"]):
+    asr, pd = e1[ASR]["max_safe_v_max"], e1[PD]["max_safe_v_max"]
+    if (asr, pd) == (THESIS_SPEEDS[ASR], THESIS_SPEEDS[PD]):
         return REPRODUCED, "E1 gives exactly 1.4 and 0.9 m/s"
     e7 = r.get("E7")
     best = (e7 or {}).get("closest", {})
@@ -365,8 +367,8 @@ def _speeds_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
     e = min(near, key=lambda x: x["distance"])
     c = e[e["criterion"]]
     also = f" (and {len(e['also'])} more as close)" if e.get("also") else ""
-    return NOT_REPRODUCED, (f"no condition gives both; the closest is ASR {report.speed(c['asr'])} and PD "
-                            f"{report.speed(c['pd'])} m/s ({_label(e['criterion'])} criterion) at "
+    return NOT_REPRODUCED, (f"no condition gives both; the closest is ASR {report.speed(c[ASR])} and PD "
+                            f"{report.speed(c[PD])} m/s ({_label(e['criterion'])} criterion) at "
                             f"{_condition_text(e)}{also}")
 
 
@@ -394,7 +396,7 @@ def _bound_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
 
 def _e3_verdict(r: Mapping[str, Any]) -> tuple[str, str]:
     by_kind = {row["values"].get("controller"): row["values"] for row in r["E3"]["rows"] if row["run"]}
-    asr, pd = by_kind.get("asr", {}), by_kind.get("pd", {})
+    asr, pd = by_kind.get(ASR, {}), by_kind.get(PD, {})
     if asr.get("completed") and pd.get("collided"):
         return REPRODUCED, "the ASR reaches the goal, PD collides"
     return NOT_REPRODUCED, (f"ASR reaches the goal: {report.fmt(asr.get('completed'))}, PD collides: "
@@ -457,7 +459,7 @@ def _cell(e: Mapping[str, Any] | None, criterion: str) -> str:
         return "n/a"
     c, faults = e[criterion], e.get("faulted", {})
     mark = " (ASR ahead)" if c["asr_ahead"] else ""
-    asr, pd = (("≥ " if faults.get(kind) else "") + report.speed(c[kind]) for kind in ("asr", "pd"))
+    asr, pd = (("≥ " if faults.get(kind) else "") + report.speed(c[kind]) for kind in (ASR, PD))
     return f"{asr} / {pd}{mark}"
 
 
@@ -486,7 +488,7 @@ def render(md: Any, r: Mapping[str, Any], figures: Mapping[str, list]) -> None:
             c = same[criterion]
             rows.append([f"thesis conditions reproduced ({label})" if i == 0 else "",
                          f"{found if i == 0 else 'as close'}: {_condition_text(same)}",
-                         report.speed(c["asr"]), report.speed(c["pd"])])
+                         report.speed(c[ASR]), report.speed(c[PD])])
     md.table(["", "conditions", "ASR (m/s)", "PD (m/s)"], rows)
     md.figures(figures.get("E7", []))
     md.add("Highest safe v_max, ASR / PD (m/s), strict and 5 cm (≥: the sweep ended on a run whose plant "
@@ -549,10 +551,10 @@ def draw(folder: Path, r: Mapping[str, Any], path: Path) -> bool:
                 continue
             i, j = plants.index(e["plant"]), u_maxes.index(e["u_max"])
             c = e["strict"]
-            margin[i][j] = (c["asr"] or 0.0) - (c["pd"] or 0.0)
+            margin[i][j] = (c[ASR] or 0.0) - (c[PD] or 0.0)
             t = e["tolerant"]
-            ax.text(j, i, f"{_cell(e, 'strict').split(' (')[0]}\n5 cm: {report.speed(t['asr'])} / "
-                    f"{report.speed(t['pd'])}", ha="center", va="center", fontsize=7)
+            ax.text(j, i, f"{_cell(e, 'strict').split(' (')[0]}\n5 cm: {report.speed(t[ASR])} / "
+                    f"{report.speed(t[PD])}", ha="center", va="center", fontsize=7)
         image = ax.imshow(margin, cmap="RdBu", vmin=-1.0, vmax=1.0, aspect="auto")
         ax.set_xticks(range(len(u_maxes)), [f"u_max {u:g}" for u in u_maxes])
         if ax is axes[0][0]:  # the rows are shared

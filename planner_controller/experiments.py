@@ -46,7 +46,7 @@ from planner_controller.batch import (
     until_unsafe,
 )
 from planner_controller.engine import Engine, EngineInputError
-from planner_controller.laws import law_class
+from planner_controller.laws import THESIS_LAWS, law_class
 from planner_controller.runlog import new_run_dir
 from planner_controller.scenario import REPO_ROOT, ControllerSpec, Scenario, ScenarioError, load
 from planner_controller.vector_field import DEFAULT_GAINS
@@ -61,8 +61,7 @@ SURVEILLANCE = SCENARIOS / "surveillance.toml"
 FINE_AREA = SCENARIOS / "fine_area.toml"
 
 GRID = tuple(round(0.1 * n, 1) for n in range(2, 31))  # m/s, v_max of Sigma_k: 0.2, 0.3, ..., 3.0
-ASR, PD = law_class("asr").name, law_class("pd").name  # the thesis's two laws, which E1, E3, E6 and E7 compare
-THESIS_LAWS = (ASR, PD)
+ASR, PD = THESIS_LAWS  # the laws E1, E3, E6 and E7 compare
 THESIS_MAX_SAFE = {ASR: 1.4, PD: 0.9}  # m/s, thesis section 6.2
 THESIS_E1_SPEEDS = {ASR: (0.4, 0.8, 1.2, 1.4), PD: (0.4, 0.6, 0.8, 0.9)}  # m/s, figures 16-19 and 25-28
 THESIS_E1_ERROR_SPEEDS = (0.3, 1.4)  # m/s, figures 33 and 34 (ASR)

@@ -307,4 +307,5 @@ class PdLaw(PdController, Law):
 
 
 DEFAULT_KIND = AsrLaw.name  # a [controller] table without a kind
+THESIS_LAWS = (AsrLaw.name, PdLaw.name)  # the interface and its PD baseline, which the thesis's experiments compare
 PD_TABLE_1 = {key: value for key, value in PdLaw.parameters().items() if key != "u_max"}  # thesis Table 1

@@ -21,8 +21,10 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 
 from planner_controller.interface import DEFAULT_ALPHA  # noqa: E402
-from planner_controller.laws import kinds, law_class  # noqa: E402
+from planner_controller.laws import THESIS_LAWS, kinds, law_class  # noqa: E402
 from planner_controller.runlog import dump_json, read_trace  # noqa: E402
+
+ASR, PD = THESIS_LAWS  # the laws the report compares
 
 SETTLE_S = 2.0  # s after a turn before the error counts as steady
 TOLERANCE_M = 0.05  # m outside the assigned cells that the 5 cm safety criterion allows (E1, E7)
@@ -244,7 +246,7 @@ E6_PD_KEYS = ("interface.kp_xy", "interface.kd_xy", "interface.kp_z", "interface
               "max_excursion_m", "max_tracking_error_m")
 DI_KEYS = ("interface.k", "v_max", "max_tracking_error_m", "bound_m", "interface.tight_holds")
 FAILURE_KEYS = ("status",)
-E6_KEYS = {"asr": E6_ASR_KEYS, "pd": E6_PD_KEYS}  # the E6 table's columns for each law's sweeps
+E6_KEYS = {ASR: E6_ASR_KEYS, PD: E6_PD_KEYS}  # the E6 table's columns for each law's sweeps
 
 
 # ---- report.md --------------------------------------------------------------------------------------------
@@ -419,7 +421,7 @@ def _summary(md: Markdown, r: Mapping[str, Any]) -> None:
     rows.append([f"E2: bound violated on the {len(e2['routes'])} routes at {_join(e2['speeds'])} m/s",
                  "never", f"{violated} of {len(counted)} runs{_failed(failed)}"])
     by_kind = {row["values"].get("controller"): row["values"] for row in e3["rows"] if row["run"]}
-    asr, pd = by_kind.get("asr", {}), by_kind.get("pd", {})
+    asr, pd = by_kind.get(ASR, {}), by_kind.get(PD, {})
     rows.append([f"E3: at {e3['v_max']:g} m/s, ASR reaches the goal / PD collides", "yes / yes",
                  f"{fmt(asr.get('completed'))} / {fmt(pd.get('collided'))}"])
     if e4.get("row") and e4["row"]["run"]:
@@ -585,15 +587,15 @@ def _e6(md: Markdown, r: Mapping[str, Any], figures: Mapping[str, list]) -> None
            "### The highest safe v_max against the time scale k (quadrotor)", "")
     _paragraph(md, E6_INTRO.format(ks=_join(e6["k"]), objective=tuning["objective"], alpha=f"{DEFAULT_ALPHA:g}"))
     _tuning(md, tuning)
-    asr = sorted((s for s in e6["sweeps"] if s["kind"] == "asr"), key=lambda s: (s["gains"], s["k"]))
-    tuned_k = ((tuning.get("asr") or {}).get("controller") or {}).get("k")
+    asr = sorted((s for s in e6["sweeps"] if s["kind"] == ASR), key=lambda s: (s["gains"], s["k"]))
+    tuned_k = ((tuning.get(ASR) or {}).get("controller") or {}).get("k")
     md.table(["ASR gains", "α", "k (1/s)", "highest safe v_max (m/s)", "max excursion (m)", "max error (m)",
               "bound (m)", "violated", "next step (m/s)", "its status", "its max excursion (m)", "runs"],
              [[s["gains"] + (", the tuned k" if s["gains"] == "tuned" and s["k"] == tuned_k else ""),
                *(cells(s["boundary"], E6_ASR_KEYS) if s["boundary"]
                  else ["", f"{s['k']:.4g}", "none", *[""] * 4]),
                *_next(s), _runs(md, s)] for s in asr])
-    pd = [s for s in e6["sweeps"] if s["kind"] == "pd"]
+    pd = [s for s in e6["sweeps"] if s["kind"] == PD]
     if pd:
         md.table(["PD gains", "kp xy", "kd xy", "kp z", "kd z", "highest safe v_max (m/s)",
                   "max excursion (m)", "max error (m)", "next step (m/s)", "its status",
@@ -622,7 +624,7 @@ def _findings(r: Mapping[str, Any]) -> list[str]:
     """The data-driven half of the differences: what our runs found where the thesis reports a number."""
     found = []
     sweeps = r["E1"]["sweeps"]
-    asr, pd = sweeps["asr"]["max_safe_v_max"], sweeps["pd"]["max_safe_v_max"]
+    asr, pd = sweeps[ASR]["max_safe_v_max"], sweeps[PD]["max_safe_v_max"]
     if asr is not None and pd is not None:
         relation = "as fast as" if asr == pd else "faster than"
         order = ("the thesis's order (ASR faster than PD)" if asr > pd else
@@ -630,19 +632,19 @@ def _findings(r: Mapping[str, Any]) -> list[str]:
         found.append(f"- **E1**: ASR {asr:g} m/s against the thesis's 1.4, PD {pd:g} m/s against 0.9: "
                      f"{order}.")
     rows = {row["values"].get("controller"): row["values"] for row in r["E3"]["rows"] if row["run"]}
-    if "asr" in rows and "pd" in rows:
-        outcome = ("collides, as in the thesis" if rows["pd"].get("collided")
+    if ASR in rows and PD in rows:
+        outcome = ("collides, as in the thesis" if rows[PD].get("collided")
                    else "does not collide, unlike the thesis's")
-        closest = {kind: fmt(rows[kind].get("min_obstacle_distance_m")) for kind in ("asr", "pd")}
+        closest = {kind: fmt(rows[kind].get("min_obstacle_distance_m")) for kind in (ASR, PD)}
         found.append(f"- **E3**: in our corridor at {r['E3']['v_max']:g} m/s the PD baseline {outcome}; its "
-                     f"closest approach to a wall is {closest['pd']} m against the ASR's {closest['asr']} m.")
+                     f"closest approach to a wall is {closest[PD]} m against the ASR's {closest[ASR]} m.")
     steady = r["E4"].get("steady") or {}
     if steady.get("median_m") is not None:
         found.append(f"- **E4**: our steady error after turns is {steady['median_m']:.3f} m at |v| = "
                      f"{steady['median_speed']:.3f} m/s; the interface's own lag at that speed is "
                      f"{fmt(steady['predicted_lag_m'])} m. The thesis does not say at which v_max it flew "
                      "the mission; its 0.15 m is the lag of its |v| = 0.48 m/s at α = 0.185.")
-    defaults = sorted((x for x in r["E6"]["sweeps"] if x["kind"] == "asr" and x["gains"] == "defaults"),
+    defaults = sorted((x for x in r["E6"]["sweeps"] if x["kind"] == ASR and x["gains"] == "defaults"),
                       key=lambda x: x["k"])
     if len(defaults) > 1:
         at_k = [f"{'at least ' if x['end_of_grid'] else ''}{speed(x['max_safe_v_max'])} m/s at k = {x['k']:g}"

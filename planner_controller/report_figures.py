@@ -20,7 +20,7 @@ import numpy as np  # noqa: E402
 
 from planner_controller import plots  # noqa: E402
 from planner_controller.environment import Environment  # noqa: E402
-from planner_controller.report import FIGURES, RunFolder, row_at, steady_mask  # noqa: E402
+from planner_controller.report import ASR, FIGURES, PD, RunFolder, row_at, steady_mask  # noqa: E402
 from planner_controller.scenario import REPO_ROOT, load  # noqa: E402
 
 
@@ -302,7 +302,7 @@ class Figures:
         ks = np.linspace(min(e6["k"]) * 0.9, max(e6["k"]) * 1.05, 100)
         for (gains, marker), color in zip((("defaults", "o"), ("tuned", "s")), ("tab:blue", "tab:orange"),
                                           strict=True):
-            sweeps = sorted((s for s in e6["sweeps"] if s["kind"] == "asr" and s["gains"] == gains),
+            sweeps = sorted((s for s in e6["sweeps"] if s["kind"] == ASR and s["gains"] == gains),
                             key=lambda s: s["k"])
             if not sweeps:
                 continue
@@ -319,7 +319,7 @@ class Figures:
                         label=rf"input bound $k\,v_{{max}}(1 + 1/(2\alpha)) = u_{{max}}$ at $\alpha$ = {alpha:.3g}")
         pd_lines = [("PD, Table 1 (E1)", e6["pd_table_1"], "0.3")]
         pd_lines += [("PD, tuned", s["max_safe_v_max"], "tab:green") for s in e6["sweeps"]
-                     if s["kind"] == "pd"]
+                     if s["kind"] == PD]
         for label, value, color in pd_lines:
             if value is not None:
                 ax.axhline(value, color=color, linestyle="--", linewidth=1.0, label=label)
@@ -374,7 +374,7 @@ def _e1(f: Figures, results: Mapping[str, Any]) -> None:
             f.trajectory_xy(f"E1 {kind}", f"e1_xy_{kind}_v{v:g}.png", f"{kind.upper()} at v_max {v:g} m/s",
                             row_at(sweep["runs"], v), REPO_ROOT / e1["route"])
     for v in results["thesis_e1_error_speeds"]:
-        row = row_at(e1["sweeps"]["asr"]["runs"], v)
+        row = row_at(e1["sweeps"][ASR]["runs"], v)
         if row is not None:
             f.errors("E1 error", f"e1_error_asr_v{v:g}.png", f"E1: ASR tracking error at v_max {v:g} m/s",
                      [row], label_key="name")
