@@ -171,8 +171,10 @@ def register(cls: type[Law]) -> type[Law]:
     if name in _LAWS and _LAWS[name] is not cls:
         raise LawError(f"{cls.__qualname__}: name {name!r} is taken by {_LAWS[name].__qualname__}")
     params = cls.parameters()
-    missing = [key for key in params if key not in cls.ranges]
-    if missing or set(cls.ranges) != set(params):
+    for key, default in params.items():
+        if isinstance(default, bool) or not isinstance(default, int | float):
+            raise LawError(f"{cls.__qualname__}: {key}: expected a number as its default, found {default!r}")
+    if set(cls.ranges) != set(params):
         raise LawError(f"{cls.__qualname__}: ranges: expected one per parameter ({', '.join(params)}), "
                        f"found {', '.join(cls.ranges)}")
     shared_defaults, shared_ranges = table_defaults(), table_ranges()

@@ -167,6 +167,19 @@ def test_the_registry_refuses_a_law_that_would_clash(monkeypatch, change, messag
     assert laws.kinds() == ("asr", "pd")
 
 
+def test_the_registry_refuses_a_parameter_without_a_number_for_default(monkeypatch):
+    monkeypatch.setattr(laws, "_LAWS", dict(laws._LAWS))
+
+    @dataclass(frozen=True)
+    class Listed(FeedForwardPd):
+        name: ClassVar[str] = "listed"
+        kff: tuple = (1.0,)  # dimensionless
+
+    with pytest.raises(LawError, match=r"Listed: kff: expected a number as its default, found \(1.0,\)"):
+        laws.register(Listed)
+    assert "listed" not in laws.kinds()
+
+
 # ---- the laws of the thesis load as they did --------------------------------------------------------------
 
 THESIS_DEFAULTS = {"u_max": 4.0, "alpha": 0.185, "k": 1.0,  # MATH.md, and the alpha the steady error implies
@@ -211,3 +224,4 @@ def test_the_committed_tuning_outputs_load_as_the_gains_they_were(tmp_path, kind
     spec = load(comparison(tmp_path, f'gains = "{gains}"')).controller
     assert (spec.kind, spec.params) == (kind, tuned)
     assert_same_law(spec.law(), thesis_law(tuned, kind))
+
