@@ -65,7 +65,7 @@ def parser() -> argparse.ArgumentParser:
                         help=MAP_HELP.replace("the scenario's [plant.variables]", "the run's name map where the "
                                               "target FMU has those names"))
     tune = sub.add_parser("tune", help="tune the controller's gains on the FMU")
-    tune.add_argument("--controller", required=True, help="the law to tune: a controller kind (asr, pd: laws.py)")
+    tune.add_argument("--controller", required=True, help="the law to tune: a registered controller kind (asr, pd)")
     tune.add_argument("--objective", default="ramp", help="ramp (thesis section 6.2, default) or route")
     tune.add_argument("--scenario", type=Path, help="plant, u_max, start gains and, for route, the route")
     tune.add_argument("--fmu", type=Path, help="plant FMU (default: the scenario's)")
