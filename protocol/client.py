@@ -113,6 +113,13 @@ class PlantClient:
             raise ProtocolError(f"command for session {command.session:#x}, client session is {self.session}")
         return self._request(encode(command), State, command.seq, self.lost_s, f"COMMAND {command.seq}")
 
+    @property
+    def exchanged(self) -> tuple[bytes, bytes | memoryview]:
+        """The datagram bodies of the last step, the COMMAND as sent and its STATE as received (a view into the
+        receive buffer, valid until the next receive): what the message log keeps, without encoding again."""
+        transport = self.transport
+        return transport.last_sent, transport.last_received
+
     def bye(self, reason: str = "") -> None:
         """End the session (one datagram; the plant's idle timeout covers its loss)."""
         if self.session is None:

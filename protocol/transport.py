@@ -92,6 +92,11 @@ class Transport(ABC):
         self.counters = Counters()
         self.expect_session: int | None = None  # when set, messages of other sessions are dropped
         self._expect_peer: Address | None = None
+        # The bodies (unsigned) of the last datagram sent and of the last message received, for a message log
+        # that keeps the bytes in hand. last_received may be a view into the receive buffer: valid until the
+        # next receive.
+        self.last_sent: bytes = b""
+        self.last_received: bytes | memoryview = b""
 
     @property
     @abstractmethod
@@ -115,6 +120,7 @@ class Transport(ABC):
         """Send the codec's datagram `body`, signed afresh with a key (so a resend has its own stamp)."""
         auth = self.auth
         self.send_raw(body if auth is None else auth.sign(body), addr)
+        self.last_sent = body
 
     @abstractmethod
     def send_raw(self, data: bytes, addr: Address) -> None:
@@ -152,6 +158,7 @@ class Transport(ABC):
             self.counters.dropped[exc.reason] += 1
             return None
         self.counters.received += 1
+        self.last_received = data
         return msg
 
     def __enter__(self) -> Self:
