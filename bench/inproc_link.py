@@ -2,7 +2,7 @@
 
 Over UDP the run goes through a `python -m plant_fmu` process (its start-up is not counted: it is started
 first); in process, `--link inproc` steps the FMU in the controller's process (planner_controller/inproc.py).
-Both write the same trace.csv (tests/test_inproc.py); printed: each run's wall time and their ratio.
+Both write the same trace (tests/test_inproc.py); printed: each run's wall time and their ratio.
 """
 
 from __future__ import annotations

@@ -162,10 +162,10 @@ class Run:
 
     @cached_property
     def trace(self) -> dict[str, np.ndarray]:
-        """trace.csv as one float array per column (t, z_x ... bound; docs/architecture.md lists them)."""
+        """The trace as one array per column (t, z_x ... bound; docs/architecture.md lists them)."""
         from planner_controller.runlog import read_trace
 
-        return read_trace(self.folder / "trace.csv")
+        return read_trace(self.folder)
 
     @cached_property
     def events(self) -> list[dict[str, Any]]:

@@ -79,6 +79,9 @@ def parser() -> argparse.ArgumentParser:
     experiments.add_argument("--out", type=Path, help="its folder (default: runs/experiments-<UTC stamp>/)")
     experiments.add_argument("--workers", type=int, default=2, help="worker processes, one plant each (2)")
     sub.add_parser("limits", help="the ranges of the scenario's numbers and the caps on a mission's automata")
+    export = sub.add_parser("export", help="a run folder's trace and message log as CSV files, beside them")
+    export.add_argument("run_dir", type=Path, help="the run folder (runs/<scenario>-<stamp>)")
+    export.add_argument("--csv", action="store_true", help="trace.csv, commands.csv and states.csv")
     sweep = sub.add_parser("sweep", help="fly a scenario over a grid of overrides on Dask (resumable)")
     sweep.add_argument("scenario", type=Path)
     sweep.add_argument("--set", action="append", default=[], metavar="KEY=VALUES",
@@ -231,6 +234,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "limits":
             print(limits())
             return EXIT_OK
+        if args.command == "export":
+            from planner_controller import export
+
+            return export.main(args.run_dir, args.csv)
         if args.command == "sweep":
             from planner_controller import sweep
 

@@ -11,7 +11,7 @@
   BYE makes the UDP client raise it.
 
 The numbers a STATE carries are the FMU's outputs as float64, which is also what a msgpack datagram carries
-without loss, so a run over this link writes the same trace.csv as the same run over UDP. It exists for what
+without loss, so a run over this link writes the same trace as the same run over UDP. It exists for what
 runs many short lockstep flights (the random-world property test, benchmarks, sweeps): the plant process's
 start-up and a socket round trip per tick are gone. There is no wall clock here, so no realtime session.
 """
@@ -22,6 +22,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from plant_fmu.plant import InitialState, Plant, PlantError
+from protocol.codec import encode
 from protocol.errors import InvalidMessage, PlantClosed, ProtocolError
 from protocol.messages import Command, Hello, HelloAck, Mode, State
 
@@ -38,6 +39,7 @@ class InprocClient:
         self.session: int | None = None  # set by hello(), None again after bye() or a failure
         self._dt = 0.0  # s, the session's step
         self._steps = 0  # steps taken in this session
+        self._last: tuple[Command, State] | None = None  # the last step's COMMAND and STATE
 
     def hello(self, hello: Hello, timeout: float | None = None) -> HelloAck:
         """Open `hello.session`: reset the FMU and return the HELLO_ACK. PlantClosed if the FMU refuses the
@@ -77,7 +79,17 @@ class InprocClient:
             self.session = None
             raise PlantClosed(f"plant failed: state out of range at t = {s.t:.3f} s ({exc})") from None
         self._steps += 1
+        self._last = (command, state)
         return state
+
+    @property
+    def exchanged(self) -> tuple[bytes, bytes]:
+        """The datagram bodies the last step would have sent and received over UDP, encoded here: nothing
+        went over a wire, so no bytes are in hand (PlantClient.exchanged's counterpart for the message log)."""
+        if self._last is None:
+            raise ProtocolError("exchanged before any step")
+        command, state = self._last
+        return encode(command), encode(state)
 
     def bye(self, reason: str = "") -> None:
         """End the session."""

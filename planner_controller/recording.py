@@ -1,8 +1,9 @@
 """A run as a Rerun recording (`recording.rrd` in its folder), and a live Rerun viewer while a run flies.
 
-The recording is made from the run folder's files after the run (trace.csv, events.jsonl and the scenario),
-so the 200 Hz loop pays nothing for it; the live view (`--view`) tails the same files from another thread as
-the run flushes them (the trace once a simulated second), and logs them with the same functions. Entities,
+The recording is made from the run folder's files after the run (the trace, events.jsonl and the scenario),
+so the 200 Hz loop pays nothing for it; the live view (`--view`) tails the trace's journal and events.jsonl
+from another thread as the run flushes them (the trace once a simulated second), and logs them with the same
+functions. Entities,
 on the timeline `sim_time` (s of simulated time):
 
 - `world/obstacles/cells`, `world/obstacles/boxes`: the obstacle cells and `obstacle_boxes` (static);
@@ -35,8 +36,9 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+import pyarrow as pa
 
-from planner_controller.runlog import FILE_MODE, TRACE_COLUMNS, read_trace
+from planner_controller.runlog import FILE_MODE, TRACE_JOURNAL, RunLogError, journal_batches, read_trace
 from planner_controller.scenario import Scenario
 
 RECORDING_FILE = "recording.rrd"
@@ -183,7 +185,7 @@ def record(folder: Path, scenario: Scenario, path: Path | None = None) -> Path:
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=folder.name, send_properties=False)
     try:
         rec.save(partial)
-        trace = read_trace(folder / "trace.csv")
+        trace = read_trace(folder)
         log_world(rec, scenario)
         log_trace(rec, trace)
         if len(trace["t"]):
@@ -203,10 +205,9 @@ def record(folder: Path, scenario: Scenario, path: Path | None = None) -> Path:
 class LineTail:
     """The complete lines appended to a growing text file since the last call."""
 
-    def __init__(self, path: Path, skip_header: bool = False):
+    def __init__(self, path: Path):
         self.path = path
         self.offset = 0
-        self.skip_header = skip_header
 
     def new_lines(self) -> list[str]:
         try:
@@ -217,17 +218,36 @@ class LineTail:
             return []
         end = chunk.rfind(b"\n") + 1
         self.offset += end
-        lines = chunk[:end].decode("utf-8").splitlines()
-        if self.skip_header and lines:
-            self.skip_header = False
-            lines = lines[1:]
-        return lines
+        return chunk[:end].decode("utf-8").splitlines()
 
 
-def trace_rows(lines: list[str]) -> dict[str, np.ndarray]:
-    """trace.csv lines (no header) as read_trace's columns."""
-    data = np.array([[float(x) for x in line.split(",")] for line in lines]).reshape(-1, len(TRACE_COLUMNS))
-    return {name: data[:, i] for i, name in enumerate(TRACE_COLUMNS)}
+class JournalTail:
+    """The trace rows a flying run has flushed to its journal (runlog.TRACE_JOURNAL) since the last call, as
+    read_trace's columns; `rows` counts those returned so far."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.offset = 0  # bytes of the journal read
+        self.schema: pa.Schema | None = None
+        self.rows = 0
+
+    def new_rows(self) -> dict[str, np.ndarray]:
+        try:
+            with open(self.path, "rb") as f:
+                f.seek(self.offset)
+                chunk = f.read()
+        except FileNotFoundError:  # not made yet, or removed once the run closed its trace
+            return {}
+        try:
+            batches, end, self.schema = journal_batches(chunk, self.schema)
+        except RunLogError:  # not even the schema is written yet
+            return {}
+        self.offset += end
+        if not batches:
+            return {}
+        table = pa.Table.from_batches(batches, schema=self.schema)
+        self.rows += table.num_rows
+        return {name: table.column(name).to_numpy() for name in table.column_names}
 
 
 @dataclass
@@ -285,11 +305,11 @@ class LiveView:
         log_world(self.rec, scenario)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._tails: tuple[LineTail, LineTail] | None = None
+        self._tails: tuple[JournalTail, LineTail] | None = None
 
     def started(self, run) -> None:
         folder = run.log.folder
-        self._tails = (LineTail(folder / "trace.csv", skip_header=True), LineTail(folder / "events.jsonl"))
+        self._tails = (JournalTail(folder / TRACE_JOURNAL), LineTail(folder / "events.jsonl"))
         self._thread = threading.Thread(target=self._follow, name="rerun-live-view", daemon=True)
         self._thread.start()
 
@@ -299,9 +319,9 @@ class LiveView:
 
     def _pull(self) -> None:
         trace, events = self._tails
-        rows = trace.new_lines()
+        rows = trace.new_rows()
         if rows:
-            log_trace(self.rec, trace_rows(rows))
+            log_trace(self.rec, rows)
         log_events(self.rec, [json.loads(line) for line in events.new_lines()])
 
     def stopped(self) -> None:
@@ -318,7 +338,8 @@ class LiveView:
             raise RuntimeError(failure)
         if self._tails is not None:
             self._pull()
-            trace = read_trace(folder / "trace.csv")
+            trace = read_trace(folder)  # the rows after the last flush are in the closed trace only
+            log_trace(self.rec, {name: column[self._tails[0].rows:] for name, column in trace.items()})
             if len(trace["t"]):
                 log_paths(self.rec, trace)
         self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)

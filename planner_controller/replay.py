@@ -1,7 +1,7 @@
 """Replay a run: re-send its recorded COMMANDs, open loop, to a plant (the same FMU or another).
 
 `python -m planner_controller replay RUN_DIR [--fmu PATH] [--map CONTRACT=NAME ...]` writes
-RUN_DIR/replay-<model>-<UTC stamp>/ with the replayed states (trace.csv, world coordinates), comparison.json
+RUN_DIR/replay-<model>-<UTC stamp>/ with the replayed states (trace.parquet, world coordinates), comparison.json
 (max and RMS position difference against the recorded states, in world coordinates; `identical` is true when
 every recorded STATE is reproduced bit for bit) and plots of both.
 
@@ -13,22 +13,25 @@ as the run itself would have flown it (plant_fmu.contract.frame_offset).
 
 from __future__ import annotations
 
-import csv
 import json
 import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 
 from planner_controller import plots
 from planner_controller.runlog import (
     MESSAGE_LOG,
     SESSION_FILE,
+    TRACE_FILE,
+    RunLogError,
     dump_json,
     new_run_dir,
-    private_open,
     read_messages,
+    table_schema,
+    write_table,
 )
 from planner_controller.runtime import PlantProcess, RunError
 from plant_fmu.contract import frame_offset, parse_map
@@ -41,6 +44,8 @@ from protocol.messages import Command, Hello, State, new_session_id
 from protocol.transport import UdpEndpoint
 
 STATE_COLUMNS = ("t", "r_x", "r_y", "r_z", "rdot_x", "rdot_y", "rdot_z", "phi", "theta", "psi", "thrust")
+STATE_UNITS = {"t": "s", "r_x": "m", "r_y": "m", "r_z": "m", "rdot_x": "m/s", "rdot_y": "m/s", "rdot_z": "m/s",
+               "phi": "rad", "theta": "rad", "psi": "rad", "thrust": "N"}
 
 
 class ReplayError(RuntimeError):
@@ -57,7 +62,11 @@ def recorded(run_dir: Path) -> tuple[dict[str, Any], list[Command], dict[int, St
     session = json.loads(session_file.read_text())
     commands: list[Command] = []
     states: dict[int, State] = {}
-    for i, datagram in enumerate(read_messages(log_file)):
+    try:
+        datagrams = read_messages(log_file)
+    except RunLogError as exc:
+        raise ReplayError(str(exc)) from None
+    for i, datagram in enumerate(datagrams):
         try:
             msg = decode(datagram)
         except DecodeError as exc:
@@ -120,11 +129,10 @@ def replay(run_dir: Path, fmu: Path | None = None,
     offset = np.array(frame_offset(ack.variables, hello.pos0, ack.pos0))
 
     folder = new_run_dir(run_dir, f"replay-{ack.model_name}")
-    with private_open(folder / "trace.csv", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(STATE_COLUMNS)
-        for s in replayed:
-            writer.writerow([repr(float(x)) for x in (s.t, *(offset + s.pos), *s.vel, *s.att, s.thrust)])
+    rows = np.array([(s.t, *(offset + s.pos), *s.vel, *s.att, s.thrust) for s in replayed]).reshape(-1, 11)
+    schema = table_schema(dict.fromkeys(STATE_COLUMNS, pa.float64()), STATE_UNITS,
+                          {"replayed_run": str(run_dir), "fmu": str(fmu), "model_name": ack.model_name})
+    write_table(folder / TRACE_FILE, dict(zip(STATE_COLUMNS, rows.T, strict=True)), schema)
     both = [(states[s.seq], s) for s in replayed if s.seq in states]
     original = np.array([o.pos for o, _ in both]).reshape(-1, 3) + recorded_offset
     again = np.array([s.pos for _, s in both]).reshape(-1, 3) + offset

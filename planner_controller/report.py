@@ -1,6 +1,6 @@
 """The experiments' report: numbers read back from run folders, report.md, results.json and the figures.
 
-`experiments` decides which runs to fly; this module reads what they recorded (metrics.json, trace.csv,
+`experiments` decides which runs to fly; this module reads what they recorded (metrics.json, the trace,
 events.jsonl), computes the few derived numbers (the highest safe speed of a sweep, the steady error after
 turns), and renders them. The markdown is rendered from results.json alone, so `publish` can re-render it,
 without the links into run folders, for the committed copy under docs/results/.
@@ -60,7 +60,7 @@ class RunFolder:
         return value
 
     def trace(self) -> dict[str, np.ndarray]:
-        return read_trace(self.folder / "trace.csv")
+        return read_trace(self.folder)
 
     def events(self) -> list[dict[str, Any]]:
         lines = (self.folder / "events.jsonl").read_text().splitlines()
@@ -254,7 +254,7 @@ E6_KEYS = {ASR: E6_ASR_KEYS, PD: E6_PD_KEYS}  # the E6 table's columns for each 
 
 SOURCES = """\
 Every number in a table is read from a run folder beside this report; each table row links to its run's
-`metrics.json` (the folder also holds `trace.csv`, `events.jsonl`, the message log, and `scenario.toml` with
+`metrics.json` (the folder also holds `trace.parquet`, `events.jsonl`, the message log, and `scenario.toml` with
 the overrides of the run). `results.json` holds the same tables in machine-readable form.
 """
 

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from planner_controller import metrics
-from planner_controller.controller import ExitStatus, FixedRoute, PlanUpdate, RouteFollower, Tick
+from planner_controller.controller import ExitStatus, FixedRoute, PlanUpdate, RouteFollower
 from planner_controller.planner_thread import PlannerThread
 from planner_controller.runlog import SESSION_FILE, RunLog, dump_json, new_run_dir, read_trace
 from planner_controller.scenario import Scenario
@@ -217,10 +217,6 @@ def plant_session(scenario: Scenario, mode: str, fmu: Path | None = None, plant:
             process.stop()
 
 
-def trace_row(tick: Tick, att: tuple[float, float, float], bound: float) -> tuple[float, ...]:
-    return (tick.t, *tick.z, *tick.r, *tick.r_dot, *tick.v, *tick.u_a, *att, *tick.cell, tick.error, bound)
-
-
 @dataclass
 class RunResult:
     folder: Path
@@ -311,7 +307,7 @@ class FlightRun:
         started = time.perf_counter()
         tick = self.follower.tick(t, r, r_dot)
         self.compute.append(time.perf_counter() - started)
-        self.log.trace(trace_row(tick, att, self.bound))
+        self.log.trace(tick, att, self.bound)
         if tick.cell != self.last_cell:
             self.log.event(t, "enter_cell", cell=tick.cell, index=tick.index)
             self.last_cell = tick.cell
@@ -328,9 +324,10 @@ class FlightRun:
         k = 0
         while self.status is ExitStatus.RUNNING:
             command = self.control(k, k * dt, r, r_dot, att)
-            self.log.message(command)
             state = client.step(command)
-            self.log.message(state)
+            sent, received = client.exchanged  # the bytes in hand, logged as they are
+            self.log.datagram(sent)
+            self.log.datagram(received)
             r, r_dot, att = self.offset + state.pos, np.array(state.vel), state.att
             k += 1
             self.sim_time = k * dt
@@ -384,7 +381,7 @@ class FlightRun:
                     dropped[DropReason.SEQ_JUMP] += 1
                 else:
                     state, heard, last_seq = msg, time.monotonic(), msg.seq
-                    self.log.message(msg)
+                    self.log.datagram(transport.last_received)
             now = time.monotonic()
             self.lateness.append(now - deadline)
             if now - heard > LOST_S:
@@ -404,7 +401,7 @@ class FlightRun:
                 self._events(k * dt)
             command = self.control(k, k * dt, r, r_dot, att)
             transport.send(command, client.plant_addr)
-            self.log.message(command)
+            self.log.datagram(transport.last_sent)
             k += 1
             self.sim_time = k * dt
             if state is not None:
@@ -445,7 +442,7 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
     """
     mode = mode or scenario.run.mode
     folder = new_run_dir(out, scenario.name)
-    log = RunLog(folder, scenario.text)
+    log = RunLog(folder, scenario.text, run_metadata(scenario, mode))
     wall_start = time.monotonic()
     run: FlightRun | None = None
     ack: HelloAck | None = None
@@ -501,6 +498,12 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
     return RunResult(folder, status, summary, fault)
 
 
+def run_metadata(scenario: Scenario, mode: str) -> dict[str, Any]:
+    """What the trace's schema says of its run (the run folder's scenario.toml has the rest)."""
+    return {"scenario": scenario.name, "mode": mode, "dt_s": scenario.run.dt, "controller": scenario.controller.kind,
+            "v_max_m_s": scenario.vehicle.v_max, "cell_size_m": scenario.environment.cell_size}
+
+
 def link_metrics(client: PlantClient) -> dict[str, Any]:
     """The controller's side of the link: datagrams sent, resent and received, drops by reason, the resend
     timer at the end of the run."""
@@ -521,7 +524,7 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
                   run: FlightRun | None, wall_time: float, wire: PlantClient | None = None) -> dict[str, Any]:
     """metrics.json from the trace on disk, so it describes exactly what was recorded; `wire`: the client
     whose counters go under "link"."""
-    trace = read_trace(folder / "trace.csv")
+    trace = read_trace(folder)
     z = np.column_stack([trace["z_x"], trace["z_y"], trace["z_z"]])
     r = np.column_stack([trace["r_x"], trace["r_y"], trace["r_z"]])
     law = scenario.controller.law(scenario.run.dt)
@@ -608,7 +611,7 @@ def write_plots(scenario: Scenario, folder: Path, assigned: set, status: ExitSta
     from planner_controller.figure_style import FigureStyle
 
     style = style or FigureStyle()
-    trace = read_trace(folder / "trace.csv")
+    trace = read_trace(folder)
     if len(trace["t"]) < 2:
         return
     z = np.column_stack([trace["z_x"], trace["z_y"], trace["z_z"]])

@@ -5,7 +5,7 @@ The property. An infeasible mission exits 2 with exactly one line on stderr, whi
 a field of it. A feasible one exits 0, and then, from the run folder:
 
 - the word z read: the labels of the global request cells that z, the kinematic model the vehicle tracks,
-  enters (from trace.csv; z moves between face-adjacent cells) is the word of the visit events in
+  enters (from the trace; z moves between face-adjacent cells) is the word of the visit events in
   events.jsonl (both with repeats merged), and Spot accepts both: w followed by the empty letter for ever
   when the mission can complete by holding, else the lasso (w up to its first accepting visit) (the rest)^ω,
   with at least cycles + 1 accepting visits (tests/oracle.py); metrics.json says `mission_consistent`, and
@@ -118,7 +118,7 @@ def _judge_flight(outcome: Outcome, folder: Path) -> None:
     world, problems = outcome.world, outcome.problems
     metrics = json.loads((folder / "metrics.json").read_text())
     events = [json.loads(line) for line in (folder / "events.jsonl").read_text().splitlines()]
-    trace = read_trace(folder / "trace.csv")
+    trace = read_trace(folder)
     outcome.replan_p99_ms = metrics.get("replan_latency_p99_ms")
     outcome.sim_time = metrics.get("sim_time_s")
     outcome.replans_ms = [e["latency_ms"] for e in events if e["event"] == "replan" and "latency_ms" in e]

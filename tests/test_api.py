@@ -38,7 +38,7 @@ def l_route(fmu: Path) -> dict:
 def test_a_dict_scenario_flies_and_its_run_matches_its_folder(double_integrator_fmu, di_plant, tmp_path):
     run = pc.fly(l_route(double_integrator_fmu), out=tmp_path, plant=di_plant, recording=False, figures=False)
     assert run.status is ExitStatus.GOAL and run.completed
-    on_disk = read_trace(run.folder / "trace.csv")
+    on_disk = read_trace(run.folder)
     assert set(run.trace) == set(on_disk)
     for column, values in on_disk.items():
         np.testing.assert_array_equal(run.trace[column], values)

@@ -66,7 +66,7 @@ def digest(folder: Path) -> dict:
         if metrics["status"] in FAULTS:  # a plant starved on a loaded machine: E7 flies the run again
             continue
         entry = {k: v for k, v in metrics.items() if not any(c in k for c in CLOCK)}
-        entry["trace_sha256"] = hashlib.sha256((path.parent / "trace.csv").read_bytes()).hexdigest()
+        entry["trace_sha256"] = hashlib.sha256((path.parent / "trace.parquet").read_bytes()).hexdigest()
         runs[f"{path.parent.parent.name}/{STAMP.sub('', path.parent.name)}"] = entry
     return {"runs": runs, "results": dict(numbers(json.loads((folder / "results.json").read_text())))}
 

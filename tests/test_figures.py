@@ -51,7 +51,7 @@ def png_size(path: Path) -> tuple[int, int]:
 def test_each_figure_format_is_written(flown, tmp_path, fmt):
     folder = tmp_path / fmt
     folder.mkdir()
-    for name in ("trace.csv", "events.jsonl", "metrics.json"):
+    for name in ("trace.parquet", "events.jsonl", "metrics.json"):
         (folder / name).write_bytes((flown.folder / name).read_bytes())
     runtime.write_plots(flown.scenario, folder, {(0, 1, 0)}, flown.status, FigureStyle(fmt, 50))
     written = sorted(p.name for p in folder.iterdir() if p.suffix == f".{fmt}")
@@ -101,7 +101,7 @@ def test_a_failed_run_says_so_in_its_titles(double_integrator_fmu, di_plant, tmp
 def test_the_animation_is_a_gif_of_the_flight(flown, tmp_path):
     folder = tmp_path / "gif"
     folder.mkdir()
-    (folder / "trace.csv").write_bytes((flown.folder / "trace.csv").read_bytes())
+    (folder / "trace.parquet").write_bytes((flown.folder / "trace.parquet").read_bytes())
     runtime.write_plots(flown.scenario, folder, set(), flown.status, FigureStyle("png", 40, gif=True))
     assert (folder / "trajectory.gif").stat().st_mode & 0o777 == 0o600
     with Image.open(folder / "trajectory.gif") as gif:

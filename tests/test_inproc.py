@@ -11,8 +11,10 @@ import pytest
 from planner_controller import cli, runtime
 from planner_controller.controller import ExitStatus
 from planner_controller.inproc import InprocClient
+from planner_controller.runlog import MESSAGE_LOG, read_messages
 from planner_controller.scenario import load
 from plant_fmu.plant import FmuLoadError, InitialState, Plant
+from protocol.codec import decode
 from protocol.errors import PlantClosed, ProtocolError
 from protocol.messages import Command, Hello
 
@@ -45,6 +47,10 @@ def mission(tmp_path: Path):
     return load(path)
 
 
+def _unsessioned(msg):
+    return dataclasses.replace(msg, session=0)
+
+
 def both_links(scenario, fmu: Path, plant, tmp_path: Path):
     """The same lockstep run over UDP (the session's plant process) and in process; their run folders."""
     udp = runtime.run_route(scenario, tmp_path / "udp", plant=plant, figures=False)
@@ -62,9 +68,13 @@ def test_both_links_write_the_same_trace(model, kind, fmu_paths, di_plant, quad_
     assert udp.fault is None and inproc.fault is None, (udp.fault, inproc.fault)
     assert udp.metrics["fmu"] == inproc.metrics["fmu"] and inproc.metrics["fmu"]["model_name"] == model
     assert udp.metrics["ticks"] == inproc.metrics["ticks"] > 1000
-    a = (udp.folder / "trace.csv").read_bytes()
-    b = (inproc.folder / "trace.csv").read_bytes()
-    assert a == b, f"{model} {kind}: trace.csv differs between the udp and inproc links"
+    a = (udp.folder / "trace.parquet").read_bytes()
+    b = (inproc.folder / "trace.parquet").read_bytes()
+    assert a == b, f"{model} {kind}: trace.parquet differs between the udp and inproc links"
+    # the message logs: the bytes the UDP link had in hand, and the ones encoded in process, say the same
+    # (but for the session id, which is each run's own)
+    logs = [[_unsessioned(decode(m)) for m in read_messages(f.folder / MESSAGE_LOG)] for f in (udp, inproc)]
+    assert logs[0] == logs[1] and len(logs[0]) == 2 * udp.metrics["ticks"]
     assert json.loads((inproc.folder / "session.json").read_text())["model_name"] == model
 
 

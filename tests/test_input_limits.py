@@ -274,7 +274,7 @@ def test_ctrl_c_exits_130_and_keeps_the_run_folder_marked_interrupted(tmp_path):
     try:
         deadline = time.monotonic() + SAFETY_TIMEOUT_S
         while time.monotonic() < deadline:  # wait for the event: the first flushed block of trace rows
-            traces = list(out.glob("*/trace.csv"))
+            traces = list(out.glob("*/trace.journal.arrows"))
             if traces and traces[0].stat().st_size > 4096:
                 break
             assert controller.poll() is None, controller.communicate()
@@ -333,7 +333,7 @@ def test_a_run_folder_is_0700_and_its_files_0600(di_plant, tmp_path):
     assert stat.S_IMODE(result.folder.stat().st_mode) == DIR_MODE == 0o700
     files = sorted(result.folder.iterdir())
     names = {f.name for f in files}
-    assert {"scenario.toml", "trace.csv", "events.jsonl", "messages.msgpack", "session.json", "metrics.json",
+    assert {"scenario.toml", "trace.parquet", "events.jsonl", "messages.msgpack.zst", "session.json", "metrics.json",
             "trajectory_3d.png", "tracking_error.png"} <= names
     for f in files:
         assert stat.S_IMODE(f.stat().st_mode) == FILE_MODE == 0o600, f.name

@@ -104,7 +104,7 @@ def controller_drops(result) -> Counter[DropReason]:
 
 
 def trace_bytes(result) -> bytes:
-    return (result.folder / "trace.csv").read_bytes()
+    return (result.folder / "trace.parquet").read_bytes()
 
 
 @pytest.fixture(scope="module")
@@ -445,7 +445,7 @@ def test_a_plant_started_by_the_controller_ends_when_the_controller_is_killed(tm
     try:
         deadline = time.monotonic() + WAIT_S
         while time.monotonic() < deadline:  # the run is flying once its trace grows (polling a condition)
-            traces = list((tmp_path / "runs").glob("*/trace.csv"))
+            traces = list((tmp_path / "runs").glob("*/trace.journal.arrows"))
             if traces and traces[0].stat().st_size > 4096:
                 break
             assert controller.poll() is None, controller.communicate()

@@ -130,7 +130,7 @@ def test_in_lockstep_the_planner_runs_on_every_tick_of_its_period_and_no_other(s
 
 def test_each_recorded_u_a_is_the_laws_command_for_that_ticks_own_z_v_r_and_rdot(surveillance_run):
     scenario, result, _ = surveillance_run
-    trace = read_trace(result.folder / "trace.csv")
+    trace = read_trace(result.folder)
     col = {axis: np.column_stack([trace[f"{axis}_{c}"] for c in "xyz"]) for axis in ("z", "v", "r", "rdot", "ua")}
     law = scenario.controller.law()
     assert len(trace["t"]) > 1000

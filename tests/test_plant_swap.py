@@ -64,7 +64,7 @@ def scenario_with(tmp_path: Path, source: Path, fmu: Path, block: str) -> Path:
 
 
 def positions(folder: Path) -> np.ndarray:
-    trace = read_trace(folder / "trace.csv")
+    trace = read_trace(folder)
     return np.column_stack([trace["r_x"], trace["r_y"], trace["r_z"]])
 
 
@@ -223,7 +223,7 @@ def test_fmi3_and_model_exchange_fly_the_route_as_the_fmi2_cosimulation_does(dou
         result = runtime.run_route(scenario, tmp_path / name, figures=False)
         assert result.status is ExitStatus.GOAL, (name, result.fault)
         folders[name] = result.folder
-    assert (folders["fmi3"] / "trace.csv").read_bytes() == (folders["cs"] / "trace.csv").read_bytes()
+    assert (folders["fmi3"] / "trace.parquet").read_bytes() == (folders["cs"] / "trace.parquet").read_bytes()
     cs, me = positions(folders["cs"]), positions(folders["me"])
     assert cs.shape == me.shape
     extent = float(np.max(np.array(base.environment.shape) * base.environment.cell_size))

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pytest
 import rerun as rr
 
@@ -136,8 +137,8 @@ def test_a_failed_recording_never_loses_the_run(double_integrator_fmu, tmp_path,
     run = pc.fly(mission(double_integrator_fmu), out=tmp_path, figures=False)
     assert run.status is ExitStatus.GOAL and run.recording is None
     assert run.recording_error == "OSError: disk full"
-    assert sorted(p.name for p in run.folder.iterdir()) == ["events.jsonl", "messages.msgpack", "metrics.json",
-                                                           "scenario.toml", "session.json", "trace.csv"]
+    assert sorted(p.name for p in run.folder.iterdir()) == ["events.jsonl", "messages.msgpack.zst", "metrics.json",
+                                                           "scenario.toml", "session.json", "trace.parquet"]
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"planner_controller: {run.folder}: recording.rrd not written (OSError: disk full)"]
 
@@ -148,15 +149,34 @@ def test_no_recording_writes_none(double_integrator_fmu, tmp_path):
 
 
 def test_the_live_view_tail_reads_only_complete_lines(tmp_path):
-    path = tmp_path / "trace.csv"
-    tail = recording.LineTail(path, skip_header=True)
+    path = tmp_path / "events.jsonl"
+    tail = recording.LineTail(path)
     assert tail.new_lines() == []  # no file yet
-    path.write_text("t,x\n1,2\n3,")
+    path.write_text("1,2\n3,")
     assert tail.new_lines() == ["1,2"]
     with open(path, "a") as f:
         f.write("4\n5,6\n")
     assert tail.new_lines() == ["3,4", "5,6"]
     assert tail.new_lines() == []
+
+
+def test_the_live_view_journal_tail_reads_only_complete_blocks(tmp_path):
+    """The journal grows a batch per flush; a tail that reads it mid-write sees the complete batches only,
+    and the rest once it is there."""
+    schema = pa.schema([("t", pa.float64())])
+    sink = pa.BufferOutputStream()
+    writer = pa.ipc.new_stream(sink, schema)
+    for start in (0, 3):
+        writer.write_batch(pa.record_batch([pa.array(np.arange(start, start + 3, dtype=float))], schema=schema))
+    data = sink.getvalue().to_pybytes()
+    path = tmp_path / "trace.journal.arrows"
+    tail = recording.JournalTail(path)
+    assert tail.new_rows() == {}  # no file yet
+    path.write_bytes(data[:-5])  # the second batch cut short
+    assert tail.new_rows()["t"].tolist() == [0.0, 1.0, 2.0]
+    path.write_bytes(data)
+    assert tail.new_rows()["t"].tolist() == [3.0, 4.0, 5.0]
+    assert tail.new_rows() == {} and tail.rows == 6
 
 
 def test_the_live_view_streams_what_the_recording_holds(double_integrator_fmu, tmp_path):

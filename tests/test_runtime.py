@@ -75,7 +75,7 @@ def test_lockstep_runs_are_identical_and_replay_bit_for_bit(quadrotor_fmu, doubl
     first = runtime.run_route(scenario, tmp_path / "a")
     second = runtime.run_route(scenario, tmp_path / "b")
     assert first.status is ExitStatus.GOAL
-    assert (first.folder / "trace.csv").read_bytes() == (second.folder / "trace.csv").read_bytes()
+    assert (first.folder / "trace.parquet").read_bytes() == (second.folder / "trace.parquet").read_bytes()
     for name in ("trajectory_3d.png", "trajectory_xy.png", "tracking_error.png", "scenario.toml", "events.jsonl"):
         assert (first.folder / name).is_file(), name
     events = [json.loads(line)["event"] for line in (first.folder / "events.jsonl").read_text().splitlines()]
@@ -84,7 +84,7 @@ def test_lockstep_runs_are_identical_and_replay_bit_for_bit(quadrotor_fmu, doubl
     folder, same = replay.replay(first.folder)
     assert same["identical"] is True
     assert same["max_position_difference_m"] == 0.0
-    assert (folder / "trace.csv").is_file() and (folder / "position_difference.png").is_file()
+    assert (folder / "trace.parquet").is_file() and (folder / "position_difference.png").is_file()
 
     _, other = replay.replay(first.folder, double_integrator_fmu)
     assert other["identical"] is False
@@ -126,7 +126,7 @@ def test_killing_the_plant_is_a_fault_with_partial_results(quadrotor_fmu, tmp_pa
     try:
         deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline:  # wait until the run has really started flying
-            traces = list(out.glob("*/trace.csv"))
+            traces = list(out.glob("*/trace.journal.arrows"))
             if traces and traces[0].stat().st_size > 4096:
                 break
             assert controller.poll() is None, controller.communicate()
@@ -149,7 +149,7 @@ def test_killing_the_plant_is_a_fault_with_partial_results(quadrotor_fmu, tmp_pa
     metrics = json.loads((folder / "metrics.json").read_text())
     assert metrics["completed"] is False and metrics["status"] == "plant_lost"
     assert metrics["link"]["authenticated"] is True and metrics["link"]["resent"] >= 1
-    assert len(read_trace(folder / "trace.csv")["t"]) > 0
+    assert len(read_trace(folder)["t"]) > 0
     events = [json.loads(line) for line in (folder / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "fault" for e in events)
 

@@ -66,7 +66,7 @@ def fingerprint(metrics: dict, folder: Path) -> dict:
     """What a deterministic lockstep run must reproduce: its metrics but the wall clock's and its name, and
     the sha256 of its trace."""
     kept = {k: v for k, v in metrics.items() if k != "scenario" and not any(c in k for c in CLOCK)}
-    return {**kept, "trace": hashlib.sha256((folder / "trace.csv").read_bytes()).hexdigest()}
+    return {**kept, "trace": hashlib.sha256((folder / "trace.parquet").read_bytes()).hexdigest()}
 
 
 @pytest.fixture(scope="module")
