@@ -162,8 +162,12 @@ class RunLog:
             with private_open(folder / "scenario.toml") as f:
                 f.write(scenario_text)
         self.schema = trace_schema(metadata)
-        self._floats = np.zeros((ROW_GROUP_TICKS, len(_BLOCK_FLOATS)))  # row-major: a tick writes 8 slices
-        self._cells = np.zeros((ROW_GROUP_TICKS, 3), dtype=np.int32)
+        # Row-major, so a tick writes six contiguous slices. The cell and the attitude come as tuples, which
+        # are immutable: a tick keeps a reference, and a block turns them into arrays at once (a tuple into a
+        # numpy row costs more than the rest of the row).
+        self._floats = np.zeros((ROW_GROUP_TICKS, len(_BLOCK_FLOATS)))
+        self._cells: list[tuple[int, int, int]] = [(0, 0, 0)] * ROW_GROUP_TICKS
+        self._att: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0)] * ROW_GROUP_TICKS
         self._n = 0  # rows in the block
         self._journaled = 0  # rows of the block already in the journal
         self.rows = 0  # rows recorded in all
@@ -189,8 +193,8 @@ class RunLog:
         row[7:10] = tick.r_dot
         row[10:13] = tick.v
         row[13:16] = tick.u_a
-        row[16:19] = att
         row[19] = bound
+        self._att[i] = att
         self._cells[i] = tick.cell
         self._n = i + 1
         self.rows += 1
@@ -211,8 +215,10 @@ class RunLog:
     def _batch(self, start: int, end: int) -> pa.RecordBatch:
         """Rows [start, end) of the block as a record batch of the trace schema."""
         floats = self._floats[start:end]
+        floats[:, 16:19] = np.array(self._att[start:end], dtype=float).reshape(-1, 3)
         columns = dict(zip(_BLOCK_FLOATS, floats.T, strict=True))
-        columns.update(zip(CELL_COLUMNS, self._cells[start:end].T, strict=True))
+        cells = np.array(self._cells[start:end], dtype=np.int32).reshape(-1, 3)
+        columns.update(zip(CELL_COLUMNS, cells.T, strict=True))
         d = floats[:, 4:7] - floats[:, 1:4]
         columns["error"] = np.sqrt((d * d).sum(axis=1))  # m, |r - z|
         return pa.record_batch([pa.array(np.ascontiguousarray(columns[name])) for name in TRACE_COLUMNS],
