@@ -11,6 +11,7 @@ from bench import (
     recording,
     route_run,
     sweep,
+    trace_log,
     tune,
 )
 
@@ -19,6 +20,7 @@ if __name__ == "__main__":
     plant_roundtrip.main()
     route_run.main()
     recording.main()
+    trace_log.main()
     planner.main()
     tune.main()
     input_limits.main()
