@@ -8,23 +8,26 @@
    ticks, medians.
 2. On disk: the surveillance mission flown in lockstep over UDP, no figures, no recording: trace.parquet and
    the run folder beside their targets (5 MB and 10 MB), and beside the CSV the old format wrote (the
-   trace's CSV export, and the message log's bytes uncompressed).
+   trace's CSV export, and the message log's bytes uncompressed); the log's blocks through zstd (RunLog's
+   codec) and gzip, size and time.
 """
 
 from __future__ import annotations
 
 import csv
+import gzip
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 
 from planner_controller import runtime
 from planner_controller.controller import Tick
 from planner_controller.export import export_csv
-from planner_controller.runlog import FLUSH_EVERY, MESSAGE_LOG, TRACE_FILE, RunLog, read_messages
+from planner_controller.runlog import FLUSH_EVERY, MESSAGE_LOG, TRACE_FILE, ZSTD_LEVEL, RunLog, read_messages
 from planner_controller.scenario import load
 from protocol.codec import encode
 from protocol.messages import Command, State
@@ -93,6 +96,20 @@ def new_way_encoding(folder: Path, ticks: list) -> float:
     return time.perf_counter() - started
 
 
+def compare_codecs(bodies: list[bytes]) -> dict[str, tuple[float, float]]:
+    """The message log's blocks (2 * FLUSH_EVERY datagrams each) compressed by RunLog's zstd and by gzip (the
+    standard library's choice): MB and seconds each."""
+    blocks = [b"".join(bodies[i:i + 2 * FLUSH_EVERY]) for i in range(0, len(bodies), 2 * FLUSH_EVERY)]
+    zstd = pa.Codec("zstd", ZSTD_LEVEL)
+    found = {}
+    for name, compress in ((f"zstd level {ZSTD_LEVEL} (RunLog)", lambda b: zstd.compress(b, asbytes=True)),
+                           ("gzip level 6", lambda b: gzip.compress(b, 6))):
+        started = time.perf_counter()
+        size = sum(len(compress(block)) for block in blocks)
+        found[name] = (size / 1e6, time.perf_counter() - started)
+    return found
+
+
 def folder_bytes(folder: Path) -> int:
     return sum(p.stat().st_size for p in folder.iterdir() if p.is_file() and p.suffix not in FIGURES)
 
@@ -122,7 +139,9 @@ def main() -> dict[str, float]:
         trace_mb = (folder / TRACE_FILE).stat().st_size / 1e6
         folder_mb = folder_bytes(folder) / 1e6
         messages_mb = (folder / MESSAGE_LOG).stat().st_size / 1e6
-        raw_messages_mb = sum(len(m) for m in read_messages(folder / MESSAGE_LOG)) / 1e6
+        bodies = read_messages(folder / MESSAGE_LOG)
+        raw_messages_mb = sum(len(m) for m in bodies) / 1e6
+        codecs = compare_codecs(bodies)
         export_csv(folder)
         csv_mb = (folder / "trace.csv").stat().st_size / 1e6
     old_folder_mb = folder_mb - trace_mb - messages_mb + csv_mb + raw_messages_mb
@@ -134,6 +153,9 @@ def main() -> dict[str, float]:
           f"{raw_messages_mb / messages_mb:.1f}x)")
     print(f"  run folder             {folder_mb:6.2f} MB   target <= {FOLDER_TARGET_MB:.0f} MB   "
           f"(with the CSV trace and the plain log: {old_folder_mb:.2f} MB)")
+    print("  the message log's blocks (1 s of messages each) through two codecs:")
+    for name, (mb, seconds) in codecs.items():
+        print(f"    {name:<28} {mb:6.2f} MB   {seconds * 1e3:6.0f} ms for the whole log")
     return {"old_us": old_us, "new_us": new_us, "inproc_us": inproc_us, "trace_mb": trace_mb,
             "folder_mb": folder_mb, "csv_mb": csv_mb}
 
