@@ -7,6 +7,7 @@ The oracle is what was fed in: seeded random ticks and datagrams, kept aside as 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import signal
 import subprocess
 import sys
@@ -20,7 +21,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from planner_controller import cli
+from planner_controller import cli, runtime
 from planner_controller.controller import Tick
 from planner_controller.runlog import (
     CELL_COLUMNS,
@@ -37,6 +38,7 @@ from planner_controller.runlog import (
     read_messages,
     read_trace,
 )
+from planner_controller.scenario import load
 from protocol.codec import decode, encode
 from protocol.messages import Command, State
 
@@ -270,3 +272,27 @@ def test_a_run_killed_mid_flight_keeps_its_trace_and_messages_up_to_the_last_flu
     np.testing.assert_array_equal(np.array([c.a for c in commands[:shared]]),
                                   np.column_stack([trace[f"ua_{a}"][:shared] for a in "xyz"]))
     assert not (folder / "metrics.json").exists()  # killed: nothing ran after the kill
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_the_message_log_holds_each_tick_s_command_as_sent(tmp_path, double_integrator_fmu, mode):
+    """Over UDP the log keeps the bytes the transport had in hand: in both clock modes, COMMAND k carries the
+    trace's u_a of tick k, and the STATEs follow in order."""
+    scenario = load(REPO / "scenarios/routes/01_straight.toml")
+    plant = dataclasses.replace(scenario.plant, fmu=double_integrator_fmu)
+    scenario = dataclasses.replace(scenario, plant=plant,
+                                   run=dataclasses.replace(scenario.run, duration=2.0, mode=mode))
+    result = runtime.run_route(scenario, tmp_path, figures=False)
+    assert result.fault is None, result.fault
+    trace = read_trace(result.folder)
+    messages = [decode(m) for m in read_messages(result.folder / MESSAGE_LOG)]
+    commands = [m for m in messages if isinstance(m, Command)]
+    states = [m for m in messages if isinstance(m, State)]
+    assert [c.seq for c in commands] == list(range(len(trace["t"])))
+    np.testing.assert_array_equal(np.array([c.a for c in commands]),
+                                  np.column_stack([trace[f"ua_{a}"] for a in "xyz"]))
+    seqs = [s.seq for s in states]
+    if mode == "lockstep":
+        assert seqs == list(range(len(commands))) and messages[0::2] == commands  # each COMMAND, then its STATE
+    else:  # the plant streams; the loop keeps those newer than the last it took
+        assert len(seqs) > 1 and all(a < b for a, b in zip(seqs, seqs[1:], strict=False))
