@@ -68,8 +68,8 @@ SKIPPABLE_MAGIC = 0x184D2A50  # a zstd skippable frame (RFC 8878 section 3.1.2),
 BLOCK_HEADER = struct.Struct("<IIII")  # magic, frame size (8), raw block size, compressed block size
 DIR_MODE = 0o700  # a run folder: its owner only
 FILE_MODE = 0o600  # a file of a run folder: its owner only
-# The recording block's float columns (the error is computed per block from z and r)
-_BLOCK_FLOATS = tuple(name for name in TRACE_COLUMNS if name not in (*CELL_COLUMNS, "error"))
+# The recording block's float columns: the error last, computed at the flush from z and r
+_BLOCK_FLOATS = (*(name for name in TRACE_COLUMNS if name not in (*CELL_COLUMNS, "error")), "error")
 
 
 class RunLogError(ValueError):
@@ -212,15 +212,18 @@ class RunLog:
         self._events.write(json.dumps(_json_value({"t": t, "event": event, **fields})) + "\n")
         self._events.flush()
 
-    def _batch(self, start: int, end: int) -> pa.RecordBatch:
-        """Rows [start, end) of the block as a record batch of the trace schema."""
+    def _complete(self, start: int, end: int) -> None:
+        """Rows [start, end) of the block get their attitude and their error |r - z| (m; as Tick.error computes
+        it, a dot product per row, so the numbers are those of a tick, bit for bit)."""
         floats = self._floats[start:end]
         floats[:, 16:19] = np.array(self._att[start:end], dtype=float).reshape(-1, 3)
-        columns = dict(zip(_BLOCK_FLOATS, floats.T, strict=True))
+        floats[:, 20] = [math.sqrt(d.dot(d)) for d in floats[:, 4:7] - floats[:, 1:4]]
+
+    def _batch(self, start: int, end: int) -> pa.RecordBatch:
+        """Rows [start, end) of the block (completed) as a record batch of the trace schema."""
+        columns = dict(zip(_BLOCK_FLOATS, self._floats[start:end].T, strict=True))
         cells = np.array(self._cells[start:end], dtype=np.int32).reshape(-1, 3)
         columns.update(zip(CELL_COLUMNS, cells.T, strict=True))
-        d = floats[:, 4:7] - floats[:, 1:4]
-        columns["error"] = np.sqrt((d * d).sum(axis=1))  # m, |r - z|
         return pa.record_batch([pa.array(np.ascontiguousarray(columns[name])) for name in TRACE_COLUMNS],
                                schema=self.schema)
 
@@ -237,6 +240,7 @@ class RunLog:
         """The rows since the last flush into the journal, the block into a row group once it is full, and
         the message bodies into the message log; all flushed to the OS."""
         if self._n > self._journaled:
+            self._complete(self._journaled, self._n)
             self._journal.write_batch(self._batch(self._journaled, self._n))
             self._journal_file.flush()
             self._journaled = self._n

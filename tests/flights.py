@@ -24,6 +24,8 @@ The run goes through `planner_controller.cli.main` in this process, over the in-
 from __future__ import annotations
 
 import contextlib
+import csv
+import hashlib
 import io
 import json
 import math
@@ -215,3 +217,15 @@ def _word_problem(outcome: Outcome, word: list[str]) -> str | None:
     if not satisfies(world.formula, word[:first + 1], word[first + 1:]):
         return f"the lasso {word[:first + 1]} ({word[first + 1:]})^w does not satisfy {world.formula!r}"
     return None
+
+
+def trace_sha256(folder: Path) -> str:
+    """The sha256 of a run's trace as the text trace.csv was before the trace became Parquet (csv.writer's rows
+    of repr(float) of every column): the numbers only, not the file's metadata (a run's name), and the digest
+    the recorded references hold."""
+    trace = read_trace(folder)
+    out = io.StringIO()
+    writer = csv.writer(out)
+    writer.writerow(trace)
+    writer.writerows([repr(float(x)) for x in row] for row in zip(*trace.values(), strict=True))
+    return hashlib.sha256(out.getvalue().encode()).hexdigest()

@@ -3,7 +3,6 @@ the stop rule of a sweep, the steady error after turns and the other derived num
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import re
@@ -15,6 +14,7 @@ import pytest
 from planner_controller import cli, conditions, experiments, report
 from planner_controller.laws import AsrLaw
 from planner_controller.scenario import ControllerSpec, ScenarioError, load
+from tests.flights import trace_sha256
 
 REFERENCE = Path(__file__).parent / "data" / "experiments_quick_reference.json"
 STAMP = re.compile(r"-\d{8}T\d{6}Z(-\d+)?$")  # a run folder's UTC stamp
@@ -66,7 +66,7 @@ def digest(folder: Path) -> dict:
         if metrics["status"] in FAULTS:  # a plant starved on a loaded machine: E7 flies the run again
             continue
         entry = {k: v for k, v in metrics.items() if not any(c in k for c in CLOCK)}
-        entry["trace_sha256"] = hashlib.sha256((path.parent / "trace.parquet").read_bytes()).hexdigest()
+        entry["trace_sha256"] = trace_sha256(path.parent)
         runs[f"{path.parent.parent.name}/{STAMP.sub('', path.parent.name)}"] = entry
     return {"runs": runs, "results": dict(numbers(json.loads((folder / "results.json").read_text())))}
 

@@ -94,11 +94,7 @@ def record(folder: Path, ticks: list[tuple], datagrams: list[bytes], close: bool
 
 def assert_rows(found: dict[str, np.ndarray], expected: dict[str, list], n: int) -> None:
     for name in TRACE_COLUMNS:
-        want = np.array(expected[name][:n])
-        if name == "error":  # computed per block, vectorised: the same |r - z| to rounding
-            np.testing.assert_allclose(found[name], want, rtol=1e-15, atol=0.0, err_msg=name)
-        else:
-            np.testing.assert_array_equal(found[name], want, err_msg=name)
+        np.testing.assert_array_equal(found[name], np.array(expected[name][:n]), err_msg=name)
 
 
 def test_a_closed_log_is_a_typed_parquet_trace_and_every_datagram(tmp_path):

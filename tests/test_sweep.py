@@ -4,7 +4,6 @@ runs; a worker killed mid-sweep; an interrupted sweep completed by a rerun."""
 
 from __future__ import annotations
 
-import hashlib
 import itertools
 import json
 import os
@@ -23,6 +22,7 @@ from hypothesis import strategies as st
 
 from planner_controller import cli, runtime, sweep
 from planner_controller.scenario import from_data, load
+from tests.flights import trace_sha256
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent  # the venv's executables: dask, python
@@ -66,7 +66,7 @@ def fingerprint(metrics: dict, folder: Path) -> dict:
     """What a deterministic lockstep run must reproduce: its metrics but the wall clock's and its name, and
     the sha256 of its trace."""
     kept = {k: v for k, v in metrics.items() if k != "scenario" and not any(c in k for c in CLOCK)}
-    return {**kept, "trace": hashlib.sha256((folder / "trace.parquet").read_bytes()).hexdigest()}
+    return {**kept, "trace": trace_sha256(folder)}
 
 
 @pytest.fixture(scope="module")
