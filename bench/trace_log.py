@@ -72,28 +72,21 @@ def old_way(folder: Path, ticks: list) -> float:
     return time.perf_counter() - started
 
 
-def new_way(folder: Path, ticks: list) -> float:
-    """RunLog, fed the bytes in hand (a UDP link); seconds for all ticks, closing included."""
+def new_way(folder: Path, ticks: list, in_hand: bool = True) -> float:
+    """RunLog, fed the bytes in hand (a UDP link) or messages encoded for it (the in-process link); seconds
+    for all ticks, closing included."""
     started = time.perf_counter()
     log = RunLog(folder)
-    for tick, att, bound, _, _, sent, received in ticks:
+    for tick, att, bound, command, state, sent, received in ticks:
         log.trace(tick, att, bound)
-        log.datagram(sent)
-        log.datagram(received)
+        log.datagram(sent if in_hand else encode(command))
+        log.datagram(received if in_hand else encode(state))
     log.close()
     return time.perf_counter() - started
 
 
 def new_way_encoding(folder: Path, ticks: list) -> float:
-    """RunLog, fed messages encoded here, as the in-process link does (no bytes in hand)."""
-    started = time.perf_counter()
-    log = RunLog(folder)
-    for tick, att, bound, command, state, _, _ in ticks:
-        log.trace(tick, att, bound)
-        log.datagram(encode(command))
-        log.datagram(encode(state))
-    log.close()
-    return time.perf_counter() - started
+    return new_way(folder, ticks, in_hand=False)
 
 
 def compare_codecs(bodies: list[bytes]) -> dict[str, tuple[float, float]]:
