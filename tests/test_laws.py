@@ -22,6 +22,7 @@ from planner_controller.controller import ExitStatus
 from planner_controller.interface import AsrInterface, PdController, clamp_norm
 from planner_controller.laws import PD_KD, PD_KP, Law, LawError, PdLaw, Range, SearchSpace
 from planner_controller.scenario import ScenarioError, load
+from tests.flights import trace_sha256
 
 REPO = Path(__file__).resolve().parent.parent
 COMPARISON = REPO / "scenarios" / "routes" / "comparison.toml"
@@ -106,7 +107,7 @@ def test_the_third_law_flies_the_comparison_route_in_process(ffpd, tmp_path, qua
         result = runtime.run_route(scenario, tmp_path / name, fmu=quadrotor_fmu, figures=False, link="inproc")
         assert result.status is ExitStatus.GOAL, (name, result.fault)
         metrics = json.loads((result.folder / "metrics.json").read_text())
-        traces[name] = (result.folder / "trace.csv").read_text()
+        traces[name] = trace_sha256(result.folder)  # the numbers (the files differ in the law they name)
         assert metrics["controller"] == scenario.controller.kind
         assert metrics["bound_m"] is None and metrics["bound_violated"] is None
         assert metrics["interface"] == scenario.controller.law().values()
