@@ -37,6 +37,7 @@ import numpy as np
 from planner_controller import report
 from planner_controller.batch import Job, Outcome, Steps, Study
 from planner_controller.controller import ExitStatus
+from planner_controller.figure_style import file_figure
 from planner_controller.interface import sufficient_bound
 from planner_controller.laws import THESIS_LAWS
 from planner_controller.scenario import ControllerSpec
@@ -533,17 +534,12 @@ def _render_wind_bound(md: Any, e7: Mapping[str, Any]) -> None:
 
 def draw(folder: Path, r: Mapping[str, Any], path: Path) -> bool:
     """The map: per alpha, for each (plant, u_max) the ASR's strict margin over PD; False if no E7."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     e7 = r.get("E7")
     if not e7 or not e7["pairs"]:
         return False
     alphas, plants, u_maxes = e7["alphas"], e7["plants"], e7["u_maxes"]
-    fig, axes = plt.subplots(1, len(alphas), figsize=(4.2 * len(alphas) + 3.0, 0.45 * len(plants) + 2.0),
-                             squeeze=False, sharey=True)
+    fig = file_figure(figsize=(4.2 * len(alphas) + 3.0, 0.45 * len(plants) + 2.0))
+    axes = fig.subplots(1, len(alphas), squeeze=False, sharey=True)
     for ax, alpha in zip(axes[0], alphas, strict=True):
         margin = [[math.nan] * len(u_maxes) for _ in plants]
         for e in e7["pairs"]:
@@ -564,5 +560,4 @@ def draw(folder: Path, r: Mapping[str, Any], path: Path) -> bool:
         ax.set_title(f"α = {alpha:g}: ASR / PD strict (blue: ASR ahead)", fontsize=9)
     fig.colorbar(image, ax=axes[0].tolist(), label="ASR - PD, strict (m/s)")
     fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
     return True

@@ -25,7 +25,6 @@ from types import MappingProxyType
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage
 
 Cell = tuple[int, int, int]
 
@@ -33,6 +32,17 @@ FACE_STEPS: tuple[Cell, ...] = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0
 FINE_REFINEMENTS = (2, 3)
 _NAME = re.compile(r"[a-z][a-z0-9_]*")
 _RESERVED_NAMES = frozenset({"true", "false"})
+
+
+def _label(mask: NDArray[np.bool_]) -> tuple[NDArray[np.int32], int]:
+    """The face-connected components of a boolean grid (scipy.ndimage.label): labels 1..count, 0 outside.
+
+    scipy.ndimage is imported here, at the first check that needs it, not with this module: a fixed-route
+    run never labels a grid, and the import alone costs a run a quarter of a second.
+    """
+    from scipy import ndimage
+
+    return ndimage.label(mask)
 
 
 class WorldError(ValueError):
@@ -168,7 +178,7 @@ class FineRegion:
         free = np.ones((r, r, r), dtype=bool)
         for c in self.obstacles:
             free[c] = False
-        labels, count = ndimage.label(free)
+        labels, count = _label(free)
         for component in range(1, count + 1):
             idx = np.argwhere(labels == component)
             faces = sum(int((idx[:, a] == 0).any()) + int((idx[:, a] == r - 1).any()) for a in range(3))
@@ -310,7 +320,7 @@ class Environment:
         cells = sorted(self.request_cells())
         if len(cells) < 2:
             return
-        components, _ = ndimage.label(~self._impassable)
+        components, _ = _label(~self._impassable)
         home = components[cells[0]]
         for cell in cells[1:]:
             if components[cell] != home:
@@ -326,7 +336,7 @@ class Environment:
             raise BlockedCellError(f"start cell {cell} is an obstacle or a fine region")
         requests = sorted(self.request_cells())
         if requests:
-            components, _ = ndimage.label(~self._impassable)
+            components, _ = _label(~self._impassable)
             for req in requests:
                 if components[req] != components[cell]:
                     raise UnreachableRequestError(

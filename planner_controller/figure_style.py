@@ -7,6 +7,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 FORMATS = ("png", "svg", "pdf")
 DEFAULT_DPI = 110
@@ -28,3 +32,12 @@ class FigureStyle:
 
     def file(self, folder: Path, stem: str) -> Path:
         return folder / f"{stem}.{self.format}"
+
+
+def file_figure(**kwargs: Any) -> Figure:
+    """A matplotlib Figure (its keyword arguments: figsize, ...) for writing to files, outside pyplot: drawing
+    it chooses no backend and changes no global state, and it is freed with its last reference (nothing to
+    close). matplotlib is imported here, at the first figure: a run that draws none never pays for it."""
+    from matplotlib.figure import Figure
+
+    return Figure(**kwargs)

@@ -4,25 +4,26 @@ Green: the kinematic model's path z; red: the vehicle's path r; yellow: the erro
 the same instant; grey: obstacle cells; light blue: the assigned route cells; more cell groups (requests, fine
 obstacles) in the colours their caller gives, each with its legend entry. PNG, SVG or PDF at a chosen dpi
 (FigureStyle), and an optional animation of the flight seen from above (trajectory.gif, written by pillow).
+
+matplotlib is imported by the functions that draw, not with this module, and a figure written to a file is a
+Figure outside pyplot (figure_style.file_figure): drawing one chooses no backend and changes no global state.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Patch  # noqa: E402
-from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
+from planner_controller.figure_style import DEFAULT_DPI, file_figure
+from planner_controller.runlog import private_open
+from planner_controller.vector_field import Cell
 
-from planner_controller.figure_style import DEFAULT_DPI  # noqa: E402
-from planner_controller.runlog import private_open  # noqa: E402
-from planner_controller.vector_field import Cell  # noqa: E402
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Patch
 
 Z_LABEL = r"abstract model $z$ ($\Sigma_k$)"
 R_LABEL = r"vehicle $r$"
@@ -40,6 +41,8 @@ def _cube_faces(cell: Sequence[int], h: float) -> list[list[tuple[float, float, 
 
 
 def _cells_3d(ax, cells: Iterable[Cell], h: float, color: str, alpha: float) -> None:
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
     faces = [face for cell in cells for face in _cube_faces(cell, h)]
     if faces:
         ax.add_collection3d(Poly3DCollection(faces, facecolor=color, edgecolor="0.5", linewidth=0.2, alpha=alpha))
@@ -55,18 +58,29 @@ Label = tuple[str, Sequence[float]]  # a text and the point (m) it names, e.g. a
 
 def _cell_legend(groups: Sequence[tuple[list[Cell], str, float, str]]) -> list[Patch]:
     """One legend entry per non-empty cell group: (cells, colour, alpha, label)."""
+    from matplotlib.patches import Patch
+
     return [Patch(facecolor=color, edgecolor="0.5", alpha=max(alpha, 0.3), label=label)
             for cells, color, alpha, label in groups if cells]
 
 
-def _finish(fig, path: Path | None, dpi: int):
-    """Write the figure and free it, or hand it back open (path None: the caller shows or saves it)."""
+def _figure(path: Path | None, figsize: tuple[float, float]) -> Figure:
+    """A new figure: for a file, one outside pyplot; for path None, a pyplot figure on the user's own backend,
+    handed back open to be shown (Run.plot in a notebook)."""
+    if path is None:
+        import matplotlib.pyplot as plt
+
+        return plt.figure(figsize=figsize)
+    return file_figure(figsize=figsize)
+
+
+def _finish(fig: Figure, path: Path | None, dpi: int) -> Figure | None:
+    """Write the figure, or hand it back open (path None: the caller shows or saves it)."""
     fig.tight_layout()
     if path is None:
         return fig
     with private_open(path, "wb") as f:  # a run folder's file: its owner's only
         fig.savefig(f, format=path.suffix[1:], dpi=dpi)
-    plt.close(fig)
     return None
 
 
@@ -79,7 +93,7 @@ def trajectory_3d(path: Path | None, z: np.ndarray, r: np.ndarray, h: float, rou
     marked: more cells to draw, each group in its colour with its legend label (requests, fine-resolution
     obstacles); names: texts drawn at points (the request names). Returns the open figure when path is None.
     """
-    fig = plt.figure(figsize=(7, 6))
+    fig = _figure(path, (7, 6))
     ax = fig.add_subplot(projection="3d", computed_zorder=False)  # the paths drawn last stay in front
     route, obstacles = list(route), list(obstacles)
     groups = [(route, "tab:blue", 0.06, "assigned cells"), (obstacles, "0.4", 0.18, "obstacle cells")]
@@ -114,6 +128,8 @@ def trajectory_3d(path: Path | None, z: np.ndarray, r: np.ndarray, h: float, rou
 
 def _legend(ax, groups, loc: str) -> None:
     """The paths' entries, the error segments' and one per cell group: a legend entry for every colour."""
+    from matplotlib.lines import Line2D
+
     handles, _ = ax.get_legend_handles_labels()
     handles.append(Line2D([], [], color="gold", linewidth=0.8, label=ERROR_LABEL))
     ax.legend(handles=handles + _cell_legend(groups), loc=loc, fontsize=7)
@@ -124,13 +140,23 @@ def trajectory_xy(path: Path | None, z: np.ndarray, r: np.ndarray, h: float, rou
                   labels: tuple[str, str] = (Z_LABEL, R_LABEL), marked: Sequence[CellGroup] = (),
                   names: Sequence[Label] = (), dpi: int = DEFAULT_DPI):
     """The X-Y projection (thesis figures 16-19); obstacle columns are drawn once, darker when taller."""
-    fig, ax = plt.subplots(figsize=(6, 6))
+    fig = _xy(_figure(path, (6, 6)), z, r, h, route, obstacles, title, extra, labels, marked, names)
+    return _finish(fig, path, dpi)
+
+
+def _xy(fig: Figure, z: np.ndarray, r: np.ndarray, h: float, route: Iterable[Cell], obstacles: Iterable[Cell],
+        title: str, extra: dict[str, np.ndarray] | None, labels: tuple[str, str], marked: Sequence[CellGroup],
+        names: Sequence[Label]) -> Figure:
+    """Draw trajectory_xy's figure on `fig`."""
+    from matplotlib.patches import Rectangle
+
+    ax = fig.subplots()
     groups = [(list(route), h, "tab:blue", 0.12, "assigned cells"), (list(obstacles), h, "0.4", 0.3, "obstacle cells"),
               *((list(c), sz, col, 0.6, label) for c, sz, col, label in marked)]
     for cells, size, color, alpha, _ in groups:
         for i, j in {(c[0], c[1]) for c in cells}:
-            ax.add_patch(plt.Rectangle((i * size, j * size), size, size, facecolor=color, edgecolor="0.6",
-                                       alpha=alpha))
+            ax.add_patch(Rectangle((i * size, j * size), size, size, facecolor=color, edgecolor="0.6",
+                                   alpha=alpha))
     for i in _error_indices(len(z)):
         ax.plot([z[i, 0], r[i, 0]], [z[i, 1], r[i, 1]], color="gold", linewidth=0.8)
     ax.plot(z[:, 0], z[:, 1], color="green", linewidth=1.5, label=labels[0])
@@ -143,14 +169,15 @@ def trajectory_xy(path: Path | None, z: np.ndarray, r: np.ndarray, h: float, rou
     ax.autoscale_view()
     _axes(ax, title, "x (m)", "y (m)")
     _legend(ax, [(cells, color, alpha, label) for cells, _, color, alpha, label in groups], "best")
-    return _finish(fig, path, dpi)
+    return fig
 
 
 def tracking_error(path: Path | None, series: dict[str, tuple[np.ndarray, np.ndarray]], bound: float | None,
                    title: str = "", ylabel: str = "tracking error (m)", dpi: int = DEFAULT_DPI):
     """A distance over time, by default the tracking error |r - z| against the bound 2 v_max / k (thesis
     figures 33-34, 39-42)."""
-    fig, ax = plt.subplots(figsize=(7, 3.8))
+    fig = _figure(path, (7, 3.8))
+    ax = fig.subplots()
     for label, (t, error) in series.items():
         ax.plot(t, error, linewidth=1.0, label=label)
     if bound is not None:
@@ -183,9 +210,11 @@ def animation(path: Path, t: np.ndarray, z: np.ndarray, r: np.ndarray, h: float,
     The still parts (cells, names, legend) are drawn once; each frame restores them and draws only the
     moving artists (matplotlib's blitting), so a frame costs a few milliseconds.
     """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from PIL import Image
 
-    fig = trajectory_xy(None, z, r, h, route, obstacles, title, marked=marked, names=names)
+    fig = _xy(file_figure(figsize=(6, 6)), z, r, h, route, obstacles, title, None, (Z_LABEL, R_LABEL), marked, names)
+    fig.tight_layout()
     fig.set_dpi(dpi)
     ax = fig.axes[0]
     for line in [line for line in ax.lines if line.get_label().startswith("_")]:
@@ -196,7 +225,7 @@ def animation(path: Path, t: np.ndarray, z: np.ndarray, r: np.ndarray, h: float,
     moving = (z_line, r_line, dot, clock)
     for artist in moving:
         artist.set_animated(True)
-    canvas = fig.canvas
+    canvas = FigureCanvasAgg(fig)  # blitting needs a raster canvas of its own
     canvas.draw()
     background = canvas.copy_from_bbox(fig.bbox)
     frames = []
@@ -209,7 +238,6 @@ def animation(path: Path, t: np.ndarray, z: np.ndarray, r: np.ndarray, h: float,
         for artist in moving:
             ax.draw_artist(artist)
         frames.append(Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3].copy()))
-    plt.close(fig)
     palette = frames[-1].quantize(colors=GIF_COLORS)  # the last frame holds every colour of the others
     frames = [frame.quantize(palette=palette, dither=Image.Dither.NONE) for frame in frames]
     with private_open(path, "wb") as f:

@@ -15,14 +15,11 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import numpy as np  # noqa: E402
-
-from planner_controller.interface import DEFAULT_ALPHA  # noqa: E402
-from planner_controller.laws import THESIS_LAWS, kinds, law_class  # noqa: E402
-from planner_controller.runlog import dump_json, read_trace  # noqa: E402
+from planner_controller.interface import DEFAULT_ALPHA
+from planner_controller.laws import THESIS_LAWS, kinds, law_class
+from planner_controller.runlog import dump_json, read_trace
 
 ASR, PD = THESIS_LAWS  # the laws the report compares
 

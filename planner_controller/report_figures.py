@@ -12,16 +12,13 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from planner_controller import plots  # noqa: E402
-from planner_controller.environment import Environment  # noqa: E402
-from planner_controller.report import ASR, FIGURES, PD, RunFolder, row_at, steady_mask  # noqa: E402
-from planner_controller.scenario import REPO_ROOT, load  # noqa: E402
+from planner_controller import plots
+from planner_controller.environment import Environment
+from planner_controller.figure_style import file_figure
+from planner_controller.report import ASR, FIGURES, PD, RunFolder, row_at, steady_mask
+from planner_controller.scenario import REPO_ROOT, load
 
 
 def _positions(trace: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -85,23 +82,25 @@ def world_3d(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
 
 def world_xy(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
     """The same seen from above: an obstacle column is darker the more of its cells are obstacles."""
+    from matplotlib.patches import Rectangle
+
     h, shape = env.cell_size, env.shape
     columns: dict[tuple[int, int], int] = {}
     for c in env.obstacle_cells():
         columns[c[:2]] = columns.get(c[:2], 0) + 1
     for (i, j), count in columns.items():
-        ax.add_patch(plt.Rectangle((i * h, j * h), h, h, color=OBSTACLE, alpha=0.1 + 0.6 * count / shape[2],
-                                   linewidth=0))
+        ax.add_patch(Rectangle((i * h, j * h), h, h, color=OBSTACLE, alpha=0.1 + 0.6 * count / shape[2],
+                               linewidth=0))
     for label, cells_ in env.global_requests.items():
         for c in cells_:
-            ax.add_patch(plt.Rectangle((c[0] * h, c[1] * h), h, h, color=GLOBAL_REQUEST, alpha=0.7))
+            ax.add_patch(Rectangle((c[0] * h, c[1] * h), h, h, color=GLOBAL_REQUEST, alpha=0.7))
             ax.annotate(f"{label} {list(c)}", ((c[0] + 0.5) * h, (c[1] + 1.05) * h), fontsize=7, ha="center")
     for req, color in _local_colors(env).items():
-        ax.add_patch(plt.Rectangle((req.cell[0] * h, req.cell[1] * h), h, h, color=color, alpha=0.8))
+        ax.add_patch(Rectangle((req.cell[0] * h, req.cell[1] * h), h, h, color=color, alpha=0.8))
         ax.annotate(f"{req.name} {list(req.cell)}", ((req.cell[0] + 0.5) * h, (req.cell[1] + 1.05) * h),
                     fontsize=7, ha="center")
     for corner, edge in _fine_cells(env):
-        ax.add_patch(plt.Rectangle(corner[:2], edge, edge, color=FINE_OBSTACLE, alpha=0.5, linewidth=0))
+        ax.add_patch(Rectangle(corner[:2], edge, edge, color=FINE_OBSTACLE, alpha=0.5, linewidth=0))
     ax.plot(z[:, 0], z[:, 1], color="tab:blue", linewidth=1.4, label="abstract model z")
     ax.plot(r[:, 0], r[:, 1], color="red", linewidth=1.0, label="vehicle r")
     ax.set_xlim(0, shape[0] * h)
@@ -118,16 +117,18 @@ def world_xy(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
 def world_slice(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
     """A vertical x-z slice through the fine regions at the vehicle's median y inside them (figure 43's slot):
     the coarse and fine obstacles that the plane cuts, and the paths."""
+    from matplotlib.patches import Rectangle
+
     h = env.cell_size
     inside = np.array([env.fine_region(tuple(int(x) for x in np.floor(p / h))) is not None for p in r])
     y = float(np.median(r[inside, 1])) if inside.any() else float(np.median(r[:, 1]))
     for c in env.obstacle_cells():
         if c[1] * h <= y < (c[1] + 1) * h:
-            ax.add_patch(plt.Rectangle((c[0] * h, c[2] * h), h, h, color=OBSTACLE, alpha=0.5, linewidth=0))
+            ax.add_patch(Rectangle((c[0] * h, c[2] * h), h, h, color=OBSTACLE, alpha=0.5, linewidth=0))
     for corner, edge in _fine_cells(env):
         if corner[1] <= y < corner[1] + edge:
-            ax.add_patch(plt.Rectangle((corner[0], corner[2]), edge, edge, facecolor=FINE_OBSTACLE, alpha=0.8,
-                                       linewidth=0.3, edgecolor="0.3"))
+            ax.add_patch(Rectangle((corner[0], corner[2]), edge, edge, facecolor=FINE_OBSTACLE, alpha=0.8,
+                                   linewidth=0.3, edgecolor="0.3"))
     ax.plot(z[:, 0], z[:, 2], color="tab:blue", linewidth=1.4, label="abstract model z")
     ax.plot(r[:, 0], r[:, 2], color="red", linewidth=1.0, label="vehicle r")
     cells_ = np.array([region.cell for region in env.fine_regions])
@@ -174,7 +175,8 @@ class Figures:
 
     def sweep(self, section: str, name: str, caption: str, sweeps: Mapping[str, Mapping[str, Any]]) -> None:
         """Max excursion and max tracking error against v_max per controller; ours and the thesis's marked."""
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        fig = file_figure(figsize=(11, 4))
+        axes = fig.subplots(1, 2)
         for (kind, sweep), color in zip(sweeps.items(), ("tab:blue", "tab:orange"), strict=False):
             runs = [x for x in sweep["runs"] if x["run"] and x["values"]["max_excursion_m"] is not None
                     and x["values"]["max_tracking_error_m"] is not None]
@@ -198,7 +200,6 @@ class Figures:
         fig.suptitle(caption, fontsize=10)
         fig.tight_layout()
         fig.savefig(self.path(section, name, caption), dpi=100)
-        plt.close(fig)
 
     def errors(self, section: str, name: str, caption: str, rows: Iterable[Mapping[str, Any]],
                label_key: str = "route") -> None:
@@ -218,7 +219,8 @@ class Figures:
             plots.tracking_error(self.path(section, name, caption), series, max(bounds, default=None),
                                  caption)
             return
-        fig, ax = plt.subplots(figsize=(9, 4))  # many runs: the legend goes beside the axes
+        fig = file_figure(figsize=(9, 4))
+        ax = fig.subplots()  # many runs: the legend goes beside the axes
         for label, (t, error) in series.items():
             ax.plot(t, error, linewidth=1.0, label=label)
         for bound in sorted(bounds):
@@ -231,7 +233,6 @@ class Figures:
         ax.set_title(caption, fontsize=10)
         fig.tight_layout()
         fig.savefig(self.path(section, name, caption), dpi=100)
-        plt.close(fig)
 
     def steady(self, section: str, name: str, caption: str, row: Mapping[str, Any],
                steady: Mapping[str, Any]) -> None:
@@ -255,7 +256,7 @@ class Figures:
         env = load(scenario).environment
         z, r = _positions(run.trace())
         panels = 3 if env.fine_regions else 2
-        fig = plt.figure(figsize=(6.5 * panels, 6))
+        fig = file_figure(figsize=(6.5 * panels, 6))
         grid = fig.add_gridspec(1, panels, wspace=0.3)
         world_3d(fig.add_subplot(grid[0], projection="3d"), env, z, r)
         world_xy(fig.add_subplot(grid[1]), env, z, r)
@@ -263,7 +264,6 @@ class Figures:
             world_slice(fig.add_subplot(grid[2]), env, z, r)
         fig.suptitle(caption, fontsize=10)
         fig.savefig(self.path(section, name, caption), dpi=100, bbox_inches="tight")
-        plt.close(fig)
 
     def modes(self, section: str, name: str, caption: str, row: Mapping[str, Any],
               switches: Sequence[Mapping[str, Any]]) -> None:
@@ -272,7 +272,8 @@ class Figures:
         if run is None:
             return
         trace = run.trace()
-        fig, ax = plt.subplots(figsize=(8, 3.8))
+        fig = file_figure(figsize=(8, 3.8))
+        ax = fig.subplots()
         ax.plot(trace["t"], trace["error"], linewidth=1.0, label="|r - z|")
         if not np.all(np.isnan(trace["bound"])):
             ax.plot(trace["t"], trace["bound"], color="red", linewidth=1.0,
@@ -293,12 +294,12 @@ class Figures:
         ax.set_title(caption, fontsize=9)
         fig.tight_layout()
         fig.savefig(self.path(section, name, caption), dpi=100)
-        plt.close(fig)
 
     def safe_vs_k(self, section: str, name: str, caption: str, e6: Mapping[str, Any], u_max: float) -> None:
         """E6: the highest safe v_max against k, defaults and tuned; PD's as horizontal lines; the speed up to
         which the interface's input bound k v_max (1 + 1/(2 alpha)) stays within u_max."""
-        fig, ax = plt.subplots(figsize=(10, 4.5))
+        fig = file_figure(figsize=(10, 4.5))
+        ax = fig.subplots()
         ks = np.linspace(min(e6["k"]) * 0.9, max(e6["k"]) * 1.05, 100)
         for (gains, marker), color in zip((("defaults", "o"), ("tuned", "s")), ("tab:blue", "tab:orange"),
                                           strict=True):
@@ -331,11 +332,11 @@ class Figures:
         ax.set_title(caption, fontsize=9)
         fig.tight_layout()
         fig.savefig(self.path(section, name, caption), dpi=100)
-        plt.close(fig)
 
     def bound_ratios(self, section: str, name: str, caption: str, di: Mapping[str, Any]) -> None:
         """E6 double integrator: max over the routes of error / bound, against v_max, one line per k."""
-        fig, ax = plt.subplots(figsize=(7, 4))
+        fig = file_figure(figsize=(7, 4))
+        ax = fig.subplots()
         for k in di["k"]:
             found = [(row["v_max"], row["max_ratio"]) for row in di["rows"]
                      if row["k"] == k and row["max_ratio"]]
@@ -350,7 +351,6 @@ class Figures:
         ax.set_title(caption, fontsize=9)
         fig.tight_layout()
         fig.savefig(self.path(section, name, caption), dpi=100)
-        plt.close(fig)
 
     def trajectory_3d(self, section: str, name: str, caption: str, row: Mapping[str, Any] | None,
                       scenario: Path) -> None:

@@ -46,7 +46,7 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from planner_controller.bounded import FIELD_CELLS, PRODUCT_EDGES, CapExceeded
 from planner_controller.environment import (
@@ -60,20 +60,13 @@ from planner_controller.environment import (
 )
 from planner_controller.interface import AccelerationLaw
 from planner_controller.laws import DEFAULT_KIND, Range, kinds, law_class, table_defaults, table_ranges
-from planner_controller.local_spec import LocalSpecError
-from planner_controller.ltl import (
-    EmptyLanguageError,
-    FormulaSyntaxError,
-    SpecificationError,
-    UnknownPropositionError,
-    check_propositions,
-    translate,
-)
-from planner_controller.planner import DEFAULT_PATIENCE, MissionSpec, check_mission
 from planner_controller.vector_field import RouteError, exit_facet
 from plant_fmu.configurations import CONFIGURATIONS
 from plant_fmu.contract import CONTRACT_NAMES
 from protocol.messages import MAX_NAME_LEN, MAX_PARAMS, PARAM_CAP, POS_CAP, TIME_MAX
+
+if TYPE_CHECKING:
+    from planner_controller.planner import MissionSpec
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_FMU = REPO_ROOT / "build" / "fmu" / "quadrotor.fmu"
@@ -512,7 +505,21 @@ def _requests(r: _Reader, data: Any, env: Environment, start: Cell) -> Environme
 
 
 def _mission(r: _Reader, data: Any, planner: Any, env: Environment, start: Cell) -> MissionSpec:
-    """[mission] and [planner], checked as the planner checks them at start-up (it builds the product)."""
+    """[mission] and [planner], checked as the planner checks them at start-up (it builds the product).
+
+    The mission stack (Spot, automata-lib, networkx) is imported here, for a scenario with a mission: a
+    fixed route never loads it."""
+    from planner_controller.local_spec import LocalSpecError
+    from planner_controller.ltl import (
+        EmptyLanguageError,
+        FormulaSyntaxError,
+        SpecificationError,
+        UnknownPropositionError,
+        check_propositions,
+        translate,
+    )
+    from planner_controller.planner import DEFAULT_PATIENCE, MissionSpec, check_mission
+
     m = r.table(data, "mission", ("formula", "local", "sensor_range", "cycles"))
     formula = r.string(m, "formula", "mission", None)
     if not formula.strip():

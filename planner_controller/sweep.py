@@ -49,6 +49,7 @@ from planner_controller import bars
 from planner_controller.cli import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK
 from planner_controller.controller import ExitStatus
 from planner_controller.engine import LOCKSTEP, Engine, EngineError, EngineInputError, borrowed_plants, fly
+from planner_controller.figure_style import file_figure
 from planner_controller.runlog import dump_json
 from planner_controller.scenario import REPO_ROOT, Scenario, ScenarioError, _parse, from_data
 from planner_controller.vector_field import DEFAULT_GAINS
@@ -424,11 +425,6 @@ def write_table(folder: Path, table_rows: list[dict[str, Any]]) -> tuple[Path, P
 def summary_figure(folder: Path, keys: Sequence[str], table_rows: list[dict[str, Any]]) -> Path | None:
     """summary.png: the largest tracking error (m) and safe/unsafe against the first swept key, one line
     per value of the second; None when no run has a tracking error."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     flown = [r for r in table_rows if r.get("max_tracking_error_m") is not None]
     if not flown or not keys:
         return None
@@ -436,7 +432,8 @@ def summary_figure(folder: Path, keys: Sequence[str], table_rows: list[dict[str,
     xs = list(dict.fromkeys(r[x_key] for r in flown))
     numeric = all(isinstance(x, int | float) and not isinstance(x, bool) for x in xs)
     position = (lambda x: x) if numeric else {x: i for i, x in enumerate(xs)}.__getitem__
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.5, 6.0), sharex=True, height_ratios=(3, 1))
+    fig = file_figure(figsize=(7.5, 6.0))
+    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 1))
     groups = list(dict.fromkeys(r.get(group_key) for r in flown)) if group_key else [None]
     for gi, group in enumerate(groups):
         mine = [r for r in flown if group_key is None or r.get(group_key) == group]
@@ -463,7 +460,6 @@ def summary_figure(folder: Path, keys: Sequence[str], table_rows: list[dict[str,
     fig.tight_layout()
     path = folder / "summary.png"
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 

@@ -17,18 +17,15 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import TextIO
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from planner_controller import bars  # noqa: E402
-from planner_controller.cli import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK  # noqa: E402
-from planner_controller.laws import PD_TABLE_1, PdLaw  # noqa: E402
-from planner_controller.runlog import dump_json, new_run_dir  # noqa: E402
-from planner_controller.scenario import Scenario, ScenarioError, load  # noqa: E402
-from planner_controller.tune import (  # noqa: E402
+from planner_controller import bars
+from planner_controller.cli import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK
+from planner_controller.figure_style import file_figure
+from planner_controller.laws import PD_TABLE_1, PdLaw
+from planner_controller.runlog import dump_json, new_run_dir
+from planner_controller.scenario import Scenario, ScenarioError, load
+from planner_controller.tune import (
     Evaluation,
     Generation,
     Plan,
@@ -44,8 +41,8 @@ from planner_controller.tune import (  # noqa: E402
     problem_for,
     tune,
 )
-from plant_fmu.contract import parse_map  # noqa: E402
-from plant_fmu.plant import FmuCallError, PlantError  # noqa: E402
+from plant_fmu.contract import parse_map
+from plant_fmu.plant import FmuCallError, PlantError
 
 THESIS_TUNING_S = 2 * 3600.0  # s: "It took about 2 hours to converge" (thesis section 6.2)
 GAINS_FILE = "gains.toml"
@@ -151,7 +148,8 @@ def plot_convergence(path: Path, result: TuneResult) -> None:
     costs = sign * np.array([result.start.cost] + [e.cost for e in result.evaluations])
     wall = np.array([0.0] + [e.wall_time for e in result.evaluations])
     best = np.maximum.accumulate(costs) if route else np.minimum.accumulate(costs)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig = file_figure(figsize=(10, 3.8))
+    axes = fig.subplots(1, 2)
     for ax, x, label in ((axes[0], np.arange(len(costs)), "evaluations (0: the start point)"),
                          (axes[1], wall, "wall time (s)")):
         ax.plot(x, costs, ".", color="0.65", markersize=2.5, label="each evaluation")
@@ -166,7 +164,6 @@ def plot_convergence(path: Path, result: TuneResult) -> None:
                  f"({result.nfev} evaluations, {result.wall_time:.1f} s)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _envelope_lines(ax, problem: Problem) -> None:
@@ -178,7 +175,8 @@ def _envelope_lines(ax, problem: Problem) -> None:
 
 def plot_ramp_response(path: Path, problem: Problem, before: RampResponse, after: RampResponse) -> None:
     """Positions and errors on the x (= y) and z axes, with the start gains and the tuned ones."""
-    fig, axes = plt.subplots(2, 2, figsize=(11, 6.5), sharex=True)
+    fig = file_figure(figsize=(11, 6.5))
+    axes = fig.subplots(2, 2, sharex=True)
     for col, (axis, name) in enumerate(AXES):
         top, bottom = axes[0, col], axes[1, col]
         top.plot(after.t, after.z[:, axis], color="green", linewidth=1.6, label="reference z")
@@ -196,18 +194,20 @@ def plot_ramp_response(path: Path, problem: Problem, before: RampResponse, after
                  "start gains and tuned gains")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_error_envelope(path: Path, problem: Problem, runs: list[tuple[str, RampResponse]]) -> None:
     """Thesis figure 24: the tracking error at successive stages of the search (blue, darker later) between
     the envelope's upper and lower bounds (bold black)."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    from matplotlib import colormaps
+
+    fig = file_figure(figsize=(11, 4))
+    axes = fig.subplots(1, 2)
     shades = np.linspace(0.3, 1.0, len(runs))
     lim = 1.6 * problem.ramp.envelope.start_width
     for ax, (axis, name) in zip(axes, AXES, strict=True):
         for (label, run), shade in zip(runs, shades, strict=True):
-            ax.plot(run.t, run.error[:, axis], color=plt.cm.Blues(shade), linewidth=1.0, label=label)
+            ax.plot(run.t, run.error[:, axis], color=colormaps["Blues"](shade), linewidth=1.0, label=label)
         _envelope_lines(ax, problem)
         ax.set_ylim(-lim, lim)
         ax.set_xlabel("t (s)")
@@ -217,7 +217,6 @@ def plot_error_envelope(path: Path, problem: Problem, runs: list[tuple[str, Ramp
     fig.suptitle("Tracking error on the ramp during the search, and the envelope (cf. thesis figure 24)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 # ---- report ------------------------------------------------------------------------------------------------
