@@ -73,6 +73,7 @@ class PlantProcess:
     variables: Mapping[str, str] = field(default_factory=dict)
     idle_timeout: float = 10.0  # s; the child exits by itself once idle this long
     key: bytes | None = field(default=None, repr=False)  # link key (protocol.auth); None: unauthenticated
+    single_session: bool = False  # the plant exits when its first session ends (--single-session)
     proc: subprocess.Popen | None = None
     address: Address | None = None
     _out: deque = field(default_factory=lambda: deque(maxlen=20), repr=False)
@@ -85,6 +86,8 @@ class PlantProcess:
                    "--idle-timeout", str(self.idle_timeout), "--exit-with-parent"]
         if self.key is not None:
             command.append("--key-stdin")
+        if self.single_session:
+            command.append("--single-session")
         for contract, name in self.variables.items():
             command += ["--map", f"{contract}={name}"]
         their_end, self._lifeline = os.pipe()  # not inheritable: no other child holds the plant's lifeline
@@ -173,7 +176,8 @@ def plant_session(scenario: Scenario, mode: str, fmu: Path | None = None, plant:
             except PlantError as exc:
                 raise BadInput(str(exc)) from None
         else:
-            process = PlantProcess(fmu_path, mode, scenario.plant.variables, key=new_key() if key is None else key)
+            process = PlantProcess(fmu_path, mode, scenario.plant.variables, key=new_key() if key is None else key,
+                                   single_session=True)
             plant = process.start()
             key = process.key
     transport: UdpEndpoint | None = None

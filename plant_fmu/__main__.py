@@ -1,10 +1,11 @@
 """The plant process: `python -m plant_fmu --fmu PATH --port N [--mode lockstep|realtime] [--bind 127.0.0.1]
-[--idle-timeout S] [--spin-s S] [--map CONTRACT=FMU_NAME ...] [--key FILE | --key-stdin] [--exit-with-parent]`,
-and `python -m plant_fmu inspect FMU`.
+[--idle-timeout S] [--spin-s S] [--map CONTRACT=FMU_NAME ...] [--key FILE | --key-stdin] [--exit-with-parent]
+[--single-session]`, and `python -m plant_fmu inspect FMU`.
 
 With --port 0 the OS picks a free port. Once bound, the process prints one line
 `plant_fmu: serving <model> (<mode>) on udp://HOST:PORT` to stdout, which is how a parent process learns the
-port. Exit codes: 0 after SIGINT, SIGTERM, the idle timeout or its parent's exit; 2 for a bad FMU (a version or
+port. Exit codes: 0 after SIGINT, SIGTERM, the idle timeout, its parent's exit or, with --single-session, the end
+of its one session (the controller's BYE, or the FMU failing); 2 for a bad FMU (a version or
 kind it does not read), a bad name map, a missing variable, a port in use or a bad key, each with one line on
 stderr. On exit it prints one line with its sessions, failsafe entries, datagram counters (sent, received,
 dropped by reason) and realtime lateness.
@@ -137,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
                       help=f"read the link key as the first {KEY_SIZE} bytes of stdin (from a parent process)")
     parser.add_argument("--exit-with-parent", action="store_true",
                         help="stop when the parent process dies (stdin must be a pipe from it)")
+    parser.add_argument("--single-session", action="store_true",
+                        help="serve one session, and exit when it ends (the controller's BYE, or the FMU failing)")
     args = parser.parse_args(argv)
     if not args.spin_s >= 0.0:
         parser.error(f"--spin-s must be >= 0, found {args.spin_s}")
@@ -164,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
         plant.close()
         print(f"plant_fmu: cannot bind udp://{args.bind}:{args.port}: {exc.detail}", file=sys.stderr)
         return 2
-    server = PlantServer(plant, transport, Mode(args.mode), idle_timeout=args.idle_timeout)
+    server = PlantServer(plant, transport, Mode(args.mode), idle_timeout=args.idle_timeout,
+                         single_session=args.single_session)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: server.stop())
     if args.exit_with_parent:
@@ -185,4 +189,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    # main has released all the plant holds (the socket, the FMU instance and its extracted folder): skip the
+    # interpreter's teardown of numpy, fmpy and the FMU's library, 60-90 ms that a controller waiting for
+    # its plant to exit would pay after every run.
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

@@ -52,7 +52,6 @@ FAILSAFE_S = 0.25  # s without a COMMAND before a realtime plant hovers
 FAILSAFE_TAU_S = 0.25  # s, time constant of the hover's velocity decay
 FAILSAFE_ACCEL_MAX = 3.0  # m/s^2, largest hover braking command (a tilt of about 17 degrees)
 IDLE_TIMEOUT_S = 30.0  # s without any valid datagram before the process exits
-POLL_S = 0.1  # s, longest wait between checks of the stop flag
 _FAILSAFE = int(StateFlags.FAILSAFE)  # as a plain int: building an IntFlag for every STATE costs 0.4 us
 
 
@@ -75,6 +74,7 @@ class StopReason(Enum):
     SIGNAL = "signal"
     IDLE = "idle timeout"
     PARENT = "parent exited"  # the process that started the plant is gone (plant_fmu.__main__ --exit-with-parent)
+    SESSION_ENDED = "session ended"  # a single-session plant's session ended (plant_fmu.__main__ --single-session)
 
 
 @dataclass
@@ -114,12 +114,14 @@ class PlantServer:
     """Serves one Plant over one Transport in one clock mode."""
 
     def __init__(self, plant: Plant, transport: Transport, mode: Mode = Mode.LOCKSTEP,
-                 idle_timeout: float = IDLE_TIMEOUT_S, log: Callable[[str], None] = print):
+                 idle_timeout: float = IDLE_TIMEOUT_S, log: Callable[[str], None] = print,
+                 single_session: bool = False):
         self.plant = plant
         self.transport = transport
         self.mode = Mode(mode)
         self.idle_timeout = idle_timeout
         self.log = log
+        self.single_session = single_session  # end the loop once the first session has ended (BYE, a failure)
         self.session: Session | None = None
         self.lateness = Lateness()
         self.sessions_served = 0
@@ -129,9 +131,11 @@ class PlantServer:
         self._last_valid = time.monotonic()
 
     def stop(self, reason: StopReason = StopReason.SIGNAL) -> None:
-        """Ask the loop to end (safe from a signal handler or another thread)."""
+        """Ask the loop to end (safe from a signal handler or another thread); a receive it is waiting in
+        returns at once (Transport.wake), so the loop ends within one datagram's handling."""
         self._stop_reason = reason
         self._stop = True
+        self.transport.wake()
 
     # ---- the loop ----
 
@@ -144,10 +148,12 @@ class PlantServer:
                 if now - self._last_valid >= self.idle_timeout:
                     return StopReason.IDLE
                 session = self.session
+                if session is None and self.single_session and self.sessions_served:
+                    return StopReason.SESSION_ENDED
                 if self.mode is Mode.REALTIME and session is not None:
                     self._realtime_tick(session)
                 else:
-                    got = self.transport.recv_until(min(now + POLL_S, self._last_valid + self.idle_timeout))
+                    got = self.transport.recv_until(self._last_valid + self.idle_timeout)  # stop() wakes it
                     if got is not None:
                         self._handle(*got)
             return self._stop_reason
@@ -160,7 +166,7 @@ class PlantServer:
         """Wait for the next deadline while taking datagrams, then step with the held command."""
         deadline = session.t0 + (session.steps + 1) * session.dt
         while not self._stop and self.session is session:
-            got = self.transport.recv_until(deadline)  # None only once the deadline has passed
+            got = self.transport.recv_until(deadline)  # None once the deadline has passed, or on stop()
             if got is None:
                 break
             self._handle(*got)

@@ -14,10 +14,12 @@ and a receive that drops a datagram keeps waiting until the same deadline.
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
 import itertools
 import logging
 import math
+import os
 import queue
 import select
 import socket
@@ -137,6 +139,11 @@ class Transport(ABC):
         datagram ends the receive, so a flood of bad datagrams cannot hold the caller."""
 
     @abstractmethod
+    def wake(self) -> None:
+        """Make the receive waiting now, or else the next one, return None at once (safe from a signal handler
+        and from another thread): a server loop that sleeps in a receive sees its stop flag without delay."""
+
+    @abstractmethod
     def close(self) -> None:
         """Release the endpoint; later sends and receives raise TransportError."""
 
@@ -206,6 +213,11 @@ class UdpEndpoint(Transport):
         except TransportError:
             sock.close()
             raise
+        # wake(): a byte down this pipe ends the poll of a receive; both ends non-blocking
+        self._wake_read, self._wake_write = os.pipe()
+        for fd in (self._wake_read, self._wake_write):
+            os.set_blocking(fd, False)
+        poller.register(self._wake_read, select.POLLIN)
         self._sock = sock
         self._address: Address = (address[0], address[1])
         self._poller = poller
@@ -268,7 +280,11 @@ class UdpEndpoint(Transport):
         while True:
             remaining = deadline - monotonic()
             timeout_ms = math.ceil(remaining * 1000.0) if remaining > 0.0 else 0
-            if _socket_call("poll", poll, timeout_ms):
+            events = _socket_call("poll", poll, timeout_ms)
+            if events:
+                if any(fd == self._wake_read for fd, _ in events):
+                    self._drain_wake()
+                    return None
                 # MSG_DONTWAIT: poll can report a datagram the kernel then discards; never block here.
                 got = _socket_call("recvfrom_into", receive, buffer, 0, socket.MSG_DONTWAIT)
                 if got is not None:
@@ -279,11 +295,24 @@ class UdpEndpoint(Transport):
             if timeout_ms == 0:
                 return None
 
+    def wake(self) -> None:
+        if self._closed:  # its pipe is closed, and its descriptors may belong to another file by now
+            return
+        with contextlib.suppress(BlockingIOError):  # a full pipe: awake already
+            os.write(self._wake_write, b"w")
+
+    def _drain_wake(self) -> None:
+        with contextlib.suppress(BlockingIOError):
+            while os.read(self._wake_read, 64):
+                pass
+
     def close(self) -> None:
         if not self._closed:
             self._closed = True
             self._view.release()
             _socket_call("close", self._sock.close)
+            os.close(self._wake_read)
+            os.close(self._wake_write)
 
 
 _inprocess_ids = itertools.count()
@@ -300,7 +329,7 @@ class InProcessTransport(Transport):
     def __init__(self, address: Address, auth: LinkAuth | None = None) -> None:
         super().__init__(auth)
         self._address = address
-        self._inbox: queue.SimpleQueue[tuple[bytes, Address]] = queue.SimpleQueue()
+        self._inbox: queue.SimpleQueue[tuple[bytes, Address] | None] = queue.SimpleQueue()  # None: wake()
         self._peer: InProcessTransport | None = None
         self._closed = False
 
@@ -332,14 +361,20 @@ class InProcessTransport(Transport):
         while True:
             remaining = deadline - monotonic()
             try:
-                data, sender = inbox.get(timeout=remaining) if remaining > 0.0 else inbox.get_nowait()
+                item = inbox.get(timeout=remaining) if remaining > 0.0 else inbox.get_nowait()
             except queue.Empty:
                 return None
+            if item is None:  # wake()
+                return None
+            data, sender = item
             msg = self._accept(data, sender)
             if msg is not None:
                 return msg, sender
             if remaining <= 0.0:
                 return None
+
+    def wake(self) -> None:
+        self._inbox.put(None)
 
     def close(self) -> None:
         self._closed = True

@@ -28,7 +28,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from plant_fmu.server import FAILSAFE_ACCEL_MAX, FAILSAFE_TAU_S, hover_command
+from plant_fmu.plant import Plant
+from plant_fmu.server import FAILSAFE_ACCEL_MAX, FAILSAFE_TAU_S, PlantServer, StopReason, hover_command
 from protocol import (
     LOST_S,
     Busy,
@@ -497,6 +498,37 @@ def test_after_bye_a_new_hello_starts_a_fresh_session_with_the_fmu_reset(quadrot
     assert moved[-1].thrust > 2.0 * first[-1].thrust  # the heavier vehicle needs more thrust
     assert trajectory(third) == trajectory(first) == trajectory(clean_run[:50])
     assert plant.report().sessions == 3
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_single_session_plant_exits_zero_on_the_controllers_bye(quadrotor_fmu, mode):
+    session, key = new_session_id(), new_key()
+    # an hour of idle time left and no signal: only the BYE can end it
+    with served(quadrotor_fmu, mode, "--single-session", "--idle-timeout", "3600", key=key) as plant, \
+            connected(plant.address, key) as client:
+        client.hello(hello(session, mode))
+        if mode == "lockstep":
+            fly(client, 0, 10)
+        client.bye("run finished")
+        assert plant.wait() == 0
+    report = plant.report()
+    assert (report.reason, report.sessions) == ("session ended", 1)
+    assert plant.stderr == ""
+
+
+def test_stop_wakes_a_server_waiting_in_a_receive(quadrotor_fmu):
+    """stop() (a signal handler's or the parent watcher's) ends serve() at once, not at the next datagram or at
+    the idle timeout (an hour here): the receive it sleeps in is woken."""
+    with Plant(quadrotor_fmu) as fmu, UdpEndpoint() as endpoint, connected(endpoint.address) as client:
+        server = PlantServer(fmu, endpoint, idle_timeout=3600.0, log=lambda _: None)
+        ended: list[StopReason] = []
+        serving = threading.Thread(target=lambda: ended.append(server.serve()), daemon=True)
+        serving.start()
+        client.hello(hello(new_session_id()))  # answered: the loop is back in its receive, or about to be
+        server.stop(StopReason.PARENT)
+        serving.join(WAIT_S)
+        assert not serving.is_alive(), "serve() slept on after stop()"
+    assert ended == [StopReason.PARENT]
 
 
 @pytest.mark.parametrize(("plant_mode", "asked"), [("lockstep", "realtime"), ("realtime", "lockstep")])

@@ -83,6 +83,22 @@ def test_recv_timeout_returns_none_after_the_deadline(link: tuple[Transport, Tra
     assert b.counters.received == 0
 
 
+def test_wake_ends_a_waiting_receive_and_the_next_receive_still_gets_its_datagram(
+    link: tuple[Transport, Transport],
+) -> None:
+    a, b = link
+    got: list[object] = []
+    receiving = threading.Thread(target=lambda: got.append(b.recv(3600.0)), daemon=True)
+    receiving.start()
+    b.wake()  # in the receive, or just before it: either way it returns None at once
+    receiving.join(60.0)
+    assert not receiving.is_alive(), "the receive slept on after wake()"
+    assert got == [None]
+    a.send(STATE, b.address)
+    assert b.recv(10.0) == (STATE, a.address)  # the wake is used up
+    assert (b.counters.received, b.counters.total_dropped) == (1, 0)
+
+
 # Garbage sent ahead of one valid message, each with the reason it must be counted under.
 GARBAGE = [
     (b"\xc1", DropReason.NOT_MSGPACK),
@@ -384,6 +400,9 @@ class SilentLink(Transport):
     def recv_until(self, deadline: float) -> None:
         self.now = max(self.now, deadline)
         return None
+
+    def wake(self) -> None:
+        """A receive here never waits: there is nothing to wake."""
 
     def close(self) -> None:
         pass
