@@ -20,6 +20,8 @@ KEY_ARG = $(if $(KEY),--key $(KEY))
 MODE_ARG = $(if $(filter command line environment,$(origin MODE)),--mode $(MODE))
 # MAP="ax_cmd=acc_x x=pos_x ...": a name map onto a foreign FMU's variables (`python -m plant_fmu inspect FMU`)
 MAP_ARG = $(foreach item,$(MAP),--map $(item))
+# NO_FIGURES=1: run and controller write no figures
+FIGURES_ARG = $(if $(NO_FIGURES),--no-figures)
 CONTROLLER ?= pd
 OBJECTIVE ?= ramp
 # tune takes the section 6.2 comparison route unless SCENARIO is given (a fixed-route scenario)
@@ -54,11 +56,11 @@ plant: install
 
 # the controller alone, against a plant started by `make plant`
 controller: install
-	$(PY) -m planner_controller run $(SCENARIO) --plant $(HOST):$(PORT) --out $(OUT) $(MODE_ARG) $(KEY_ARG)
+	$(PY) -m planner_controller run $(SCENARIO) --plant $(HOST):$(PORT) --out $(OUT) $(MODE_ARG) $(KEY_ARG) $(FIGURES_ARG)
 
 # both processes: the controller starts its own plant and stops it afterwards
 run: install
-	$(PY) -m planner_controller run $(SCENARIO) --out $(OUT) $(FMU_ARG) $(MODE_ARG) $(KEY_ARG) $(MAP_ARG)
+	$(PY) -m planner_controller run $(SCENARIO) --out $(OUT) $(FMU_ARG) $(MODE_ARG) $(KEY_ARG) $(MAP_ARG) $(FIGURES_ARG)
 
 replay: install
 	@test -n "$(RUN)" || { echo "make replay: set RUN=runs/<run folder>"; exit 2; }

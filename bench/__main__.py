@@ -10,6 +10,7 @@ from bench import (
     random_worlds,
     recording,
     route_run,
+    startup,
     sweep,
     trace_log,
     tune,
@@ -19,6 +20,7 @@ if __name__ == "__main__":
     fmu_step.main()
     plant_roundtrip.main()
     route_run.main()
+    startup.main()
     recording.main()
     trace_log.main()
     planner.main()

@@ -13,14 +13,16 @@ import dataclasses
 import sys
 import tomllib
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import planner_controller
+from planner_controller import plant_spawn
 from planner_controller.bounded import CapExceeded
-from planner_controller.controller import ExitStatus
 from planner_controller.figure_style import DEFAULT_DPI, FORMATS, FigureStyle
-from planner_controller.scenario import DEFAULT_DURATION, Scenario, ScenarioError, load
 from plant_fmu.contract import CONTRACT_NAMES, describe_names, parse_map
-from protocol.auth import KeyFileError, load_key
+
+if TYPE_CHECKING:
+    from planner_controller.scenario import Scenario
 
 EXIT_OK, EXIT_INCOMPLETE, EXIT_BAD_INPUT, EXIT_FAULT = 0, 1, 2, 3
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command Ctrl-C stopped
@@ -57,6 +59,7 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("--figure-format", choices=FORMATS, default="png", help="format of the run's figures (png)")
     run.add_argument("--dpi", type=int, default=DEFAULT_DPI, help=f"resolution of the figures ({DEFAULT_DPI})")
     run.add_argument("--gif", action="store_true", help="also write trajectory.gif, the flight seen from above")
+    run.add_argument("--no-figures", action="store_true", help="write no figures (they are drawn after metrics.json)")
     run.add_argument("--map", action="append", default=[], metavar="CONTRACT=NAME", help=MAP_HELP)
     replay = sub.add_parser("replay", help="re-send a run's recorded commands to a plant, open loop")
     replay.add_argument("run_dir", type=Path, help="the folder of the run to replay (runs/<scenario>-<stamp>)")
@@ -150,6 +153,8 @@ MAX_CELLS_SHOWN = 6  # live-lock cells named in the summary
 
 def duration_source(scenario: Scenario) -> str:
     """Where the run's duration came from: the scenario's [run] duration, or the default."""
+    from planner_controller.scenario import DEFAULT_DURATION
+
     run = tomllib.loads(scenario.text).get("run")
     if isinstance(run, dict) and "duration" in run:
         return f"[run] duration of {scenario.path.name}"
@@ -158,6 +163,8 @@ def duration_source(scenario: Scenario) -> str:
 
 def explanation(scenario: Scenario, result, metrics: dict) -> list[str]:
     """The summary lines that say why a run ended as it did, each problem with a one-line hint."""
+    from planner_controller.controller import ExitStatus
+
     lines = []
     duration = f"{scenario.run.duration:g} s ({duration_source(scenario)})"
     if result.status is ExitStatus.TIMEOUT:
@@ -178,7 +185,13 @@ def explanation(scenario: Scenario, result, metrics: dict) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    if args.command == "run" and args.plant is None and args.link == "udp":
+        plant_spawn.spawn_spare()  # the plant's interpreter boots while this one imports and loads (plant_spawn.py)
+    # imported after the spare is on its way: numpy and the rest are most of this process's start-up
     from planner_controller import api
+    from planner_controller.controller import ExitStatus
+    from planner_controller.scenario import ScenarioError, load
+    from protocol.auth import KeyFileError, load_key
 
     try:
         if args.command == "run":
@@ -208,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
                 result = api.fly(scenario, fmu=args.fmu, mode=args.mode, out=args.out, plant=args.plant,
                                  recording=not args.no_recording, view=args.view, progress=True,
                                  figure_format=args.figure_format, dpi=args.dpi, gif=args.gif, key=key,
-                                 link=args.link)
+                                 link=args.link, figures=not args.no_figures)
             except OSError as exc:  # e.g. a run folder that cannot be made
                 print(f"planner_controller: {exc}", file=sys.stderr)
                 return EXIT_BAD_INPUT
@@ -251,3 +264,5 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # before a run folder exists (loading, translating) or after it is written
         print("planner_controller: interrupted by the user", file=sys.stderr)
         return EXIT_INTERRUPTED
+    finally:
+        plant_spawn.discard_spare()  # unused if the run never got to its plant (bad input, say)

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from planner_controller import metrics
+from planner_controller import metrics, plant_spawn
 from planner_controller.controller import ExitStatus, FixedRoute, PlanUpdate, RouteFollower
 from planner_controller.planner_thread import PlannerThread
 from planner_controller.runlog import SESSION_FILE, RunLog, dump_json, new_run_dir, read_trace
@@ -82,7 +82,9 @@ class PlantProcess:
     _lifeline: int | None = field(default=None, repr=False)  # our end of the plant's stdin pipe
 
     def start(self) -> Address:
-        command = [sys.executable, "-m", "plant_fmu", "--fmu", str(self.fmu), "--port", "0", "--mode", self.mode,
+        """Start the plant (the command line's spare interpreter if it has one: plant_spawn.py), hand it its
+        arguments and key over its stdin, and wait for its ready line; returns the address it serves."""
+        command = ["--fmu", str(self.fmu), "--port", "0", "--mode", self.mode,
                    "--idle-timeout", str(self.idle_timeout), "--exit-with-parent"]
         if self.key is not None:
             command.append("--key-stdin")
@@ -90,15 +92,9 @@ class PlantProcess:
             command.append("--single-session")
         for contract, name in self.variables.items():
             command += ["--map", f"{contract}={name}"]
-        their_end, self._lifeline = os.pipe()  # not inheritable: no other child holds the plant's lifeline
-        try:
-            self.proc = subprocess.Popen(command, stdin=their_end, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                         text=True)
-        finally:
-            os.close(their_end)
-        if self.key is not None:
-            with suppress(BrokenPipeError):  # a plant that exited at once: its ready line says why, below
-                os.write(self._lifeline, self.key)  # 32 bytes: a pipe takes them without blocking
+        self.proc, self._lifeline = plant_spawn.take_spare() or plant_spawn.spawn()
+        with suppress(BrokenPipeError):  # a plant that exited at once: its ready line says why, below
+            plant_spawn.hand_over(self._lifeline, command, self.key)
         ready, _, _ = select.select([self.proc.stdout], [], [], PLANT_START_TIMEOUT_S)
         line = self.proc.stdout.readline().strip() if ready else ""
         for stream, tail in ((self.proc.stdout, self._out), (self.proc.stderr, self._err)):
@@ -267,6 +263,7 @@ class FlightRun:
         self.planner_lateness: list[float] = []  # s, realtime planner wake-ups behind their deadline
         self.assigned: set = set()  # coarse cells of every route flown
         self.source = planner  # where events and `finished` come from: the planner, or its realtime thread
+        self.loop_unix_s: list[float] = []  # s, Unix time at which the tick loop began and ended
         plan = planner.start(0.0)
         self.follower = RouteFollower(plan.route(), self.law, scenario.run.dt)
         self._take(plan, 0.0)
@@ -469,6 +466,7 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
             run = FlightRun(scenario, log, hello.session, make_planner(scenario), offset)
             if observer is not None:
                 observer.started(run)
+            run.loop_unix_s.append(time.time())  # what comes before is the run's start-up (bench/startup.py)
             try:
                 if mode == Mode.REALTIME.value:
                     run.realtime(client)
@@ -479,6 +477,8 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
                 status, fault = ExitStatus.PLANT_LOST, str(exc)
             except PlantClosed as exc:
                 status, fault = ExitStatus.PLANT_ERROR, str(exc)
+            finally:
+                run.loop_unix_s.append(time.time())
     except BadInput as exc:
         status, fault = ExitStatus.BAD_INPUT, str(exc)
     except RunError as exc:
@@ -561,6 +561,7 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
         "control_compute_p50_ms": metrics.percentile_ms(run.compute, 50) if run else None,
         "control_compute_p99_ms": metrics.percentile_ms(run.compute, 99) if run else None,
         "link": link_metrics(wire) if wire is not None else None,
+        "loop_unix_s": run.loop_unix_s if run else None,  # [first tick began, last tick ended], Unix time (s)
     }
     if run is not None:
         data.update(run.planner.verification())

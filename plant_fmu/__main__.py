@@ -1,6 +1,6 @@
 """The plant process: `python -m plant_fmu --fmu PATH --port N [--mode lockstep|realtime] [--bind 127.0.0.1]
 [--idle-timeout S] [--spin-s S] [--map CONTRACT=FMU_NAME ...] [--key FILE | --key-stdin] [--exit-with-parent]
-[--single-session]`, and `python -m plant_fmu inspect FMU`.
+[--single-session]`, `python -m plant_fmu --args-stdin`, and `python -m plant_fmu inspect FMU`.
 
 With --port 0 the OS picks a free port. Once bound, the process prints one line
 `plant_fmu: serving <model> (<mode>) on udp://HOST:PORT` to stdout, which is how a parent process learns the
@@ -14,6 +14,12 @@ The link key (protocol.auth): --key FILE reads it from a 0600 file; --key-stdin 
 on stdin, which is how a controller hands the key it generated to the plant it starts: a pipe only the two
 processes hold, never a command line or an environment variable that `ps` or /proc shows to other users.
 Without a key the plant accepts unsigned datagrams from anyone and says so on stderr.
+
+--args-stdin, alone on the command line: the command line comes from stdin instead, as a 4-byte big-endian
+length and a JSON array of strings (before the key, for --key-stdin among them). A controller starts a plant
+this way so that the plant imports fmpy while the controller loads its scenario, which says what to serve
+(planner_controller/plant_spawn.py). If stdin ends before a command line comes, the plant exits 0: its
+controller needed no plant after all.
 
 --exit-with-parent (for a plant started by a controller, stdin a pipe from it): the plant stops when its
 parent dies, whichever way it dies. On Linux the kernel signals it (prctl PR_SET_PDEATHSIG; the handler
@@ -29,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import json
 import logging
 import os
 import select
@@ -47,24 +54,59 @@ from protocol.messages import Mode
 from protocol.transport import DEFAULT_SPIN_S, UdpEndpoint
 
 DEFAULT_FMU = Path(__file__).resolve().parent.parent / "build" / "fmu" / "quadrotor.fmu"
-KEY_STDIN_TIMEOUT_S = 10.0  # s to wait for the key on stdin
+KEY_STDIN_TIMEOUT_S = 10.0  # s to wait for the key on stdin, and for a command line once its length has come
+ARGS_STDIN = "--args-stdin"  # planner_controller.plant_spawn.ARGS_STDIN
+MAX_ARGS_BYTES = 1 << 20  # bytes of a command line read from stdin
 PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
 PARENT_DEATH_SIGNAL = signal.SIGHUP  # what the kernel sends when the parent dies (SIGTERM is for stop())
 _log = logging.getLogger("plant_fmu")
 
 
+def read_stdin(size: int, timeout: float | None) -> tuple[bytes, str]:
+    """`size` bytes from stdin (read exactly: what follows stays for the next read), or the fewer that came
+    before stdin ended or `timeout` s passed (None: no limit), with why they are fewer ("" if they are not)."""
+    fd = sys.stdin.fileno()
+    data = b""
+    deadline = None if timeout is None else time.monotonic() + timeout
+    while len(data) < size:
+        wait = None if deadline is None else max(deadline - time.monotonic(), 0.0)
+        ready, _, _ = select.select([fd], [], [], wait)
+        chunk = os.read(fd, size - len(data)) if ready else None
+        if not chunk:
+            return data, "before the end of stdin" if ready else f"within {timeout:g} s"
+        data += chunk
+    return data, ""
+
+
 def read_key_from_stdin() -> bytes:
     """KEY_SIZE bytes from stdin; KeyFileError if they do not come within KEY_STDIN_TIMEOUT_S or end early."""
-    key = b""
-    deadline = time.monotonic() + KEY_STDIN_TIMEOUT_S
-    while len(key) < KEY_SIZE:
-        ready, _, _ = select.select([sys.stdin.fileno()], [], [], max(deadline - time.monotonic(), 0.0))
-        chunk = os.read(sys.stdin.fileno(), KEY_SIZE - len(key)) if ready else None
-        if not chunk:
-            why = "before the end of stdin" if ready else f"within {KEY_STDIN_TIMEOUT_S:g} s"
-            raise KeyFileError(f"stdin: --key-stdin: expected {KEY_SIZE} key bytes, found {len(key)} {why}")
-        key += chunk
+    key, short = read_stdin(KEY_SIZE, KEY_STDIN_TIMEOUT_S)
+    if short:
+        raise KeyFileError(f"stdin: --key-stdin: expected {KEY_SIZE} key bytes, found {len(key)} {short}")
     return key
+
+
+def read_args_from_stdin() -> list[str] | None:
+    """The command line of --args-stdin (see the module docstring), or None if stdin ends before it starts.
+    ValueError, naming what was expected and found, for anything else than a length and an array of strings."""
+    head, short = read_stdin(4, None)  # the controller may take long to load its scenario: no time limit
+    if not head:
+        return None
+    size = int.from_bytes(head, "big")
+    if short or size > MAX_ARGS_BYTES:
+        raise ValueError(f"stdin: {ARGS_STDIN}: expected a 4-byte length of at most {MAX_ARGS_BYTES}, found "
+                         f"{f'{len(head)} bytes {short}' if short else size}")
+    body, short = read_stdin(size, KEY_STDIN_TIMEOUT_S)
+    if short:
+        raise ValueError(f"stdin: {ARGS_STDIN}: expected {size} bytes of arguments, found {len(body)} {short}")
+    try:
+        args = json.loads(body)
+    except ValueError:  # not UTF-8, or not JSON
+        args = None
+    if not isinstance(args, list) or not all(isinstance(a, str) for a in args) or ARGS_STDIN in args:
+        raise ValueError(f"stdin: {ARGS_STDIN}: expected a JSON array of strings (without {ARGS_STDIN}), found "
+                         f"{body[:60]!r}")
+    return args
 
 
 def exit_with_parent(server: PlantServer) -> None:
@@ -117,6 +159,14 @@ def inspect_main(argv: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv == [ARGS_STDIN]:
+        try:
+            argv = read_args_from_stdin()
+        except ValueError as exc:
+            print(f"plant_fmu: {exc}", file=sys.stderr)
+            return 2
+        if argv is None:
+            return 0
     if argv[:1] == ["inspect"]:
         return inspect_main(argv[1:])
     parser = argparse.ArgumentParser(prog="python -m plant_fmu", description="Serve an FMU over UDP. "

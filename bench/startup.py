@@ -1,0 +1,84 @@
+"""The fixed cost of a `run`: from the process's start to its first tick, and from its last tick to its exit.
+
+Target (issue 15, item 3): at most 0.5 s before the first tick and 0.3 s after the last, for
+`python -m planner_controller run scenarios/routes/comparison.toml`. Each round starts the command as a user
+would (a new interpreter, which starts its own plant process) and takes the time just before it is spawned and
+just after it has exited; the run writes the Unix times at which its tick loop began and ended into
+metrics.json (`loop_unix_s`). Lean: `--no-figures --no-recording`, the run alone; default: with the figures
+and recording.rrd, which are drawn after metrics.json. Beside them, measured in the same rounds: an
+interpreter that does nothing (`python -c pass`), and one that imports numpy and fmpy, the floor of a plant
+process's start-up. Medians over the rounds, with their range.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+SCENARIO = REPO / "scenarios" / "routes" / "comparison.toml"
+ROUNDS = 5
+TARGET_BEFORE_S = 0.5
+TARGET_AFTER_S = 0.3
+LEAN = ("--no-figures", "--no-recording")
+
+
+def interpreter(code: str) -> float:
+    """Wall time (s) of `python -c code`, from just before its spawn to just after its exit."""
+    started = time.time()
+    subprocess.run([sys.executable, "-c", code], check=True)
+    return time.time() - started
+
+
+def run(out: Path, *flags: str) -> tuple[float, float]:
+    """(before the first tick, after the last tick), s, of one `run` of the comparison route into `out`."""
+    command = [sys.executable, "-m", "planner_controller", "run", str(SCENARIO), "--out", str(out), *flags]
+    started = time.time()
+    done = subprocess.run(command, cwd=REPO, capture_output=True, text=True)
+    exited = time.time()
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(command)} exited {done.returncode}: {done.stderr.strip()}")
+    (folder,) = out.iterdir()
+    first, last = json.loads((folder / "metrics.json").read_text())["loop_unix_s"]
+    return first - started, exited - last
+
+
+def row(name: str, samples: list[float], target: float | None = None) -> str:
+    median = statistics.median(samples)
+    text = f"  {name:<44} {median:6.3f} s   ({min(samples):.3f}-{max(samples):.3f})"
+    if target is not None:
+        text += f"   target <= {target:.1f} s: {'meets' if median <= target else 'MISSES'}"
+    return text
+
+
+def main() -> dict[str, float]:
+    figures: dict[str, list[float]] = {name: [] for name in (
+        "python -c pass", "python -c 'import numpy, fmpy'", "lean before", "lean after", "default before",
+        "default after")}
+    for _ in range(ROUNDS):
+        figures["python -c pass"].append(interpreter("pass"))
+        figures["python -c 'import numpy, fmpy'"].append(interpreter("import numpy, fmpy"))
+        for kind, flags in (("lean", LEAN), ("default", ())):
+            with tempfile.TemporaryDirectory() as out:
+                before, after = run(Path(out), *flags)
+            figures[f"{kind} before"].append(before)
+            figures[f"{kind} after"].append(after)
+    print(f"run start-up and shut-down ({SCENARIO.name}, lockstep over UDP, medians of {ROUNDS} rounds):")
+    print(row("floor: python -c pass", figures["python -c pass"]))
+    print(row("floor: python -c 'import numpy, fmpy'", figures["python -c 'import numpy, fmpy'"]))
+    print(row("start to first tick, --no-figures --no-recording", figures["lean before"], TARGET_BEFORE_S))
+    print(row("last tick to exit, --no-figures --no-recording", figures["lean after"], TARGET_AFTER_S))
+    print(row("start to first tick, default", figures["default before"], TARGET_BEFORE_S))
+    print(row("last tick to exit, default (figures, recording)", figures["default after"]))
+    floor = statistics.median(figures["python -c 'import numpy, fmpy'"])
+    print(f"  start-up over the numpy+fmpy floor: {statistics.median(figures['lean before']) / floor:.2f}x")
+    return {name: statistics.median(samples) for name, samples in figures.items()}
+
+
+if __name__ == "__main__":
+    main()
