@@ -187,7 +187,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     if args.command == "run" and args.plant is None and args.link == "udp":
         plant_spawn.spawn_spare()  # the plant's interpreter boots while this one imports and loads (plant_spawn.py)
-    # imported after the spare is on its way: numpy and the rest are most of this process's start-up
+    try:
+        return command(args)
+    except KeyboardInterrupt:  # before a run folder exists (importing, loading, translating) or after it is written
+        print("planner_controller: interrupted by the user", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        plant_spawn.discard_spare()  # unused if the run never got to its plant (bad input, say)
+
+
+def command(args: argparse.Namespace) -> int:
+    """The parsed command, run; its exit code."""
+    # imported after the spare plant is on its way: numpy and the rest are most of this process's start-up
     from planner_controller import api
     from planner_controller.controller import ExitStatus
     from planner_controller.scenario import ScenarioError, load
@@ -261,8 +272,3 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, CapExceeded) as exc:  # CapExceeded: a cap variable that is no number
         print(str(exc), file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:  # before a run folder exists (loading, translating) or after it is written
-        print("planner_controller: interrupted by the user", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    finally:
-        plant_spawn.discard_spare()  # unused if the run never got to its plant (bad input, say)

@@ -304,12 +304,18 @@ def test_ctrl_c_during_a_translation_exits_130_and_ends_the_translating_child(tm
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_limits,
         env={**os.environ, SPOT_SECONDS.variable: str(SAFETY_TIMEOUT_S)})
     children = Path(f"/proc/{controller.pid}/task/{controller.pid}/children")
+
+    def forked() -> list[int]:  # the translating child: the controller's other child is its spare plant
+        pids = [int(pid) for pid in children.read_text().split()]
+        return [pid for pid in pids if b"plant_fmu" not in Path(f"/proc/{pid}/cmdline").read_bytes()]
+
     try:
         deadline = time.monotonic() + SAFETY_TIMEOUT_S
-        while time.monotonic() < deadline and not children.read_text().split():  # wait for the fork
+        while time.monotonic() < deadline and not forked():  # wait for the fork
             assert controller.poll() is None, controller.communicate()
             time.sleep(0.01)  # polling a condition (the child process), not a stand-in for synchronisation
-        child = int(children.read_text().split()[0])
+        (child,) = forked()
+        spares = [int(pid) for pid in children.read_text().split() if int(pid) != child]
         os.kill(controller.pid, signal.SIGINT)
         _, stderr = controller.communicate(timeout=SAFETY_TIMEOUT_S)
     finally:
@@ -319,6 +325,7 @@ def test_ctrl_c_during_a_translation_exits_130_and_ends_the_translating_child(tm
     assert controller.returncode == 130, stderr
     assert stderr.strip().splitlines() == ["planner_controller: interrupted by the user"]
     assert not Path(f"/proc/{child}").exists()  # killed and reaped by the controller before it exited
+    assert not any(Path(f"/proc/{pid}").exists() for pid in spares)  # its spare plant too
     assert not (tmp_path / "runs").exists()
 
 
