@@ -63,9 +63,10 @@ class PlantProcess:
 
     Its stdout and stderr are drained by two threads for as long as it runs (a plant serving a long sweep
     prints a line per session, and a full pipe would stop it); the last lines of each are kept. Its stdin is a
-    pipe that this process holds open: the link `key` goes down it (never on the command line, which any
-    local user can read in /proc), and its end of file when this process dies, however it dies, stops the
-    plant (`--exit-with-parent`; on Linux the kernel's parent-death signal as well).
+    pipe that this process holds open: its arguments and the link `key` go down it (plant_spawn.hand_over; the
+    key never on the command line, which any local user can read in /proc), and its end of file when this
+    process dies, however it dies, stops the plant (`--exit-with-parent`; on Linux the kernel's parent-death
+    signal as well).
     """
 
     fmu: Path
