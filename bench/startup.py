@@ -4,8 +4,8 @@ Target (issue 15, item 3): at most 0.5 s before the first tick and 0.3 s after t
 `python -m planner_controller run scenarios/routes/comparison.toml`. Each round starts the command as a user
 would (a new interpreter, which starts its own plant process) and takes the time just before it is spawned and
 just after it has exited; the run writes the Unix times at which its tick loop began and ended into
-metrics.json (`loop_unix_s`). Lean: `--no-figures --no-recording`, the run alone; default: with the figures
-and recording.rrd, which are drawn after metrics.json. Beside them, measured in the same rounds: an
+metrics.json (`loop_wall_clock_s`). Lean: `--no-figures --no-recording`, the run alone; default: with the
+figures and recording.rrd, which are drawn after metrics.json. Beside them, measured in the same rounds: an
 interpreter that does nothing (`python -c pass`), and one that imports numpy and fmpy, the floor of a plant
 process's start-up. Medians over the rounds, with their range.
 """
@@ -44,7 +44,7 @@ def run(out: Path, *flags: str) -> tuple[float, float]:
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(command)} exited {done.returncode}: {done.stderr.strip()}")
     (folder,) = out.iterdir()
-    first, last = json.loads((folder / "metrics.json").read_text())["loop_unix_s"]
+    first, last = json.loads((folder / "metrics.json").read_text())["loop_wall_clock_s"]
     return first - started, exited - last
 
 

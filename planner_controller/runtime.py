@@ -264,7 +264,7 @@ class FlightRun:
         self.planner_lateness: list[float] = []  # s, realtime planner wake-ups behind their deadline
         self.assigned: set = set()  # coarse cells of every route flown
         self.source = planner  # where events and `finished` come from: the planner, or its realtime thread
-        self.loop_unix_s: list[float] = []  # s, Unix time at which the tick loop began and ended
+        self.loop_wall_clock_s: list[float] = []  # s, Unix time at which the tick loop began and ended
         plan = planner.start(0.0)
         self.follower = RouteFollower(plan.route(), self.law, scenario.run.dt)
         self._take(plan, 0.0)
@@ -467,7 +467,7 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
             run = FlightRun(scenario, log, hello.session, make_planner(scenario), offset)
             if observer is not None:
                 observer.started(run)
-            run.loop_unix_s.append(time.time())  # what comes before is the run's start-up (bench/startup.py)
+            run.loop_wall_clock_s.append(time.time())  # what comes before is the run's start-up (bench/startup.py)
             try:
                 if mode == Mode.REALTIME.value:
                     run.realtime(client)
@@ -479,7 +479,7 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
             except PlantClosed as exc:
                 status, fault = ExitStatus.PLANT_ERROR, str(exc)
             finally:
-                run.loop_unix_s.append(time.time())
+                run.loop_wall_clock_s.append(time.time())
     except BadInput as exc:
         status, fault = ExitStatus.BAD_INPUT, str(exc)
     except RunError as exc:
@@ -562,7 +562,7 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
         "control_compute_p50_ms": metrics.percentile_ms(run.compute, 50) if run else None,
         "control_compute_p99_ms": metrics.percentile_ms(run.compute, 99) if run else None,
         "link": link_metrics(wire) if wire is not None else None,
-        "loop_unix_s": run.loop_unix_s if run else None,  # [first tick began, last tick ended], Unix time (s)
+        "loop_wall_clock_s": run.loop_wall_clock_s if run else None,  # [first tick began, last ended], Unix s
     }
     if run is not None:
         data.update(run.planner.verification())

@@ -71,7 +71,7 @@ def test_a_fixed_route_run_imports_no_mission_stack_and_no_figures_means_no_imag
     assert found["code"] == 0
     (folder,) = out.iterdir()
     images = sorted(p.name for p in folder.iterdir() if p.suffix in IMAGES)
-    first, last = json.loads((folder / "metrics.json").read_text())["loop_unix_s"]
+    first, last = json.loads((folder / "metrics.json").read_text())["loop_wall_clock_s"]
     assert first <= last
     if figures:
         assert images == ["tracking_error.png", "trajectory_3d.png", "trajectory_xy.png"]
