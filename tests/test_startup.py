@@ -14,9 +14,9 @@ import pytest
 from planner_controller import cli, plant_spawn
 
 REPO = Path(__file__).resolve().parent.parent
-# Modules that a fixed route, flown without figures or recording, has no use for.
+# Modules that a fixed route, flown without figures or recording, has no use for (pyarrow it has: the trace).
 HEAVY = ("matplotlib", "spot", "buddy", "networkx", "automata", "dask", "distributed", "scipy.ndimage", "scipy.sparse",
-         "rerun", "pyarrow")
+         "rerun")
 WAIT_S = 120.0  # s, generous bound on a subprocess that must end
 IMAGES = (".png", ".svg", ".pdf", ".gif")
 RUN_AND_LIST = """
