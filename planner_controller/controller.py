@@ -3,19 +3,27 @@
 Each tick: the route's progress index follows the cell of z; v = field(route, z); u_a = law(v, z, r, r');
 then z <- z + v dt (the kinematic model Sigma_k). u_a is held by the plant over [t, t + dt], during which
 z moves with v, so z, r, v and u_a of one tick all belong to the same instant t.
+
+A tick works on plain float triples and allocates no numpy array: for a 3-vector numpy's cost per call is
+several times the arithmetic. The field of the current route position is looked up only when z changes
+cell; the field, the law and Sigma_k each have a per-tick form (`CellField.velocity`,
+`AccelerationLaw.tick_command`, `KinematicModel.tick_step`) that gives their array form's numbers bit for bit.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
+from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from planner_controller.interface import AccelerationLaw
 from planner_controller.kinematic import KinematicModel
-from planner_controller.vector_field import Cell, Route, cell_center, cell_of
+from planner_controller.vector_field import Cell, CellField, Route, Vec3, cell_center, cell_of
 
 FloatArray = NDArray[np.float64]
 
@@ -87,55 +95,70 @@ class FixedRoute:
         return {}
 
 
-@dataclass(frozen=True)
-class Tick:
-    """Everything the controller knew and decided at time t."""
+class Tick(NamedTuple):
+    """Everything the controller knew and decided at time t (immutable; a named tuple, not a frozen
+    dataclass: one is made every tick, and it costs a third as much)."""
 
     t: float  # s
-    z: FloatArray  # m, kinematic model position
-    v: FloatArray  # m/s, kinematic model velocity (the field at z)
-    r: FloatArray  # m, vehicle position
-    r_dot: FloatArray  # m/s, vehicle velocity
-    u_a: FloatArray  # m/s^2, acceleration command (clamped)
+    z: Vec3  # m, kinematic model position
+    v: Vec3  # m/s, kinematic model velocity (the field at z)
+    r: Sequence[float]  # m, vehicle position, as the caller gave it
+    r_dot: Sequence[float]  # m/s, vehicle velocity, as the caller gave it
+    u_a: Vec3  # m/s^2, acceleration command (clamped)
     cell: Cell  # the cell of z
     index: int  # route progress index
 
     @property
     def error(self) -> float:
         """Tracking error |r - z| (m)."""
-        return float(np.linalg.norm(self.r - self.z))
+        return float(np.linalg.norm(np.subtract(self.r, self.z)))
 
 
 class RouteFollower:
     """Flies Sigma_k along a route and turns it into acceleration commands for the plant."""
 
-    def __init__(self, route: Route, law: AccelerationLaw, dt: float, z0: FloatArray | None = None):
-        if not dt > 0.0:
-            raise ValueError(f"dt must be > 0 s, found {dt}")
+    def __init__(self, route: Route, law: AccelerationLaw, dt: float, z0: ArrayLike | None = None):
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt must be a finite number > 0 s, found {dt}")
         self.law = law
         self.dt = dt
         self.route = route
         self.model = KinematicModel(route.v_max)
         self.index = 0
-        self.z = np.array(cell_center(route.cells[0], route.h) if z0 is None else z0, dtype=float)
+        x, y, w = np.asarray(cell_center(route.cells[0], route.h) if z0 is None else z0, dtype=float).tolist()
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(w)):
+            raise ValueError(f"z0 must be three finite numbers (m), found {z0!r}")
+        self._z: Vec3 = (x, y, w)  # m, the model's position
+        self._cell: Cell | None = None  # the cell of z when `_field` was looked up; None: look it up
+        self._field: CellField | None = None  # the field of route position `index`
+
+    @property
+    def z(self) -> FloatArray:
+        """The kinematic model's position (m), as a new array."""
+        return np.array(self._z)
 
     def set_route(self, route: Route) -> None:
         """Follow a new route (from the planner) from where z is now."""
         self.route = route
         self.model = KinematicModel(route.v_max)
-        self.index = route.advance(self.z, 0)
+        self.index = route.advance(self._z, 0)
+        self._cell = None
 
     @property
     def at_goal_cell(self) -> bool:
         """Whether z is in the route's last cell."""
         return self.index == len(self.route) - 1
 
-    def tick(self, t: float, r: FloatArray, r_dot: FloatArray) -> Tick:
-        route = self.route
-        self.index = route.advance(self.z, self.index)
-        z = self.z
-        v = route.field(z, self.index)
-        u_a = self.law.command(v, z, r, r_dot)
-        tick = Tick(t=t, z=z, v=v, r=r, r_dot=r_dot, u_a=u_a, cell=cell_of(z, route.h), index=self.index)
-        self.z = self.model.step(z, v, self.dt)
-        return tick
+    def tick(self, t: float, r: Sequence[float], r_dot: Sequence[float]) -> Tick:
+        """One control step at time t (s) with the vehicle at r (m) moving at r_dot (m/s): floats are the
+        fast form, numpy arrays work too."""
+        z = self._z
+        cell = cell_of(z, self.route.h)
+        if cell != self._cell:  # the same cell gives the same index: Route.advance is idempotent
+            self.index = self.route.advance_to(cell, self.index)
+            self._field = self.route.cell_field(self.index)
+            self._cell = cell
+        v = self._field.velocity(z)
+        u_a = self.law.tick_command(v, z, r, r_dot)
+        self._z = self.model.tick_step(z, v, self.dt)
+        return Tick(t, z, v, r, r_dot, u_a, cell, self.index)

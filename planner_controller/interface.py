@@ -29,17 +29,23 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from planner_controller.vector_field import Vec3
+
 FloatArray = NDArray[np.float64]
 
 DEFAULT_ALPHA = 0.185  # dimensionless, the thesis-implied value; see the module docstring
 DEFAULT_K = 1.0  # 1/s, time scale of the interface (the thesis has k = 1)
 DEFAULT_U_MAX = 4.0  # m/s^2, acceleration limit of MATH.md
+# Relative margin on |u|^2 <= u_max^2 below which a float sum of squares decides "no clamp" alone: numpy's dot
+# (BLAS, with fused multiply-adds) and the float sum differ by a few ulps, far less than this.
+_CLAMP_MARGIN = 1e-9
 
 
 class InterfaceError(ValueError):
@@ -60,6 +66,18 @@ def clamp_norm(u: ArrayLike, u_max: float) -> FloatArray:
     if norm > u_max:
         return u * (u_max / norm)
     return u
+
+
+def clamp_norm3(x: float, y: float, z: float, u_max: float) -> Vec3:
+    """clamp_norm for one vector given as three floats, returned as three floats, bit for bit the same.
+
+    Below the clamp (by _CLAMP_MARGIN) the vector is returned as it is, with no array; near or above it the
+    norm is clamp_norm's own, so that the scaled vector has its rounding.
+    """
+    if x * x + y * y + z * z <= (1.0 - _CLAMP_MARGIN) * (u_max * u_max):
+        return (x, y, z)
+    u = clamp_norm((x, y, z), u_max)
+    return (float(u[0]), float(u[1]), float(u[2]))
 
 
 def tracking_bound(k: float, v_max: float) -> float:
@@ -186,6 +204,16 @@ class AccelerationLaw(ABC):
         """u_a (m/s^2) with |u_a| <= u_max, direction kept."""
         return clamp_norm(self.raw_command(v, z, r, r_dot), self.u_max)
 
+    def tick_command(self, v: Sequence[float], z: Sequence[float], r: Sequence[float],
+                     r_dot: Sequence[float]) -> Vec3:
+        """`command` for one tick, each vector three floats: what the 200 Hz loop calls.
+
+        A law overrides it with float arithmetic that gives command()'s numbers bit for bit (no array per
+        tick); this default goes through command().
+        """
+        u = self.command(v, z, r, r_dot)
+        return (float(u[0]), float(u[1]), float(u[2]))
+
 
 @dataclass(frozen=True)
 class AsrInterface(AccelerationLaw):
@@ -209,6 +237,15 @@ class AsrInterface(AccelerationLaw):
     def raw_command(self, v: ArrayLike, z: ArrayLike, r: ArrayLike, r_dot: ArrayLike) -> FloatArray:
         v, z, r, r_dot = (np.asarray(x, dtype=float) for x in (v, z, r, r_dot))
         return (0.5 * self.k) * v - self.position_gain * (r - z) - self.k * r_dot
+
+    def tick_command(self, v: Sequence[float], z: Sequence[float], r: Sequence[float],
+                     r_dot: Sequence[float]) -> Vec3:
+        """raw_command's formula per axis in floats, then clamp_norm3: command()'s numbers, no array."""
+        (vx, vy, vz), (zx, zy, zz), (rx, ry, rz), (wx, wy, wz) = v, z, r, r_dot
+        k = self.k
+        half_k, gain = 0.5 * k, self.position_gain
+        return clamp_norm3(half_k * vx - gain * (rx - zx) - k * wx, half_k * vy - gain * (ry - zy) - k * wy,
+                           half_k * vz - gain * (rz - zz) - k * wz, self.u_max)
 
     def tracking_bound(self, v_max: float) -> float:
         """2 v_max / k (m)."""
@@ -245,3 +282,11 @@ class PdController(AccelerationLaw):
     def raw_command(self, v: ArrayLike, z: ArrayLike, r: ArrayLike, r_dot: ArrayLike) -> FloatArray:
         v, z, r, r_dot = (np.asarray(x, dtype=float) for x in (v, z, r, r_dot))
         return self.kp * (z - r) + self.kd * (v - r_dot)
+
+    def tick_command(self, v: Sequence[float], z: Sequence[float], r: Sequence[float],
+                     r_dot: Sequence[float]) -> Vec3:
+        """raw_command's formula per axis in floats, then clamp_norm3: command()'s numbers, no array."""
+        (vx, vy, vz), (zx, zy, zz), (rx, ry, rz), (wx, wy, wz) = v, z, r, r_dot
+        kp, kd, kp_z, kd_z = self.kp_xy, self.kd_xy, self.kp_z, self.kd_z
+        return clamp_norm3(kp * (zx - rx) + kd * (vx - wx), kp * (zy - ry) + kd * (vy - wy),
+                           kp_z * (zz - rz) + kd_z * (vz - wz), self.u_max)

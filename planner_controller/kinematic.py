@@ -10,12 +10,13 @@ constant v the explicit Euler step z + v*dt is the exact solution of z' = v, not
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from planner_controller.vector_field import Route
+from planner_controller.vector_field import Route, Vec3
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -56,10 +57,18 @@ class KinematicModel:
     def step(self, z: ArrayLike, v: ArrayLike, dt: float) -> FloatArray:
         """Position (m) after dt (s) at velocity v (m/s); raises SpeedLimitError if |v| > v_max."""
         v = np.asarray(v, dtype=float)
-        speed = math.sqrt(float(v @ v))
+        self._check_speed(math.sqrt(float(v @ v)))
+        return step(z, v, dt)
+
+    def tick_step(self, z: Sequence[float], v: Sequence[float], dt: float) -> Vec3:
+        """`step` for one tick, each vector three floats, and dt (s) already checked: z + v dt, no array."""
+        (zx, zy, zz), (vx, vy, vz) = z, v
+        self._check_speed(math.sqrt(vx * vx + vy * vy + vz * vz))
+        return (zx + vx * dt, zy + vy * dt, zz + vz * dt)
+
+    def _check_speed(self, speed: float) -> None:
         if not speed <= self.v_max * (1.0 + _SPEED_RTOL):
             raise SpeedLimitError(f"|v| = {speed:.9g} m/s exceeds v_max = {self.v_max:.9g} m/s")
-        return step(z, v, dt)
 
 
 @dataclass(frozen=True)

@@ -251,6 +251,7 @@ class FlightRun:
                  offset: tuple[float, float, float] = (0.0, 0.0, 0.0)):
         self.scenario = scenario
         self.offset = np.array(offset)  # m, world minus FMU frame (contract.frame_offset): world = STATE pos + offset
+        self._offset = tuple(float(x) for x in offset)  # m, the same as floats, for `world`
         self.log = log
         self.session = session
         self.planner = planner
@@ -292,9 +293,14 @@ class FlightRun:
         for event in self.source.events():
             self.log.event(event.pop("t", t), event.pop("event"), **event)
 
+    def world(self, pos: tuple[float, float, float]) -> tuple[float, float, float]:
+        """A STATE's position (m, FMU frame) in the world frame, as floats (no array per tick)."""
+        (ox, oy, oz), (x, y, z) = self._offset, pos
+        return (ox + x, oy + y, oz + z)
+
     def check(self, state: State) -> ExitStatus:
         """Why the run must stop after this tick, if it must (checked before anything else each tick)."""
-        if collides(self.scenario.environment, self.offset + state.pos):
+        if collides(self.scenario.environment, self.world(state.pos)):
             return ExitStatus.COLLISION
         if self.source.finished:
             return ExitStatus.GOAL
@@ -330,7 +336,7 @@ class FlightRun:
             sent, received = client.exchanged  # the bytes in hand, logged as they are
             self.log.datagram(sent)
             self.log.datagram(received)
-            r, r_dot, att = self.offset + state.pos, np.array(state.vel), state.att
+            r, r_dot, att = self.world(state.pos), state.vel, state.att
             k += 1
             self.sim_time = k * dt
             self.status = self.check(state)

@@ -16,6 +16,11 @@ Outside its cell a field is evaluated at the projection of z onto the closed cel
 2(z_j - c_j)/h is clipped to [-1, 1]). Inside the cell this changes nothing; outside it keeps |f| <= v_max
 and keeps pulling z back toward the cell's centre line, so a point that is momentarily off its cell (a new
 route, a rounding at a facet) never gets an out-of-bounds velocity.
+
+Two forms of the same formula: `exit_field` and `hover_field` take numpy arrays of points, (3,) or (n, 3);
+a `Route` keeps one `CellField` of plain floats per position, which the 200 Hz tick evaluates at one point
+without allocating an array (numpy's per-call cost is several times the arithmetic of a 3-vector). Both
+do the same IEEE operations in the same order, so they give the same numbers, bit for bit.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 Cell = tuple[int, int, int]
+Vec3 = tuple[float, float, float]  # a world-frame 3-vector as plain floats (the 200 Hz tick's form)
 FloatArray = NDArray[np.float64]
 
 _SQRT3 = math.sqrt(3.0)
@@ -143,6 +149,31 @@ def _affine_cell_field(z: ArrayLike, centre: FloatArray, gain: FloatArray, bias:
     return bias - gain * offset
 
 
+def _clip_unit(x: float) -> float:
+    """x clipped to [-1, 1] as np.clip does (NaN stays NaN)."""
+    return -1.0 if x < -1.0 else 1.0 if x > 1.0 else x
+
+
+class CellField(NamedTuple):
+    """The field of one route position in plain floats: f_j = bias_j - gain_j clip(2 (z_j - c_j) / h, -1, 1).
+
+    The form `_affine_cell_field` evaluates with numpy, for one point and without an array: what the 200 Hz
+    tick calls (see the module docstring).
+    """
+
+    centre: Vec3  # m, c
+    gain: Vec3  # m/s
+    bias: Vec3  # m/s
+    scale: float  # 1/m, 2 / h
+
+    def velocity(self, z: Sequence[float]) -> Vec3:
+        """Velocity (m/s) at one point z (m)."""
+        (cx, cy, cz), (gx, gy, gz), (bx, by, bz), scale = self
+        x, y, w = z
+        return (bx - gx * _clip_unit((x - cx) * scale), by - gy * _clip_unit((y - cy) * scale),
+                bz - gz * _clip_unit((w - cz) * scale))
+
+
 def exit_field(
     z: ArrayLike,
     cell: Sequence[int],
@@ -178,6 +209,11 @@ def hover_field(z: ArrayLike, cell: Sequence[int], h: float, v_max: float) -> Fl
     v_max = _check_positive("v_max", v_max)
     gain, bias = _hover_terms(v_max)
     return _affine_cell_field(z, cell_center(cell, h), gain, bias, h)
+
+
+def _vec3(values: ArrayLike) -> Vec3:
+    x, y, z = np.asarray(values, dtype=float).tolist()
+    return (x, y, z)
 
 
 def _as_cell(position: int, cell: object) -> Cell:
@@ -235,6 +271,7 @@ class Route:
     _centres: FloatArray = field(init=False, repr=False, compare=False)  # m, (n, 3)
     _gains: FloatArray = field(init=False, repr=False, compare=False)  # m/s, (n, 3)
     _biases: FloatArray = field(init=False, repr=False, compare=False)  # m/s, (n, 3)
+    _fields: tuple[CellField, ...] = field(init=False, repr=False, compare=False)  # the same, one per position
     _visits: dict[Cell, tuple[int, ...]] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -248,10 +285,14 @@ class Route:
         object.__setattr__(self, "cells", cells)
         object.__setattr__(self, "v_max", v_max)
         object.__setattr__(self, "h", h)
+        centres = (np.asarray(cells, dtype=float) + 0.5) * h
+        gains, biases = np.array([gain for gain, _ in terms]), np.array([bias for _, bias in terms])
         object.__setattr__(self, "facets", facets)
-        object.__setattr__(self, "_centres", (np.asarray(cells, dtype=float) + 0.5) * h)
-        object.__setattr__(self, "_gains", np.array([gain for gain, _ in terms]))
-        object.__setattr__(self, "_biases", np.array([bias for _, bias in terms]))
+        object.__setattr__(self, "_centres", centres)
+        object.__setattr__(self, "_gains", gains)
+        object.__setattr__(self, "_biases", biases)
+        object.__setattr__(self, "_fields", tuple(CellField(_vec3(c), _vec3(g), _vec3(b), 2.0 / h)
+                                                  for c, g, b in zip(centres, gains, biases, strict=True)))
         object.__setattr__(self, "_visits", {cell: tuple(at) for cell, at in visits.items()})
 
     def __len__(self) -> int:
@@ -272,16 +313,28 @@ class Route:
         If z's cell is not on the route at or after `index`, the index is kept (see the class docstring).
         """
         self._check_index(index)
-        positions = self._visits.get(cell_of(z, self.h))
+        return self.advance_to(cell_of(z, self.h), index)
+
+    def advance_to(self, cell: Cell, index: int) -> int:
+        """`advance` for a z (m) in `cell`, with `index` a valid position (the tick's form: no checks)."""
+        positions = self._visits.get(cell)
         if positions is None:
             return index
         at = bisect_left(positions, index)
         return positions[at] if at < len(positions) else index
 
     def field(self, z: ArrayLike, index: int) -> FloatArray:
-        """Velocity (m/s) at z (m) of the field of route position `index` (exit, or hover at the end)."""
+        """Velocity (m/s) at z (m) of the field of route position `index` (exit, or hover at the end).
+
+        z may be one point (3,) or an array of points (n, 3); `cell_field` is the same field for one point
+        in floats."""
         self._check_index(index)
         return _affine_cell_field(z, self._centres[index], self._gains[index], self._biases[index], self.h)
+
+    def cell_field(self, index: int) -> CellField:
+        """The field of route position `index` in plain floats (`CellField`), for the 200 Hz tick."""
+        self._check_index(index)
+        return self._fields[index]
 
     def field_at(self, z: ArrayLike) -> FloatArray:
         """Velocity (m/s) at z (m) of the field of the first route position whose cell holds z.

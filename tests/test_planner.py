@@ -93,7 +93,8 @@ def fly(env: Environment, mission: MissionSpec, start, v_max: float, v_slow: flo
         if vehicle == "perfect":
             r = follower.z.copy()
         else:  # the double integrator r'' = u_a, exact for u_a held over the tick
-            r, r_dot = r + r_dot * DT + 0.5 * tick.u_a * DT**2, r_dot + tick.u_a * DT
+            u_a = np.array(tick.u_a)
+            r, r_dot = r + r_dot * DT + 0.5 * u_a * DT**2, r_dot + u_a * DT
     flight.t_end = t
     return flight
 
