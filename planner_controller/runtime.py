@@ -252,6 +252,7 @@ class FlightRun:
         self.scenario = scenario
         self.offset = np.array(offset)  # m, world minus FMU frame (contract.frame_offset): world = STATE pos + offset
         self._offset = tuple(float(x) for x in offset)  # m, the same as floats, for `world`
+        self._clear_cell: Cell | None = None  # the vehicle's last coarse cell: in the grid, free, not fine
         self.log = log
         self.session = session
         self.planner = planner
@@ -300,8 +301,13 @@ class FlightRun:
 
     def check(self, state: State) -> ExitStatus:
         """Why the run must stop after this tick, if it must (checked before anything else each tick)."""
-        if collides(self.scenario.environment, self.world(state.pos)):
-            return ExitStatus.COLLISION
+        env, pos = self.scenario.environment, self.world(state.pos)
+        cell = cell_of(pos, env.cell_size)
+        if cell != self._clear_cell:  # the environment is fixed: a clear coarse cell stays clear
+            if collides(env, pos):
+                return ExitStatus.COLLISION
+            if env.fine_region(cell) is None:
+                self._clear_cell = cell
         if self.source.finished:
             return ExitStatus.GOAL
         if self.sim_time >= self.scenario.run.duration - 1e-9:
@@ -319,8 +325,7 @@ class FlightRun:
         if tick.cell != self.last_cell:
             self.log.event(t, "enter_cell", cell=tick.cell, index=tick.index)
             self.last_cell = tick.cell
-        u = tick.u_a
-        return Command(self.session, k, t, (float(u[0]), float(u[1]), float(u[2])), self.scenario.vehicle.yaw)
+        return Command(self.session, k, t, tick.u_a, self.scenario.vehicle.yaw)
 
     def initial(self) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float]]:
         r = np.array(cell_center(self.scenario.vehicle.start, self.scenario.environment.cell_size))
