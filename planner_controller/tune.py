@@ -308,7 +308,7 @@ def fly_route(law: AccelerationLaw, task: RouteTask, v_max: float, stepper: Step
     planner = FixedRoute(task.cells, task.h, v_max, task.hold)
     follower = RouteFollower(Route(task.cells, v_max, task.h), law, task.dt)
     pos, vel = stepper.reset(tuple(follower.z))
-    r, r_dot = np.array(pos, dtype=float), np.array(vel, dtype=float)
+    r, r_dot = pos, vel  # the tick takes them as they come (floats), as the lockstep loop does
     for k in range(task.ticks(v_max)):
         t = k * task.dt
         if k % PLANNER_PERIOD_TICKS == 0 and k > 0:
@@ -319,7 +319,7 @@ def fly_route(law: AccelerationLaw, task: RouteTask, v_max: float, stepper: Step
         pos, vel = stepper.step(t, task.dt, tick.u_a)
         if not (math.isfinite(pos[0]) and math.isfinite(pos[1]) and math.isfinite(pos[2])):
             return FlightOutcome.DIVERGED
-        r, r_dot = np.array(pos, dtype=float), np.array(vel, dtype=float)
+        r, r_dot = pos, vel
         if not clear_of_unassigned(pos, assigned, task.h, task.search.margin):
             return FlightOutcome.LEFT_CELLS
     return FlightOutcome.TIMEOUT
