@@ -33,6 +33,8 @@ TUNE_ARGS += $(if $(MAX_EVALS),--max-evals $(MAX_EVALS))
 SWEEP_ARGS = $(foreach setting,$(SET),--set $(setting)) $(if $(SCHEDULER),--scheduler $(SCHEDULER))
 SWEEP_ARGS += $(if $(WORKERS),--workers $(WORKERS)) $(if $(UNTIL),--until-unsafe $(UNTIL))
 SWEEP_ARGS += $(if $(filter command line environment,$(origin OUT)),--out $(OUT))
+# experiments and sweep: LINK=udp flies every run against plant processes (default: inproc, the FMU in the worker)
+LINK_ARG = $(if $(LINK),--link $(LINK))
 
 .PHONY: install fmu plant controller run replay experiments tune sweep test lint bench clean key
 
@@ -68,7 +70,7 @@ replay: install
 
 # the thesis's chapter-6 experiments, ours beside them: runs/experiments-<UTC stamp>/report.md (QUICK=1: reduced)
 experiments: install
-	$(PY) -m planner_controller experiments $(if $(QUICK),--quick)
+	$(PY) -m planner_controller experiments $(if $(QUICK),--quick) $(LINK_ARG)
 
 # tune the gains on the FMU: runs/tune-<controller>-<objective>-<UTC stamp>/ with gains.toml and report.md
 tune: install
@@ -78,7 +80,7 @@ tune: install
 # a scenario over the product of overrides, on Dask (a local cluster, or SCHEDULER's): table, figure, resumable
 sweep: install
 	@test -n "$(SET)" || { echo 'make sweep: set SET="KEY=VALUES ...", e.g. SET="vehicle.v_max=0.4:1.6:0.2"'; exit 2; }
-	$(PY) -m planner_controller sweep $(SCENARIO) $(SWEEP_ARGS)
+	$(PY) -m planner_controller sweep $(SCENARIO) $(SWEEP_ARGS) $(LINK_ARG)
 
 test: install
 	$(PY) -m pytest -q

@@ -1,6 +1,7 @@
 """Run every benchmark in turn."""
 
 from bench import (
+    experiments,
     fmu_step,
     inproc_link,
     input_limits,
@@ -30,3 +31,4 @@ if __name__ == "__main__":
     inproc_link.main()
     random_worlds.main([])
     sweep.main()
+    experiments.main([])

@@ -340,15 +340,16 @@ def tune_gains(controller: str, objective: str = "ramp",
 
 def run_sweep(scenario: str | Path, settings: Sequence[str] | Mapping[str, Sequence[Any]], *,
           out: str | Path | None = None, workers: int | None = None, scheduler: str | None = None,
-          until_unsafe: str | None = None) -> SweepResult:
+          until_unsafe: str | None = None, link: str = "inproc") -> SweepResult:
     """Fly the product grid of `settings` over a scenario file on the Dask engine, as `sweep` on the command
     line does, and return where its table went (`.parquet`, `.csv`, `.figure`, `.folder`).
 
     settings: "KEY=VALUES" strings as `--set` takes them ("vehicle.v_max=0.4:1.6:0.2", "controller.kind=asr,pd"),
     or a mapping from a dotted key to its values. scheduler: "tcp://HOST:PORT" of a running Dask scheduler
     (default: a local cluster of `workers` processes). until_unsafe: the swept key whose series stops at its
-    first unsafe run. A rerun into the same `out` flies only the missing runs. Raises sweep.SweepInputError
-    (a ValueError, one line) for a bad setting.
+    first unsafe run. link: "inproc" (each worker steps the FMU in its own process) or "udp" (a plant process
+    per FMU and worker). A rerun into the same `out` flies only the missing runs. Raises sweep.SweepInputError
+    (a ValueError, one line) for a bad setting or link.
     """
     from planner_controller import sweep as sweeping
 
@@ -358,4 +359,4 @@ def run_sweep(scenario: str | Path, settings: Sequence[str] | Mapping[str, Seque
         texts = list(settings)
     parsed = [sweeping.parse_setting(text) for text in texts]
     return sweeping.run_sweep(Path(scenario), parsed, Path(out) if out is not None else None, workers, scheduler,
-                              until_unsafe)
+                              until_unsafe, link=link)

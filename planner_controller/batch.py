@@ -1,8 +1,9 @@
 """Many lockstep runs on the engine (engine.py, Dask): the jobs and studies of the `experiments` command.
 
-A `Job` is one run (a scenario file flown at a speed with a controller, on an FMU); `run_job` flies it
-against a worker's plant of its FMU. A `Study` is a group of jobs that asks for them in batches (all at
-once, or one after another as in a sweep that stops at its first unsafe speed, `until_unsafe`). The
+A `Job` is one run (a scenario file flown at a speed with a controller, on an FMU, over a link); `run_job`
+flies it on a worker (engine.fly: in the worker's process, or against the worker's plant process of its FMU).
+A `Study` is a group of jobs that asks for them in batches (all at once, or one after another as in a sweep
+that stops at its first unsafe speed, `until_unsafe`). The
 `Runner` hands the studies' jobs to the engine, flies each distinct run once (sequential sweeps first,
 since their next run waits on the last one, then the longest runs), and moves the progress bar, whose total
 is fixed when the runs start (`Tally`).
@@ -22,7 +23,7 @@ from distributed import Future, wait
 from tqdm import tqdm
 
 from planner_controller import bars
-from planner_controller.engine import LOCKSTEP, Engine, WorkerPlants, borrowed_plants, fly
+from planner_controller.engine import BATCH_LINK, LOCKSTEP, Engine, fly
 from planner_controller.scenario import ControllerSpec, Scenario, load
 
 RESULT_TIMEOUT_S = 0.5  # s between checks on the tuning while waiting for a result
@@ -57,6 +58,7 @@ class Job:
     duration: float  # s, simulated time limit
     figures: bool  # write the run's own PNGs
     cost: float  # s, expected simulated time (the scheduler starts long runs first)
+    link: str = BATCH_LINK  # engine.LINKS: how the run reaches its plant (not in `key`: both fly the same run)
 
     @property
     def key(self) -> tuple:
@@ -100,21 +102,15 @@ def scenario_for(job: Job) -> Scenario:
         controller=job.controller, run=dataclasses.replace(base.run, duration=job.duration, mode=LOCKSTEP))
 
 
-def run_job(job: Job, plants: WorkerPlants) -> Outcome:
-    """Fly one job against this worker's plant for its FMU."""
+def run_job(job: Job) -> Outcome:
+    """The engine's task: fly one job on the worker it runs on, over the job's link."""
     try:
-        result = fly(scenario_for(job), job.out, job.fmu, job.figures, plants)
+        result = fly(scenario_for(job), job.out, job.fmu, job.figures, job.link)
     except Exception as exc:  # one broken run must not end a batch of hundreds: the report shows its message
         return Outcome(job, None, "error", None, f"{type(exc).__name__}: {exc}".splitlines()[0], False, None)
     m = result.metrics
     return Outcome(job, result.folder, result.status.value, result.fault, None, bool(m["completed"]),
                    m.get("left_assigned_cells"))
-
-
-def run_on_worker(job: Job) -> Outcome:
-    """The engine's task: `run_job` with the plants of the worker it runs on."""
-    with borrowed_plants() as plants:
-        return run_job(job, plants)
 
 
 # ---- studies and the runner --------------------------------------------------------------------------------
@@ -275,7 +271,7 @@ class Runner:
                     if job.key not in self._known:
                         self._known.add(job.key)
                         priority = job.cost + (SEQUENTIAL_PRIORITY if study.sequential else 0.0)
-                        future = self.engine.submit(run_on_worker, job, key=task_key(job), priority=priority)
+                        future = self.engine.submit(run_job, job, key=task_key(job), priority=priority)
                         self.running[future] = job
                 if all(job.key in self.outcomes for job in study.batch):
                     study.advance([self.outcomes[job.key] for job in study.batch])

@@ -80,7 +80,10 @@ def parser() -> argparse.ArgumentParser:
     experiments = sub.add_parser("experiments", help="the thesis's chapter-6 experiments and ours: report.md")
     experiments.add_argument("--quick", action="store_true", help="a reduced grid (2 speeds, 2 routes)")
     experiments.add_argument("--out", type=Path, help="its folder (default: runs/experiments-<UTC stamp>/)")
-    experiments.add_argument("--workers", type=int, default=2, help="worker processes, one plant each (2)")
+    experiments.add_argument("--workers", type=int, default=2, help="worker processes (2)")
+    experiments.add_argument("--link", choices=["inproc", "udp"], default="inproc",
+                             help="inproc: each worker steps the FMU in its own process (default); udp: a plant "
+                                  "process per FMU and worker")
     sub.add_parser("limits", help="the ranges of the scenario's numbers and the caps on a mission's automata")
     export = sub.add_parser("export", help="a run folder's trace and message log as CSV files, beside them")
     export.add_argument("run_dir", type=Path, help="the run folder (runs/<scenario>-<stamp>)")
@@ -97,6 +100,9 @@ def parser() -> argparse.ArgumentParser:
     sweep.add_argument("--until-unsafe", metavar="KEY", help="stop each series of KEY's values at its first unsafe "
                        "run")
     sweep.add_argument("--figures", action="store_true", help="each run writes its own PNGs")
+    sweep.add_argument("--link", choices=["inproc", "udp"], default="inproc",
+                       help="inproc: each worker steps the FMU in its own process (default); udp: a plant process "
+                            "per FMU and worker")
     return p
 
 

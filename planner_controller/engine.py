@@ -9,8 +9,13 @@ waits on a higher one), and a task that was running on a worker that died is run
 Each worker owns its plant processes (`WorkerPlants`: one per FMU, reused across the worker's lockstep runs,
 as a plant process is stateless between sessions). The `Plants` worker plugin makes them when the worker
 starts and stops them when it stops; a task borrows a set with `borrowed_plants()` (a worker running
-several tasks at once, `dask worker --nthreads N`, lends each its own set). `fly` is one lockstep run
-against the borrowed plant of its FMU, shared by the `experiments` jobs (batch.py) and the `sweep` points.
+several tasks at once, `dask worker --nthreads N`, lends each its own set). `fly` is one lockstep run, shared
+by the `experiments` jobs (batch.py) and the `sweep` points, over one of two links (`LINKS`): "udp", against
+the borrowed plant process of its FMU, or "inproc" (`BATCH_LINK`, the batch default), the FMU stepped in the
+worker's own process (planner_controller/inproc.py), where no plant process is started at all. Both links fly
+the same run and write the same trace (tests/test_batch_links.py); in process a tick skips the socket round
+trip and the codec (`python -m bench.experiments`). A worker's plants are started on a run's first request,
+so a batch flown in process never starts one.
 """
 
 from __future__ import annotations
@@ -38,6 +43,8 @@ PLUGIN_NAME = "planner_controller-plants"
 MAX_LOCAL_WORKERS = 256  # processes of a local cluster, each with its plants: more would exhaust the machine
 CONNECT_TIMEOUT_S = 10.0  # s to reach a scheduler given with --scheduler
 FAULTS = (ExitStatus.PLANT_LOST, ExitStatus.PLANT_ERROR)  # the plant of such a run is replaced
+LINKS = runtime.LINKS  # how a batch run reaches its plant: a worker's plant process, or in the worker's process
+BATCH_LINK = "inproc"  # the link of `experiments` and `sweep` unless told otherwise (`run` keeps UDP)
 
 
 class EngineError(RuntimeError):
@@ -93,14 +100,21 @@ class WorkerPlants:
             self.discard(fmu)
 
 
-def fly(scenario: Scenario, out: Path, fmu: Path, figures: bool, plants: WorkerPlants) -> runtime.RunResult:
-    """One lockstep run of `scenario` into `out`, against the plant of `fmu` (replaced after a fault)."""
-    address = plants.address(fmu)
-    result = runtime.run_route(scenario, out, mode=LOCKSTEP, plant=address, figures=figures, key=plants.key(fmu))
-    if result.status in FAULTS:
-        plants.discard(fmu)
-    else:
-        plants.used(fmu)
+def fly(scenario: Scenario, out: Path, fmu: Path, figures: bool, link: str = BATCH_LINK) -> runtime.RunResult:
+    """One lockstep run of `scenario` into `out` on `fmu`, in a task on a worker: in this process (link
+    "inproc"), or against this worker's plant process of `fmu` (link "udp"; replaced after a fault)."""
+    if link not in LINKS:
+        raise EngineInputError(f"--link: expected one of {', '.join(LINKS)}, found {link!r}")
+    if link == "inproc":
+        return runtime.run_route(scenario, out, mode=LOCKSTEP, fmu=fmu, figures=figures, link=link)
+    with borrowed_plants() as plants:
+        address = plants.address(fmu)
+        result = runtime.run_route(scenario, out, mode=LOCKSTEP, plant=address, figures=figures,
+                                   key=plants.key(fmu))
+        if result.status in FAULTS:
+            plants.discard(fmu)
+        else:
+            plants.used(fmu)
     return result
 
 

@@ -9,7 +9,8 @@
   the defaults and with the gains of the tuning command; the bound as a theorem on the double-integrator FMU.
 
 Every run is a lockstep run with its own run folder under one experiments folder. The runs are spread over
-worker processes; each worker keeps one plant process per FMU and reuses it for all its runs. Once every run
+worker processes, each of which steps the FMU in its own process (`--link inproc`, the default) or keeps one
+plant process per FMU and reuses it for all its runs (`--link udp`); both links fly the same runs. Once every run
 is done, `collect` reads every number back from the run folders into results.json, `report_figures` draws the
 figures and `report` writes report.md. The jobs and studies are in batch.py, the engine (Dask) in engine.py.
 
@@ -45,7 +46,7 @@ from planner_controller.batch import (
     all_at_once,
     until_unsafe,
 )
-from planner_controller.engine import Engine, EngineInputError
+from planner_controller.engine import BATCH_LINK, LINKS, Engine, EngineInputError
 from planner_controller.laws import THESIS_LAWS, law_class
 from planner_controller.runlog import new_run_dir
 from planner_controller.scenario import REPO_ROOT, ControllerSpec, Scenario, ScenarioError, load
@@ -187,10 +188,11 @@ def given_gains(gains: Mapping[str, Path], folder: Path) -> dict[str, Tuned]:
 class Plan:
     """Builds the jobs of every experiment, and knows their scenarios."""
 
-    def __init__(self, folder: Path, config: ExperimentConfig, fmus: Mapping[str, Path]):
+    def __init__(self, folder: Path, config: ExperimentConfig, fmus: Mapping[str, Path], link: str = BATCH_LINK):
         self.folder = folder
         self.config = config
         self.fmus = fmus
+        self.link = link  # engine.LINKS: how every job reaches its plant
         self._loaded: dict[Path, Scenario] = {}
 
     def scenario(self, path: Path) -> Scenario:
@@ -207,7 +209,7 @@ class Plan:
         flight = len(s.route) * s.environment.cell_size / (DEFAULT_GAINS.exit_ratio * v_max)
         name = f"{s.name}-{controller.kind}{tag}-v{v_max:g}-k{controller.params['k']:g}"
         return Job(path, name, self.folder / out, self.fmus[fmu], v_max, controller,
-                   round(flight + MARGIN_S, 3), figures, flight)
+                   round(flight + MARGIN_S, 3), figures, flight, self.link)
 
     def mission_job(self, path: Path, out: str, kind: str | None = None, v_max: float | None = None) -> Job:
         """A scenario flown as its file says, except for the controller kind, v_max and the quick cap."""
@@ -217,7 +219,7 @@ class Plan:
         cap = self.config.mission_duration
         duration = s.run.duration if cap is None else min(cap, s.run.duration)
         return Job(path, f"{s.name}-{controller.kind}-v{speed:g}", self.folder / out, self.fmus["quadrotor"],
-                   speed, controller, duration, True, duration)
+                   speed, controller, duration, True, duration, self.link)
 
     def asr(self, path: Path, **changes: Any) -> ControllerSpec:
         """The scenario's controller section as the ASR interface, with `changes` (e.g. k)."""
@@ -341,12 +343,16 @@ class ExperimentResult:
 
 
 def run_experiments(out: Path | None = None, config: ExperimentConfig = FULL, workers: int = 2,
-                    gains: Mapping[str, Path] | None = None, stream: TextIO = sys.stderr) -> ExperimentResult:
-    """Run every experiment and write the report; `gains` (kind -> gains file) replaces the tuning command."""
+                    gains: Mapping[str, Path] | None = None, stream: TextIO = sys.stderr,
+                    link: str = BATCH_LINK) -> ExperimentResult:
+    """Run every experiment and write the report; `gains` (kind -> gains file) replaces the tuning command;
+    `link` (engine.LINKS): how the runs reach their plants."""
+    if link not in LINKS:
+        raise ExperimentInputError(f"--link: expected one of {', '.join(LINKS)}, found {link!r}")
     folder = experiment_folder(out)
     started = time.monotonic()
     fmus = {name: build.build(name) for name in build.MODELS}
-    plan = Plan(folder, config, fmus)
+    plan = Plan(folder, config, fmus, link)
     studies = {**e1_studies(plan), "E2": e2_study(plan), "E3": e3_study(plan)}
     for name, path, out_name in (("E4", SURVEILLANCE, "e4"), ("E5", FINE_AREA, "e5")):
         study = mission_study(plan, name, path, out_name)
@@ -512,7 +518,7 @@ def collect(plan: Plan, outcomes: Mapping[str, list[Outcome]], tuned: Mapping[st
     rel = report.relative
     unique = list({o.job.key: o for group in outcomes.values() for o in group}.values())  # each run once
     results: dict[str, Any] = {
-        "quick": config.quick, "workers": workers, "wall_time_s": wall_time,
+        "quick": config.quick, "workers": workers, "link": plan.link, "wall_time_s": wall_time,
         "config": {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()},
         "fmus": {name: rel(path, REPO_ROOT) for name, path in plan.fmus.items()},
         "run_count": sum(o.folder is not None for o in unique),
@@ -631,10 +637,11 @@ def summary(result: ExperimentResult) -> str:
 
 
 def main(args: Any) -> int:
-    """`python -m planner_controller experiments [--quick] [--out DIR] [--workers N]` (cli.py's exit codes:
-    0 every run flew, 1 some run failed, 2 a bad argument, 3 a worker died, 130 the user interrupted)."""
+    """`python -m planner_controller experiments [--quick] [--out DIR] [--workers N] [--link inproc|udp]`
+    (cli.py's exit codes: 0 every run flew, 1 some run failed, 2 a bad argument, 3 a worker died, 130 the user
+    interrupted)."""
     try:
-        result = run_experiments(args.out, QUICK if args.quick else FULL, args.workers)
+        result = run_experiments(args.out, QUICK if args.quick else FULL, args.workers, link=args.link)
     except ExperimentInputError as exc:
         print(str(exc), file=sys.stderr)
         return 2

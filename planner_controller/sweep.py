@@ -7,7 +7,9 @@ accumulated), or a comma-separated list of TOML values (`asr,pd`, `0.5,1,2`, `tr
 that is not TOML is a string. The grid is the product of the settings, the first one varying slowest. Each
 point is the file's parsed TOML with its overrides put in, read by the scenario reader (`scenario.from_data`)
 like the file itself: a bad key or value is one line and exit code 2 before anything flies. Path values
-(`plant.fmu`, `controller.gains`) are taken relative to the working directory. Every run is a lockstep run.
+(`plant.fmu`, `controller.gains`) are taken relative to the working directory. Every run is a lockstep run,
+with the FMU stepped in the worker's process (`--link inproc`, the default) or in a plant process per FMU and
+worker over UDP (`--link udp`); both fly the same runs.
 
 A run is keyed by what makes it the same run (`Point.key`: the scenario data with its overrides, and the
 digests of the files it reads); its record is written to `parts/<key>.json` as soon as it finishes, so a
@@ -48,7 +50,7 @@ from distributed import Future, wait
 from planner_controller import bars
 from planner_controller.cli import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK
 from planner_controller.controller import ExitStatus
-from planner_controller.engine import LOCKSTEP, Engine, EngineError, EngineInputError, borrowed_plants, fly
+from planner_controller.engine import BATCH_LINK, LINKS, LOCKSTEP, Engine, EngineError, EngineInputError, fly
 from planner_controller.figure_style import file_figure
 from planner_controller.runlog import dump_json
 from planner_controller.scenario import REPO_ROOT, Scenario, ScenarioError, _parse, from_data
@@ -304,12 +306,12 @@ def default_out(path: Path, settings: Sequence[Setting], until: str | None) -> P
 # ---- one run, on a worker ----------------------------------------------------------------------------------
 
 
-def fly_point(path: Path, text: str, data: dict[str, Any], name: str, out: Path, figures: bool) -> dict[str, Any]:
-    """The engine's task: fly one grid point with this worker's plants; returns its record (without key)."""
+def fly_point(path: Path, text: str, data: dict[str, Any], name: str, out: Path, figures: bool,
+              link: str = BATCH_LINK) -> dict[str, Any]:
+    """The engine's task: fly one grid point on this worker over `link`; returns its record (without key)."""
     try:
         s = dataclasses.replace(from_data(path, text, data), name=name)
-        with borrowed_plants() as plants:
-            result = fly(s, out, s.plant.fmu, figures, plants)
+        result = fly(s, out, s.plant.fmu, figures, link)
     except Exception as exc:  # one broken run must not end a sweep of hundreds: its row shows the message
         return {"status": "error", "fault": f"{type(exc).__name__}: {exc}".splitlines()[0], "folder": None,
                 "metrics": {}}
@@ -480,9 +482,12 @@ class SweepResult:
 
 def run_sweep(path: Path, settings: Sequence[Setting], out: Path | None = None, workers: int | None = None,
               scheduler: str | None = None, until: str | None = None, figures: bool = False,
-              stream: TextIO | None = None) -> SweepResult:
-    """Fly the grid's missing runs on the engine and write the table (module docstring)."""
+              stream: TextIO | None = None, link: str = BATCH_LINK) -> SweepResult:
+    """Fly the grid's missing runs on the engine over `link` (engine.LINKS) and write the table (module
+    docstring)."""
     started = time.monotonic()
+    if link not in LINKS:
+        raise SweepInputError(f"--link: expected one of {', '.join(LINKS)}, found {link!r}")
     points = grid(path, settings, until)
     folder = out or default_out(path, settings, until)
     records = Records(folder / "parts")
@@ -494,14 +499,15 @@ def run_sweep(path: Path, settings: Sequence[Setting], out: Path | None = None, 
     with engine or contextlib.nullcontext():
         folder.mkdir(parents=True, exist_ok=True)
         dump_json(folder / "sweep.json", {"scenario": str(path.resolve()), "until_unsafe": until,
-                                          "set": {s.key: list(s.values) for s in settings}, "runs": len(points)})
+                                          "set": {s.key: list(s.values) for s in settings}, "runs": len(points),
+                                          "link": link})
         bar = bars.bar(len(points), "run", "sweep", stream, initial=resolved(points, records.found, until))
         try:
             if engine is not None:
                 tag = hashlib.sha256(str(folder.resolve()).encode()).hexdigest()[:8]  # one folder, one task
 
                 def submit(p: Point, attempt: int) -> Future:
-                    return engine.submit(fly_point, path, p.text, p.data, p.name, folder / "runs", figures,
+                    return engine.submit(fly_point, path, p.text, p.data, p.name, folder / "runs", figures, link,
                                          key=f"sweep-{p.key}-{tag}-{attempt}", priority=p.cost)
 
                 running = {submit(p, 1): (p, 1) for p in todo.values()}
@@ -567,7 +573,7 @@ def main(args: Any) -> int:
         if args.workers is not None and args.scheduler is not None:
             raise SweepInputError("--workers: expected either --workers (a local cluster) or --scheduler, found both")
         result = run_sweep(args.scenario, settings, args.out, args.workers, args.scheduler, args.until_unsafe,
-                           args.figures)
+                           args.figures, link=args.link)
     except (SweepInputError, ScenarioError, EngineInputError) as exc:
         print(str(exc), file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -1,0 +1,96 @@
+"""The batch link (engine.fly on a Dask worker): in process and over UDP fly the same runs, bit for bit, and a
+batch flown in process starts no plant process."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import pytest
+
+from planner_controller import cli, engine
+from planner_controller.runlog import read_trace
+from planner_controller.scenario import load
+from tests.test_inproc import L_TURN, mission
+
+DURATION_S = 20.0  # s of simulated time per run
+
+
+def plant_children(dask_worker) -> list[str]:
+    """The command lines of this worker's child processes that serve an FMU (read from /proc, not from the
+    engine's own bookkeeping)."""
+    found = []
+    for task in Path(f"/proc/{os.getpid()}/task").iterdir():
+        for pid in (task / "children").read_text().split():
+            try:
+                command = (Path("/proc") / pid / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue  # it has just exited
+            if b"plant_fmu" in command:
+                found.append(b" ".join(command).decode())
+    return found
+
+
+def flown(result) -> dict:
+    """What a run must reproduce whatever the link: how it ended, and its trace."""
+    return {"status": result.status.value, "fault": result.fault, "trace": read_trace(result.folder / "trace.csv")}
+
+
+@pytest.fixture(scope="module")
+def one_worker():
+    with engine.Engine(1) as e:
+        yield e
+
+
+def fly_both(e: engine.Engine, scenario, fmu: Path, out: Path) -> tuple[dict, dict, list[str]]:
+    """The run in process, the worker's plant processes then, and the run over UDP."""
+    inproc = e.submit(engine.fly, scenario, out / "inproc", fmu, False, "inproc", key=f"inproc-{out.name}").result()
+    children = e.client.run(plant_children)
+    udp = e.submit(engine.fly, scenario, out / "udp", fmu, False, "udp", key=f"udp-{out.name}").result()
+    return flown(inproc), flown(udp), [c for found in children.values() for c in found]
+
+
+@pytest.mark.parametrize("model", ["double_integrator", "quadrotor"])
+@pytest.mark.parametrize("kind", ["route", "mission"])
+def test_both_batch_links_fly_the_same_trace_bit_for_bit(one_worker, fmu_paths, tmp_path, model, kind):
+    scenario = load(L_TURN) if kind == "route" else mission(tmp_path)
+    scenario = dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, duration=DURATION_S))
+    inproc, udp, _ = fly_both(one_worker, scenario, fmu_paths[model], tmp_path / f"{model}-{kind}")
+    assert inproc["fault"] is None and udp["fault"] is None, (inproc["fault"], udp["fault"])
+    assert inproc["status"] == udp["status"]
+    assert list(inproc["trace"]) == list(udp["trace"])
+    assert len(udp["trace"]["t"]) > 1000
+    for column, values in udp["trace"].items():
+        assert values.dtype == inproc["trace"][column].dtype
+        assert values.tobytes() == inproc["trace"][column].tobytes(), f"{model} {kind}: column {column} differs"
+
+
+def test_a_batch_in_process_starts_no_plant_process(fmu_paths, tmp_path):
+    scenario = dataclasses.replace(load(L_TURN), run=dataclasses.replace(load(L_TURN).run, duration=2.0))
+    with engine.Engine(1) as e:  # a fresh worker: no earlier udp run left a plant on it
+        before = e.client.run(plant_children)
+        _, _, during = fly_both(e, scenario, fmu_paths["double_integrator"], tmp_path / "fresh")
+        after = e.client.run(plant_children)
+    assert all(not found for found in before.values())
+    assert during == []  # in process: nothing was started
+    assert any("double_integrator" in c for found in after.values() for c in found)  # udp: the oracle sees one
+
+
+@pytest.mark.parametrize("command", [["experiments", "--quick"], ["sweep", str(L_TURN), "--set", "vehicle.v_max=1"]])
+def test_a_link_that_is_neither_is_refused_with_exit_code_2(command, tmp_path, capsys):
+    with pytest.raises(SystemExit) as stop:
+        cli.main([*command, "--out", str(tmp_path / "out"), "--link", "tcp"])
+    assert stop.value.code == cli.EXIT_BAD_INPUT
+    assert "--link: invalid choice: 'tcp'" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_batch_functions_refuse_an_unknown_link(tmp_path):
+    from planner_controller import experiments, sweep
+
+    with pytest.raises(ValueError, match="--link: expected one of udp, inproc, found 'tcp'"):
+        experiments.run_experiments(tmp_path / "e", experiments.QUICK, link="tcp")
+    with pytest.raises(ValueError, match="--link: expected one of udp, inproc, found 'tcp'"):
+        sweep.run_sweep(L_TURN, [sweep.parse_setting("vehicle.v_max=1")], tmp_path / "s", link="tcp")
+    assert not (tmp_path / "e").exists() and not (tmp_path / "s").exists()
