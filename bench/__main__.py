@@ -9,6 +9,7 @@ from bench import (
     planner,
     plant_roundtrip,
     random_worlds,
+    realtime,
     recording,
     route_run,
     startup,
@@ -32,3 +33,4 @@ if __name__ == "__main__":
     random_worlds.main([])
     sweep.main()
     experiments.main([])
+    realtime.main([])

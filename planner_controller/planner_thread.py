@@ -78,6 +78,7 @@ class PlannerThread:
         self.lateness: list[float] = []  # s, each wake-up's delay past its deadline
         self.missed = 0  # deadlines skipped because an update overran them
         self.updates = 0  # updates run
+        self.busy = False  # an update is running now (read without the lock by the realtime loop's timing)
         self.error: Exception | None = None  # what stopped the thread, if it failed
 
     # ---- the control loop's side ------------------------------------------------------------------------
@@ -166,7 +167,11 @@ class PlannerThread:
         if state is None or finished:
             return
         t, z, r = state
-        update = self.planner.update(t, z, r)
+        self.busy = True
+        try:
+            update = self.planner.update(t, z, r)
+        finally:
+            self.busy = False
         self.updates += 1
         events = self.planner.events()
         finished = self.planner.finished

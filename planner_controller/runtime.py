@@ -28,6 +28,7 @@ import numpy as np
 from planner_controller import metrics, plant_spawn
 from planner_controller.controller import ExitStatus, FixedRoute, PlanUpdate, RouteFollower
 from planner_controller.planner_thread import PlannerThread
+from planner_controller.realtime_timing import LatenessLog, expected_ticks, wait_until
 from planner_controller.runlog import SESSION_FILE, RunLog, dump_json, new_run_dir, read_trace
 from planner_controller.scenario import Scenario
 from planner_controller.vector_field import Cell, cell_center, cell_of
@@ -228,6 +229,8 @@ class RunResult:
 
 PLANNER_PERIOD_TICKS = 20  # the planner runs every 20th tick: 10 Hz at dt = 5 ms
 REALTIME_SWITCH_INTERVAL_S = 0.0005  # s, Python's GIL switch interval while the realtime threads run
+REALTIME_GUARD_S = 0.0015  # s before a realtime deadline at which the socket wait stops (it rounds up to 1 ms)
+REALTIME_SPIN_S = 0.0003  # s before a realtime deadline from which the loop spins on the clock instead of sleeping
 
 
 def collides(env, pos) -> bool:
@@ -259,7 +262,7 @@ class FlightRun:
         self.law = scenario.controller.law(scenario.run.dt)
         self.status = ExitStatus.RUNNING
         self.last_cell = None
-        self.lateness: list[float] = []  # s, realtime ticks behind their deadline
+        self.timing: LatenessLog | None = None  # realtime: each tick's lateness and what was going on
         self.failsafe_ticks = 0
         self.sim_time = 0.0  # s, time of the last state received
         self.compute: list[float] = []  # s, wall time of each tick's control step (field, interface, Sigma_k)
@@ -355,13 +358,17 @@ class FlightRun:
         # loop wakes during a replan: a whole tick. Ask for the GIL to be handed over ten times as often.
         switch = sys.getswitchinterval()
         sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+        self.timing = LatenessLog(expected_ticks(self.scenario.run.duration, self.scenario.run.dt))
         gc.freeze()  # what exists now (the product automaton, Spot's objects) is never scanned again by a tick
+        self.timing.start()
         thread.start()
         try:
             self._realtime(client, thread)
         finally:
             sys.setswitchinterval(switch)
             thread.stop()
+            self.timing.stop()
+            gc.unfreeze()  # back to the collector: this process may fly again (the API, a batch worker)
             self.planner_lateness = list(thread.lateness)
             self._events(self.sim_time)
         if thread.error is not None:
@@ -373,6 +380,7 @@ class FlightRun:
         version = 0
         dt = self.scenario.run.dt
         window = seq_window(Mode.REALTIME, dt)
+        timing = self.timing
         r, r_dot, att = self.initial()
         state: State | None = None
         last_seq = -1  # seq of `state`; the plant's first STATE is seq 0
@@ -381,10 +389,17 @@ class FlightRun:
         k = 0
         while self.status is ExitStatus.RUNNING:
             deadline = t0 + k * dt
+            # The socket's wait (poll) rounds its timeout up to whole milliseconds: it stops REALTIME_GUARD_S
+            # early, a sleep-then-spin wait takes the tick to its deadline, and what arrived meanwhile is taken
+            until = deadline - REALTIME_GUARD_S
             while True:  # take every STATE until this tick's deadline; keep the newest within the window
-                got = transport.recv_until(deadline)
+                got = transport.recv_until(until)
                 if got is None:
-                    break
+                    if until == deadline:
+                        break
+                    wait_until(deadline, REALTIME_SPIN_S)
+                    until = deadline
+                    continue
                 msg = got[0]
                 if not isinstance(msg, State):
                     dropped[DropReason.UNEXPECTED] += 1
@@ -396,7 +411,7 @@ class FlightRun:
                     state, heard, last_seq = msg, time.monotonic(), msg.seq
                     self.log.datagram(transport.last_received)
             now = time.monotonic()
-            self.lateness.append(now - deadline)
+            timing.tick(k * dt, now - deadline, thread.busy)
             if now - heard > LOST_S:
                 raise PlantLost("realtime STATE stream", now - heard)
             if state is not None:
@@ -566,8 +581,9 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
         "frame_offset_m": [float(v) for v in run.offset] if run else None,
         "ticks": len(trace["t"]),
         **found,
-        "lateness_p50_ms": metrics.percentile_ms(run.lateness, 50) if run and mode == "realtime" else None,
-        "lateness_p99_ms": metrics.percentile_ms(run.lateness, 99) if run and mode == "realtime" else None,
+        "lateness_p50_ms": metrics.percentile_ms(run.timing.samples, 50) if run and run.timing else None,
+        "lateness_p99_ms": metrics.percentile_ms(run.timing.samples, 99) if run and run.timing else None,
+        "lateness": run.timing.summary() if run and run.timing else None,
         "planner_lateness_p99_ms": metrics.percentile_ms(run.planner_lateness, 99) if run else None,
         "failsafe_ticks": run.failsafe_ticks if run else 0,
         "control_compute_p50_ms": metrics.percentile_ms(run.compute, 50) if run else None,
