@@ -413,8 +413,11 @@ def run_experiments(out: Path | None = None, config: ExperimentConfig = FULL, wo
     outcomes = {name: study.outcomes or [] for name, study in studies.items()}
     print("experiments: reading the runs back, drawing the figures, writing the report", file=stream, flush=True)
     results = collect(plan, outcomes, tuned, tuning_note, workers, time.monotonic() - started)
-    results["E7"] = run_e7(plan, workers, stream)
-    results["figures"] = report_figures.draw(folder, results)
+    # E1-E6's figures are drawn here while E7's runs fly on the workers (this process only waits on them)
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as drawing:
+        figures = drawing.submit(report_figures.draw, folder, dict(results))
+        results["E7"] = run_e7(plan, workers, stream)
+        results["figures"] = figures.result()
     e7_figure = folder / report.FIGURES / "e7_conditions.png"
     if conditions.draw(folder, results, e7_figure):
         results["figures"]["E7"] = [{"file": f"{report.FIGURES}/{e7_figure.name}",
