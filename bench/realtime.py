@@ -6,9 +6,12 @@ measured). Printed: the tick lateness p50, p99 and max of its metrics.json, and 
 which the collector ran, the planner thread was replanning, or neither (realtime_timing.py).
 
 The floor, measured in the same conditions just before: a bare loop of the same period on absolute
-deadlines, with no socket, planner or control step, waiting each tick either with time.sleep to the deadline
-or with time.sleep to SPIN_S before it and a spin on the clock to the deadline (the realtime loop's wait,
-runtime.REALTIME_SPIN_S). The loaded rounds start two child processes that spin on a core each (the hogs),
+deadlines, with no planner or control step, waiting each tick on an idle socket's receive (the loop's wait
+before this change), with time.sleep to the deadline
+or with time.sleep to a moment before it and a spin on the clock to the deadline (the realtime loop's wait,
+runtime.REALTIME_SPIN_S), and the latter again beside a Python thread that never lets go of the GIL of its
+own accord (what the control loop meets while the planner replans: the GIL's hand-over at the loop's switch
+interval). The loaded rounds start two child processes that spin on a core each (the hogs),
 and stop them after. The machine's load average at the start is printed: on a shared machine "quiet" only
 means no hogs of ours.
 """
@@ -22,6 +25,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -32,10 +36,11 @@ import numpy as np
 from planner_controller import runtime
 from planner_controller.realtime_timing import percentiles_ms, wait_until
 from planner_controller.scenario import REPO_ROOT, load
+from protocol.transport import UdpEndpoint
 
 SURVEILLANCE = REPO_ROOT / "scenarios" / "surveillance.toml"
 FLIGHT_S = 30.0  # s of realtime flight per round
-FLOOR_S = 10.0  # s of each bare loop
+FLOOR_S = 8.0  # s of each bare loop
 HOGS = 2
 HOG = "while True: pass"
 
@@ -50,6 +55,43 @@ def sleep_loop(period: float, seconds: float, spin: float) -> np.ndarray:
         wait_until(deadline, spin)
         late[k] = time.monotonic() - deadline
     return late
+
+
+def poll_loop(period: float, seconds: float) -> np.ndarray:
+    """Lateness (s) of a bare loop that waits for each deadline on an idle socket's receive (the realtime
+    loop's wait before, which the socket's millisecond timeout rounds up)."""
+    ticks = int(seconds / period)
+    late = np.empty(ticks)
+    with UdpEndpoint() as endpoint:
+        t0 = time.monotonic() + period
+        for k in range(ticks):
+            deadline = t0 + k * period
+            while endpoint.recv_until(deadline) is not None:
+                pass
+            late[k] = time.monotonic() - deadline
+    return late
+
+
+@contextmanager
+def gil_holder() -> Iterator[None]:
+    """A Python thread that computes without a pause beside the caller (a planner that never ends its
+    replan), with the realtime loop's GIL switch interval."""
+    stop = threading.Event()
+
+    def work() -> None:
+        while not stop.is_set():
+            sum(range(1000))
+
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(runtime.REALTIME_SWITCH_INTERVAL_S)
+    thread = threading.Thread(target=work, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
+        sys.setswitchinterval(switch)
 
 
 @contextmanager
@@ -80,15 +122,19 @@ def fmt(ms: float | None) -> str:
 
 
 def round_of(label: str, out: Path, flight_s: float, floor_s: float, period: float) -> dict:
-    floors = {"sleep": percentiles_ms(sleep_loop(period, floor_s, 0.0)),
+    floors = {"socket receive to the deadline (before)": percentiles_ms(poll_loop(period, floor_s)),
+              "sleep": percentiles_ms(sleep_loop(period, floor_s, 0.0)),
               "sleep+spin": percentiles_ms(sleep_loop(period, floor_s, runtime.REALTIME_SPIN_S))}
+    with gil_holder():
+        floors["sleep+spin, a thread holding the GIL"] = percentiles_ms(
+            sleep_loop(period, floor_s, runtime.REALTIME_SPIN_S))
     m = flight(out, flight_s)
     late = m["lateness"]
     print(f"  {label}:")
     for name, f in floors.items():
-        print(f"    floor, bare loop, {name:<10}        p50 {fmt(f['p50_ms'])}   p99 {fmt(f['p99_ms'])}   "
+        print(f"    floor, bare loop, {name:<36} p50 {fmt(f['p50_ms'])}   p99 {fmt(f['p99_ms'])}   "
               f"max {fmt(f['max_ms'])} ms")
-    print(f"    surveillance realtime ({late['ticks']} ticks)  p50 {fmt(late['p50_ms'])}   p99 "
+    print(f"    surveillance realtime ({late['ticks']} ticks){'':<26} p50 {fmt(late['p50_ms'])}   p99 "
           f"{fmt(late['p99_ms'])}   max {fmt(late['max_ms'])} ms   (p99.9 {fmt(late['p99_9_ms'])})")
     causes = late["by_cause"]
     print("      p99 by what was going on: " + "   ".join(
