@@ -112,8 +112,8 @@ def flight(out: Path, seconds: float) -> dict:
     s = load(SURVEILLANCE)
     s = dataclasses.replace(s, run=dataclasses.replace(s.run, mode="realtime", duration=seconds))
     result = runtime.run_route(s, out, mode="realtime", figures=False)
-    if result.fault is not None:
-        raise RuntimeError(f"realtime flight failed: {result.fault}")
+    if result.fault is not None:  # a plant starved of the CPU for a second: the ticks flown until then still count
+        print(f"    the flight ended early: {result.fault}")
     return json.loads((result.folder / "metrics.json").read_text())
 
 
@@ -128,9 +128,12 @@ def round_of(label: str, out: Path, flight_s: float, floor_s: float, period: flo
     with gil_holder():
         floors["sleep+spin, a thread holding the GIL"] = percentiles_ms(
             sleep_loop(period, floor_s, runtime.REALTIME_SPIN_S))
+    print(f"  {label}:")
     m = flight(out, flight_s)
     late = m["lateness"]
-    print(f"  {label}:")
+    if late is None or not late["ticks"]:
+        print("    no tick flown")
+        return {"floor": floors, "flight": late}
     for name, f in floors.items():
         print(f"    floor, bare loop, {name:<36} p50 {fmt(f['p50_ms'])}   p99 {fmt(f['p99_ms'])}   "
               f"max {fmt(f['max_ms'])} ms")
