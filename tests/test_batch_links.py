@@ -39,6 +39,7 @@ def flown(result) -> dict:
 
 @pytest.fixture(scope="module")
 def one_worker():
+    """One local cluster for the module (a second one forked beside it can deadlock in the fork)."""
     with engine.Engine(1) as e:
         yield e
 
@@ -49,6 +50,17 @@ def fly_both(e: engine.Engine, scenario, fmu: Path, out: Path) -> tuple[dict, di
     children = e.client.run(plant_children)
     udp = e.submit(engine.fly, scenario, out / "udp", fmu, False, "udp", key=f"udp-{out.name}").result()
     return flown(inproc), flown(udp), [c for found in children.values() for c in found]
+
+
+def test_a_batch_in_process_starts_no_plant_process(one_worker, fmu_paths, tmp_path):
+    """First in the module: its worker has flown nothing yet, so no earlier udp run left a plant on it."""
+    scenario = dataclasses.replace(load(L_TURN), run=dataclasses.replace(load(L_TURN).run, duration=2.0))
+    before = one_worker.client.run(plant_children)
+    _, _, during = fly_both(one_worker, scenario, fmu_paths["double_integrator"], tmp_path / "fresh")
+    after = one_worker.client.run(plant_children)
+    assert all(not found for found in before.values())
+    assert during == []  # in process: nothing was started
+    assert any("double_integrator" in c for found in after.values() for c in found)  # udp: the oracle sees one
 
 
 @pytest.mark.parametrize("model", ["double_integrator", "quadrotor"])
@@ -64,17 +76,6 @@ def test_both_batch_links_fly_the_same_trace_bit_for_bit(one_worker, fmu_paths, 
     for column, values in udp["trace"].items():
         assert values.dtype == inproc["trace"][column].dtype
         assert values.tobytes() == inproc["trace"][column].tobytes(), f"{model} {kind}: column {column} differs"
-
-
-def test_a_batch_in_process_starts_no_plant_process(fmu_paths, tmp_path):
-    scenario = dataclasses.replace(load(L_TURN), run=dataclasses.replace(load(L_TURN).run, duration=2.0))
-    with engine.Engine(1) as e:  # a fresh worker: no earlier udp run left a plant on it
-        before = e.client.run(plant_children)
-        _, _, during = fly_both(e, scenario, fmu_paths["double_integrator"], tmp_path / "fresh")
-        after = e.client.run(plant_children)
-    assert all(not found for found in before.values())
-    assert during == []  # in process: nothing was started
-    assert any("double_integrator" in c for found in after.values() for c in found)  # udp: the oracle sees one
 
 
 @pytest.mark.parametrize("command", [["experiments", "--quick"], ["sweep", str(L_TURN), "--set", "vehicle.v_max=1"]])
