@@ -34,7 +34,7 @@ def plant_children(dask_worker) -> list[str]:
 
 def flown(result) -> dict:
     """What a run must reproduce whatever the link: how it ended, and its trace."""
-    return {"status": result.status.value, "fault": result.fault, "trace": read_trace(result.folder / "trace.csv")}
+    return {"status": result.status.value, "fault": result.fault, "trace": read_trace(result.folder)}
 
 
 @pytest.fixture(scope="module")
