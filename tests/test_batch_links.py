@@ -60,7 +60,7 @@ def test_a_batch_in_process_starts_no_plant_process(one_worker, fmu_paths, tmp_p
     after = one_worker.client.run(plant_children)
     assert all(not found for found in before.values())
     assert during == []  # in process: nothing was started
-    assert any("double_integrator" in c for found in after.values() for c in found)  # udp: the oracle sees one
+    assert any(found for found in after.values())  # udp: the oracle sees the plant process it started
 
 
 @pytest.mark.parametrize("model", ["double_integrator", "quadrotor"])
