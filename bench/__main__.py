@@ -31,6 +31,7 @@ if __name__ == "__main__":
     link.main()
     inproc_link.main()
     random_worlds.main([])
+    random_worlds.main(["--family", "dead_end", "--worlds", str(random_worlds.DEAD_END_WORLDS)])
     sweep.main()
     experiments.main([])
     realtime.main([])

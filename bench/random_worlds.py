@@ -5,12 +5,16 @@ oracle of tests/oracle.py, flown on the double-integrator FMU with `python -m pl
 function over the in-process link, and judged by tests/flights.py (the property of tests/test_random_worlds.py
 on bigger worlds). Printed: how many worlds are feasible and infeasible; the completion rate (feasible worlds
 whose flight passes every check; target 100 %); the median and p95 of flown / optimal path length over the
-feasible worlds with a nonzero optimum (targets <= 1.15 and <= 1.5); the p99 of every replan's latency
+feasible worlds with a nonzero optimum (targets <= 1.15 and <= 1.5); the vehicle's clearance, how close r came
+to an obstacle or the grid's walls in each flight (0 is a collision); the p99 of every replan's latency
 (events.jsonl; target <= 10 ms) beside the median of the runs' metrics.json `replan_latency_p99_ms`, and
 beside the baseline of a global search from scratch, the oracle's own search over the whole product on the same
 worlds; and every failure with its seed, so `--first-seed SEED --worlds 1 --out DIR` flies it again.
 
-    python -m bench.random_worlds [--worlds 500] [--first-seed 1000] [--workers 2] [--out DIR]
+    python -m bench.random_worlds [--worlds 500] [--first-seed 1000] [--workers 2] [--out DIR] [--family F]
+
+`python -m bench` flies the 500 of the six families in turn, then DEAD_END_WORLDS worlds of the dead-end
+family (`--family dead_end`: one-cell dead ends with sharp turns and a request at each end).
 """
 
 from __future__ import annotations
@@ -26,19 +30,21 @@ import numpy as np
 
 from plant_fmu import build
 from tests.flights import Outcome, fly
-from tests.worlds import world
+from tests.worlds import DEAD_END, FAMILIES, world
 
 WORLDS = 500
+DEAD_END_WORLDS = 100
 FIRST_SEED = 1000
 TARGET_COMPLETION = 1.0
 TARGET_RATIO_P50, TARGET_RATIO_P95 = 1.15, 1.5
 TARGET_REPLAN_P99_MS = 10.0
 
 
-def _one(job: tuple[int, str, str | None]) -> tuple[Outcome, float]:
-    """Fly one seed; returns the outcome and the oracle's decision time (s)."""
-    seed, fmu, out = job
-    w = world(seed)
+def _one(job: tuple[int, str | None, str, str | None]) -> tuple[Outcome, float]:
+    """Fly one seed (of one family, or of the seed's in turn); returns the outcome and the oracle's decision
+    time (s)."""
+    seed, family, fmu, out = job
+    w = world(seed, family)
     started = time.perf_counter()
     w.verdict(tuple(r.cell for r in w.priority_order))
     oracle_s = time.perf_counter() - started
@@ -62,10 +68,12 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     p.add_argument("--first-seed", type=int, default=FIRST_SEED)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, help="keep the scenarios and run folders here (default: deleted)")
+    p.add_argument("--family", choices=(*FAMILIES, DEAD_END),
+                   help=f"fly this family only (default: the families {', '.join(FAMILIES)} in turn by seed)")
     args = p.parse_args(argv)
     fmu = build.build("double_integrator")
     seeds = range(args.first_seed, args.first_seed + args.worlds)
-    jobs = [(seed, str(fmu), str(args.out) if args.out else None) for seed in seeds]
+    jobs = [(seed, args.family, str(fmu), str(args.out) if args.out else None) for seed in seeds]
     started = time.monotonic()
     results = []
     with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
@@ -89,7 +97,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     replans = np.concatenate([o.replans_ms for o in feasible if o.replans_ms] or [np.empty(0)])
     run_p99 = [o.replan_p99_ms for o in feasible if o.replan_p99_ms is not None]
 
-    print(f"random worlds: {len(outcomes)} seeds {seeds.start}-{seeds.stop - 1}, double-integrator FMU, in-process "
+    print(f"random worlds{f' of the family {args.family}' if args.family else ''}: {len(outcomes)} seeds "
+          f"{seeds.start}-{seeds.stop - 1}, double-integrator FMU, in-process "
           f"link, {args.workers} workers, {wall:.0f} s wall (timings from a shared machine: noisy)")
     print(f"  feasible {len(feasible)}   infeasible {len(infeasible)} (a request cell out of reach {unreachable}, "
           f"no accepting word {len(infeasible) - unreachable})")
@@ -106,6 +115,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         print(f"  replan latency p99 over {len(replans)} replans: {p99:.2f} ms   target <= {TARGET_REPLAN_P99_MS:g} ms "
               f"{_verdict(p99 <= TARGET_REPLAN_P99_MS)}   (the runs' metrics.json replan_latency_p99_ms: median "
               f"{np.median(run_p99):.2f} ms, max {np.max(run_p99):.2f} ms)")
+    clear = np.array([o.clearance for o in feasible if o.clearance is not None])
+    if len(clear):
+        print(f"  clearance of r (closest it came to an obstacle or the grid's walls, per flight): min "
+              f"{clear.min():.3f} m   p5 {np.percentile(clear, 5):.3f} m   median {np.median(clear):.3f} m")
     print(f"  baseline, a global search from scratch (the oracle's product BFS per world): median "
           f"{np.median(oracle_ms):.1f} ms   p95 {np.percentile(oracle_ms, 95):.1f} ms")
     families = collections.defaultdict(lambda: [0, 0, 0, 0])  # feasible, passed, infeasible, refused

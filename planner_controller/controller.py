@@ -8,6 +8,29 @@ A tick works on plain float triples and allocates no numpy array: for a 3-vector
 several times the arithmetic. The field of the current route position is looked up only when z changes
 cell; the field, the law and Sigma_k each have a per-tick form (`CellField.velocity`,
 `AccelerationLaw.tick_command`, `KinematicModel.tick_step`) that gives their array form's numbers bit for bit.
+
+Waiting for the vehicle. z leaves a route cell only while the vehicle r is in that cell or in the next one,
+the cell z enters. When the exit field would carry z out while r is in neither, v is the hover field of z's
+cell until r is (the field of a route's last cell, vector_field.hover_field), which keeps z in the cell and
+brings it to the cell's centre, toward r. Sigma_k is unchanged (z' = v, |v| <= v_max, v one of the cell's two
+fields) and z passes through the route's cells in the route's order; only the time z spends in a cell grows.
+The argument: the interface pulls r toward z, and two face-adjacent cells make a box, which is convex, so
+while r is in the cell z left and z in the next one (or both are in one cell), the straight way from r to z is
+free. A route turns, or reverses, inside a cell; if z leaves that cell while r is still a cell or more
+behind, r is pulled across the corner, through the cell diagonal to the turn, which may be an obstacle. That
+is what the rule stops. Random world 1306 of bench/random_worlds.py: the vehicle served a local request at
+the end of a one-cell-wide corridor; z reversed at full speed while r was still flying into the corridor at
+0.85 m/s, so the error grew to 0.6 m; z reached the turn cell with r a cell behind, turned, and r crossed the
+obstacle at the corner. In steady flight r lags z by 2 alpha |v| / (k (1 + alpha)), 0.31 m at 1 m/s with the
+default alpha (docs/math.md), so r enters z's cell long before z reaches its exit facet and the rule does not act:
+it acts after what makes the lag large (a reversal, a new route that turns against r's motion). A vehicle
+ahead of z, in the cell z enters (the PD law overshoots at turns), is no reason to wait. It is an argument,
+not a theorem: r has inertia and does not fly the straight way (tests/test_controller.py and the dead-end
+worlds of tests/worlds.py check it in flight). A wait ends when r comes in, which it does since, with z at
+rest, the interface brings r to z (a damped oscillator, e ~ exp(-k t / 2) for the ASR). A disturbance (a
+steady wind) can hold r off z by more than half a cell, so a wait lasts at most `wait_limit` (WAIT_LIMIT_S =
+5 s, when a lag alone would have decayed to exp(-2.5) = 8 % at k = 1 /s); z then flies on as without the
+rule.
 """
 
 from __future__ import annotations
@@ -24,6 +47,8 @@ from numpy.typing import ArrayLike, NDArray
 from planner_controller.interface import AccelerationLaw
 from planner_controller.kinematic import KinematicModel
 from planner_controller.vector_field import Cell, CellField, Route, Vec3, cell_center, cell_of
+
+WAIT_LIMIT_S = 5.0  # s, longest z holds a route cell for the vehicle (module docstring)
 
 FloatArray = NDArray[np.float64]
 
@@ -115,13 +140,22 @@ class Tick(NamedTuple):
 
 
 class RouteFollower:
-    """Flies Sigma_k along a route and turns it into acceleration commands for the plant."""
+    """Flies Sigma_k along a route, z waiting in its cell for the vehicle (module docstring), and turns it into
+    acceleration commands for the plant."""
 
-    def __init__(self, route: Route, law: AccelerationLaw, dt: float, z0: ArrayLike | None = None):
+    def __init__(self, route: Route, law: AccelerationLaw, dt: float, z0: ArrayLike | None = None,
+                 wait_limit: float = WAIT_LIMIT_S):
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be a finite number > 0 s, found {dt}")
+        if not wait_limit >= 0.0:
+            raise ValueError(f"wait_limit must be >= 0 s, found {wait_limit}")
         self.law = law
         self.dt = dt
+        self.wait_limit = wait_limit  # s; 0 never waits (Sigma_k flies the route's fields alone)
+        self.waited = 0.0  # s, how long z has held its present route position for the vehicle
+        self.waiting = False  # whether z held its cell at the last tick
+        self.waits = 0  # wait episodes so far
+        self.wait_time = 0.0  # s, time z has spent waiting so far
         self.route = route
         self.model = KinematicModel(route.v_max)
         self.index = 0
@@ -143,6 +177,7 @@ class RouteFollower:
         self.model = KinematicModel(route.v_max)
         self.index = route.advance(self._z, 0)
         self._cell = None
+        self.waited = 0.0
 
     @property
     def at_goal_cell(self) -> bool:
@@ -152,13 +187,29 @@ class RouteFollower:
     def tick(self, t: float, r: Sequence[float], r_dot: Sequence[float]) -> Tick:
         """One control step at time t (s) with the vehicle at r (m) moving at r_dot (m/s): floats are the
         fast form, numpy arrays work too."""
-        z = self._z
-        cell = cell_of(z, self.route.h)
+        z, route, dt = self._z, self.route, self.dt
+        cell = cell_of(z, route.h)
         if cell != self._cell:  # the same cell gives the same index: Route.advance is idempotent
-            self.index = self.route.advance_to(cell, self.index)
-            self._field = self.route.cell_field(self.index)
+            index = route.advance_to(cell, self.index)
+            if index != self.index:
+                self.waited = 0.0
+            self.index = index
+            self._field = route.cell_field(index)
             self._cell = cell
+        index = self.index
         v = self._field.velocity(z)
+        z_next = self.model.tick_step(z, v, dt)
+        here = route.cells[index]
+        wait = (index < len(route) - 1 and self.waited < self.wait_limit
+                and (self.waiting or cell_of(z_next, route.h) != here)
+                and cell_of(r, route.h) not in (here, route.cells[index + 1]))
+        if wait:
+            v = route.hover_cell_field(index).velocity(z)
+            z_next = self.model.tick_step(z, v, dt)
+            self.waits += not self.waiting
+            self.waited += dt
+            self.wait_time += dt
+        self.waiting = wait
         u_a = self.law.tick_command(v, z, r, r_dot)
-        self._z = self.model.tick_step(z, v, self.dt)
-        return Tick(t, z, v, r, r_dot, u_a, cell, self.index)
+        self._z = z_next
+        return Tick(t, z, v, r, r_dot, u_a, cell, index)

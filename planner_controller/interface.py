@@ -196,6 +196,15 @@ class AccelerationLaw(ABC):
     name: ClassVar[str]  # as written in scenarios and metrics
     u_max: float  # m/s^2
 
+    def __init_subclass__(cls, **kwargs: object) -> None:
+        """A fast `tick_command` holds for the formula it was written beside: a subclass that changes the
+        formula (`raw_command` or `command`) without writing its own `tick_command` goes through command(),
+        so an inherited fast form never flies the parent's formula in its place."""
+        super().__init_subclass__(**kwargs)
+        own = vars(cls)
+        if ("raw_command" in own or "command" in own) and "tick_command" not in own:
+            cls.tick_command = AccelerationLaw.tick_command  # type: ignore[method-assign]
+
     @abstractmethod
     def raw_command(self, v: ArrayLike, z: ArrayLike, r: ArrayLike, r_dot: ArrayLike) -> FloatArray:
         """u_a (m/s^2) before the clamp."""

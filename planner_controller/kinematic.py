@@ -91,7 +91,8 @@ class KinematicPath:
 
 
 def fly(route: Route, z0: ArrayLike, dt: float, n_steps: int) -> KinematicPath:
-    """Fly Sigma_k along `route` from z0 (m) for n_steps ticks of dt (s), as the controller does.
+    """Fly Sigma_k along `route` from z0 (m) for n_steps ticks of dt (s), as the controller does while the
+    vehicle keeps up (without a vehicle there is nothing to wait for: controller.py, "Waiting for the vehicle").
 
     Each tick: index = route.advance(z, index); v = route.field(z, index); z = z + v*dt.
     """

@@ -586,6 +586,8 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
         "lateness": run.timing.summary() if run and run.timing else None,
         "planner_lateness_p99_ms": metrics.percentile_ms(run.planner_lateness, 99) if run else None,
         "failsafe_ticks": run.failsafe_ticks if run else 0,
+        "waits_for_vehicle": run.follower.waits if run else 0,  # z held its cell for r (controller.py)
+        "wait_for_vehicle_s": run.follower.wait_time if run else 0.0,
         "control_compute_p50_ms": metrics.percentile_ms(run.compute, 50) if run else None,
         "control_compute_p99_ms": metrics.percentile_ms(run.compute, 99) if run else None,
         "link": link_metrics(wire) if wire is not None else None,

@@ -336,6 +336,20 @@ class Route:
         self._check_index(index)
         return self._fields[index]
 
+    def hover(self, z: ArrayLike, index: int) -> FloatArray:
+        """Velocity (m/s) at z (m) of the hover field of cells[index]: the cell is invariant and z goes to its
+        centre (the field of a route's last cell, used by the controller to hold a cell while it waits);
+        `hover_cell_field` is the same field for one point in floats."""
+        self._check_index(index)
+        gain, bias = _hover_terms(self.v_max)
+        return _affine_cell_field(z, self._centres[index], gain, bias, self.h)
+
+    def hover_cell_field(self, index: int) -> CellField:
+        """The hover field of cells[index] in plain floats (`CellField`), for the 200 Hz tick."""
+        self._check_index(index)
+        gain, bias = _hover_terms(self.v_max)
+        return CellField(self._fields[index].centre, _vec3(gain), _vec3(bias), 2.0 / self.h)
+
     def field_at(self, z: ArrayLike) -> FloatArray:
         """Velocity (m/s) at z (m) of the field of the first route position whose cell holds z.
 

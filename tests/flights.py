@@ -56,6 +56,7 @@ class Outcome:
     replans_ms: list[float] = field(default_factory=list)  # latency of every replan (events.jsonl)
     replan_p99_ms: float | None = None  # metrics.json
     sim_time: float | None = None  # s, simulated time flown (metrics.json)
+    clearance: float | None = None  # m, closest r came to an obstacle or the grid's walls (the trace)
     folder: Path | None = None
 
     @property
@@ -150,6 +151,7 @@ def _judge_flight(outcome: Outcome, folder: Path) -> None:
                 word.append(grid.labels[b])
                 visited.append(b)
     outcome.flown = flown
+    outcome.clearance = clearance(world, r)
 
     visits = [e for e in events if e["event"] == "visit" and not e.get("start")]
     recorded = [label for e in visits for label in e["labels"]]
@@ -196,6 +198,20 @@ def _judge_flight(outcome: Outcome, folder: Path) -> None:
                         "rule is wrong")
     if flown > PATH_FACTOR * bound:
         problems.append(f"flew {flown} cells, more than {PATH_FACTOR:g} x the optimal {bound}")
+
+
+def clearance(world: World, points: np.ndarray) -> float:
+    """m: the least distance from the points (n, 3) to an obstacle box or to the grid's walls (0 inside one)."""
+    walls = np.min(np.minimum(points, np.asarray(world.shape) * CELL_SIZE - points))
+    if not world.boxes:
+        return float(max(walls, 0.0))
+    lo = np.array([box[0] for box in world.boxes], dtype=float) * CELL_SIZE
+    hi = (np.array([box[1] for box in world.boxes], dtype=float) + 1.0) * CELL_SIZE
+    nearest = np.inf
+    for chunk in np.array_split(points, max(1, len(points) // 1000)):
+        gap = np.maximum(np.maximum(lo[None] - chunk[:, None], chunk[:, None] - hi[None]), 0.0)
+        nearest = min(nearest, float(np.sqrt((gap**2).sum(-1)).min()))
+    return float(max(min(nearest, walls), 0.0))
 
 
 def _merged(cells: list) -> list:

@@ -5,6 +5,7 @@ vehicle states: the same numbers, bit for bit, including where the clamp is with
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -114,7 +115,9 @@ def test_the_tick_gives_the_reference_s_numbers_bit_for_bit(seed):
     route = random_route(rng, start, v_max, h, gains)
     law = random_law(rng)
     z0 = (np.array(start, dtype=float) + rng.uniform(0.0, 1.0, size=3)) * h
-    follower, reference = RouteFollower(route, law, DT, z0=z0), ReferenceTick(route, law, z0)
+    # the reference flies the route's fields alone: with random vehicle states the follower would wait for r
+    # (controller.py, "Waiting for the vehicle"; tests/test_controller.py), so the wait is off here
+    follower, reference = RouteFollower(route, law, DT, z0=z0, wait_limit=0.0), ReferenceTick(route, law, z0)
     clamped = 0
     for k in range(TICKS):
         if k == TICKS // 2:  # a new route from where z is now (it may not hold z's cell)
@@ -194,3 +197,18 @@ def test_a_follower_refuses_a_start_that_is_not_finite():
     route = Route(((0, 0, 0), (1, 0, 0)), 0.5)
     with pytest.raises(ValueError, match="z0"):
         RouteFollower(route, AsrInterface(), DT, z0=(0.5, math.nan, 0.5))
+
+
+def test_a_law_that_changes_the_formula_is_not_flown_by_its_parent_s_fast_form():
+    """A subclass that overrides raw_command alone: the tick goes through its command(), not the parent's
+    float form (which would fly the parent's formula in its place)."""
+
+    @dataclass(frozen=True)
+    class Doubled(PdController):
+        def raw_command(self, v, z, r, r_dot):
+            return 2.0 * super().raw_command(v, z, r, r_dot)
+
+    law, plain = Doubled(u_max=100.0), PdController(u_max=100.0)
+    v, z, r, r_dot = (0.3, -0.2, 0.1), (1.0, 2.0, 3.0), (1.2, 1.9, 2.5), (0.0, 0.4, -0.1)
+    assert law.tick_command(v, z, r, r_dot) == tuple(law.command(v, z, r, r_dot).tolist())
+    assert law.tick_command(v, z, r, r_dot) == tuple(2.0 * x for x in plain.tick_command(v, z, r, r_dot))

@@ -349,6 +349,7 @@ def test_route_field_is_the_exit_field_toward_the_next_cell_and_hover_at_the_las
         else:
             expected = hover_field(z, cell, 0.5, 0.9)
         np.testing.assert_array_equal(route.field(z, index), expected)
+        np.testing.assert_array_equal(route.hover(z, index), hover_field(z, cell, 0.5, 0.9))
 
 
 def test_route_progress_only_moves_forward_and_holds_off_the_route():

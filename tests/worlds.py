@@ -14,6 +14,15 @@ are placed at random, the goal often inside the pocket. Families of missions:
   t = 0 (within 2 cells of the start, sensor range 4, so each is in sight of the others and of the start);
 - ``safety``: ``G !d`` or ``true``, which a flight satisfies by holding.
 
+One more family, ``dead_end`` (DEAD_END), is outside the cycle of FAMILIES (so every seed of the six keeps its
+world), and is built with ``world(seed, DEAD_END)``: one to three one-cell-wide dead ends, each a corridor cut
+into a solid block and open at one end only, running 1-4 cells straight in and then, at times, turning
+sharply (sideways, up or down) for 1-2 cells more. Every corridor is walled on all sides, its diagonal cells
+too, unless the grid's edge walls it. A request sits at the end of each, so the vehicle flies in, turns,
+reads the request and reverses: ``F a``, ``F(a & F b)``, ``F(a & F(b & F c))``, or ``GF a & GF b`` with
+``cycles = 2``; at times the nearest dead end ends in a local request within LOCAL_RADIUS of the start
+instead. v_max is in [0.75, 1.0] m/s, the upper part of the range.
+
 The vehicle flies the double-integrator FMU at v_max in [0.6, 1.0] m/s. A scenario's duration is derived from
 the oracle's optimal path L (cells, with the local requests served in priority order): DURATION_BASE_S plus the
 time to fly 3 L cells at 1.7 h / v_max a cell. Flights on these worlds take about 1.2 h / v_max a cell (the
@@ -33,6 +42,8 @@ from pathlib import Path
 from tests.oracle import NEIGHBOURS, Cell, Grid, Verdict, decide, distances
 
 FAMILIES = ("sequence", "reach_avoid", "reach_safe", "recurrence", "local", "safety")
+DEAD_END = "dead_end"  # the family of one-cell dead ends (module docstring), outside FAMILIES' cycle
+DEAD_END_CORRIDORS = 3  # at most this many dead ends in one world
 CELL_SIZE = 1.0  # m
 DURATION_BASE_S = 15.0  # s, start-up and slack beside the derived flight time
 DURATION_S_PER_CELL = 1.7  # s per cell of 1 m at v_max = 1 m/s (flights take about 1.2: turns, waits)
@@ -137,6 +148,8 @@ class _Builder:
         self.pocket: list[Cell] = []  # free cells inside the pocket, if any
         self.mouth: list[Cell] = []  # the pocket's opening cells (outside its walls)
         self.gap: list[Cell] = []  # the curtain's gap cells
+        self.corridors: list[list[Cell]] = []  # dead ends: their cells from the entrance to the end
+        self.reserved: set[Cell] = set()  # the dead ends' blocks, corridors and mouths, and around the mouths
 
     def box(self, lo, hi) -> None:
         """Add the box lo..hi (inclusive), clipped to the grid; an empty range adds nothing."""
@@ -152,7 +165,7 @@ class _Builder:
         (a box there would seal what the walls leave open: the walls decide what is reachable)."""
         nx, ny, nz = self.shape
         keep = {(c[0] + d[0], c[1] + d[1], c[2] + d[2]) for c in self.gap + self.mouth
-                for d in ((0, 0, 0), *NEIGHBOURS)}
+                for d in ((0, 0, 0), *NEIGHBOURS)} | self.reserved
         for _ in range(self.rng.randint(1, max(1, nx * ny // 30))):
             lo = (self.rng.randrange(nx), self.rng.randrange(ny), self.rng.randrange(nz))
             size = (self.rng.randint(1, 3), self.rng.randint(1, 3), self.rng.randint(1, nz))
@@ -219,6 +232,39 @@ class _Builder:
         self.pocket = [(i, j, k) for i in range(x0 + 1, x1) for j in range(y0 + 1, y1) for k in range(nz)]
         self.notes.append(f"{kind} {list((x0, y0))}-{list((x1, y1))} open {open_side} top {top}")
 
+    def dead_end(self) -> None:
+        """A one-cell-wide corridor cut into a solid block, open at its entrance only: 1-4 cells straight in
+        along x or y, then (at times) a sharp turn of 1-2 cells sideways, up or down. The block is the
+        corridor's cells beyond the entrance grown by one cell on every side (clipped to the grid, whose edge
+        then walls it), so the entrance is a one-cell hole in the block's face and the mouth, the cell before
+        it, is outside. A draw that leaves the grid or touches a dead end already placed adds nothing."""
+        nx, ny, nz = self.shape
+        rng = self.rng
+        d = rng.choice(NEIGHBOURS[:4])
+        entrance = (rng.randrange(nx), rng.randrange(ny), rng.randrange(nz))
+        cells = [_plus(entrance, d, i) for i in range(rng.randint(1, 4) + 1)]
+        if rng.random() < 0.7:
+            turn = rng.choice([t for t in NEIGHBOURS if all(a * b == 0 for a, b in zip(t, d, strict=True))])
+            cells += [_plus(cells[-1], turn, i) for i in range(1, rng.randint(1, 2) + 1)]
+        mouth = _plus(entrance, d, -1)
+        if not all(0 <= v < n for c in [*cells, mouth] for v, n in zip(c, self.shape, strict=True)):
+            return
+        lo = tuple(max(0, min(c[a] for c in cells[1:]) - 1) for a in range(3))
+        hi = tuple(min(n - 1, max(c[a] for c in cells[1:]) + 1) for a, n in enumerate(self.shape))
+        block = cells_of([(lo, hi)])
+        around = {_plus(mouth, n, 1) for n in NEIGHBOURS} | {mouth}
+        if (block | around) & (self.reserved | cells_of(self.boxes)):
+            return
+        self.boxes.extend(_minus((lo, hi), set(cells)))
+        self.corridors.append(cells)
+        self.reserved |= block | around
+        self.notes.append(f"dead end {[list(c) for c in cells]}")
+
+
+def _plus(c: Cell, d: Cell, n: int) -> Cell:
+    """The cell n steps from c along d."""
+    return (c[0] + n * d[0], c[1] + n * d[1], c[2] + n * d[2])
+
 
 def _minus(box: Box, holes: set[Cell]) -> list[Box]:
     """A box without some of its cells, as one-cell-thick boxes (columns along z)."""
@@ -244,6 +290,8 @@ def world(seed: int, family: str | None = None, max_side: int = 20, max_height: 
     rng = random.Random(seed)
     family = family or FAMILIES[seed % len(FAMILIES)]
     shape = (rng.randint(8, max_side), rng.randint(8, max_side), rng.randint(3, max_height))
+    if family == DEAD_END:
+        return _dead_end_world(seed, rng, shape)
     b = _Builder(rng, shape)
     if rng.random() < 0.7:
         b.cup()
@@ -301,9 +349,51 @@ def world(seed: int, family: str | None = None, max_side: int = 20, max_height: 
         requests = {"d": pick(None, rng.randint(1, 3))}
         formula = rng.choice(("G !d", "G !d", "true"))
     else:
-        raise ValueError(f"unknown family {family!r}, expected one of {', '.join(FAMILIES)}")
+        raise ValueError(f"unknown family {family!r}, expected one of {', '.join((*FAMILIES, DEAD_END))}")
     return World(seed, family, shape, tuple(b.boxes), requests, start, formula, v_max, cycles, sensor_range,
                  local, tuple(b.notes))
+
+
+def _dead_end_world(seed: int, rng: random.Random, shape: Cell) -> World:
+    """The family DEAD_END (module docstring): dead ends with a request at the end of each."""
+    b = _Builder(rng, shape)
+    for _ in range(4 * DEAD_END_CORRIDORS):
+        if len(b.corridors) < DEAD_END_CORRIDORS:
+            b.dead_end()
+    b.random_boxes()
+    blocked = cells_of(b.boxes)
+    inside = {c for cells in b.corridors for c in cells}
+    free = [c for c in _all_cells(shape) if c not in blocked]
+    open_cells = _open_space(shape, blocked, [c for c in free if c not in inside] or free)
+    ends = [cells[-1] for cells in b.corridors]
+    start = rng.choice(open_cells)
+    sensor_range = rng.choice((None, None, 2, 4))
+    local: tuple[LocalRequest, ...] = ()
+    if len(ends) >= 2 and rng.random() < 0.4:
+        end = min(ends, key=lambda c: min(_chebyshev(c, o) for o in open_cells))
+        # starts from which the end is in sight and reachable inside the cube of LOCAL_RADIUS round the start
+        near = [c for c in open_cells if _chebyshev(c, end) <= LOCAL_RADIUS
+                and end in _reach_in_cube(Grid(shape, frozenset(blocked), {}, c), c)]
+        if near:
+            ends.remove(end)
+            start = rng.choice(near)
+            local, sensor_range = (LocalRequest("l0", end, 0.0, 0),), LOCAL_SENSOR_RANGE
+    if not ends:  # no dead end fitted: a request in the open
+        ends = [rng.choice([c for c in open_cells if c != start])]
+    names = "abc"[:len(ends)]
+    requests = {name: (cell,) for name, cell in zip(names, ends, strict=False)}
+    cycles = None
+    if len(ends) == 2 and rng.random() < 0.3:
+        formula, cycles = "GF a & GF b", 2
+    else:
+        formula = {1: "F a", 2: "F(a & F b)", 3: "F(a & F(b & F c))"}[len(ends)]
+    v_max = round(rng.uniform(0.75, 1.0), 2)
+    return World(seed, DEAD_END, shape, tuple(b.boxes), requests, start, formula, v_max, cycles, sensor_range,
+                 local, tuple(b.notes))
+
+
+def _chebyshev(a: Cell, b: Cell) -> int:
+    return max(abs(x - y) for x, y in zip(a, b, strict=True))
 
 
 def _open_space(shape: Cell, blocked: set[Cell], candidates: list[Cell]) -> list[Cell]:
@@ -324,12 +414,15 @@ def _all_cells(shape: Cell) -> list[Cell]:
 
 def _local_requests(rng: random.Random, grid: Grid, start: Cell, taken: set[Cell]) -> tuple[LocalRequest, ...]:
     """Two or three local requests within LOCAL_RADIUS of the start, reachable inside that cube."""
-    def inside(c: Cell) -> bool:
-        return max(abs(a - b) for a, b in zip(c, start, strict=True)) <= LOCAL_RADIUS
-
-    cube = Grid(grid.shape, grid.blocked | {c for c in _all_cells(grid.shape) if not inside(c)}, {}, start)
-    near = sorted(c for c in distances(cube, start) if c not in taken)
+    near = sorted(c for c in _reach_in_cube(grid, start) if c not in taken)
     cells = rng.sample(near, min(rng.randint(2, 3), len(near)))
     taken.update(cells)
     priorities = rng.sample(range(len(cells)), len(cells))
     return tuple(LocalRequest(f"l{i}", c, 0.0, p) for i, (c, p) in enumerate(zip(cells, priorities, strict=True)))
+
+
+def _reach_in_cube(grid: Grid, start: Cell) -> set[Cell]:
+    """The free cells reachable from the start without leaving the cube of LOCAL_RADIUS round it."""
+    cube = Grid(grid.shape, grid.blocked | {c for c in _all_cells(grid.shape) if _chebyshev(c, start) > LOCAL_RADIUS},
+                {}, start)
+    return set(distances(cube, start))
