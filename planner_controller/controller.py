@@ -64,6 +64,7 @@ class ExitStatus(Enum):
     NAN_VALUE = "nan_value"  # the plant returned a non-finite state
     PLANT_LOST = "plant_lost"  # the plant stopped answering
     PLANT_ERROR = "plant_error"  # the plant ended the session or failed
+    PLANNER_ERROR = "planner_error"  # the planner raised: the run stopped on the next tick
     INTERRUPTED = "interrupted"  # the user stopped the run
     BAD_INPUT = "bad_input"  # the plant, its FMU or the run's parameters were refused at start
     INTERNAL_ERROR = "internal_error"  # an exception of ours (a bug) ended the run

@@ -26,8 +26,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from planner_controller.controller import PlanUpdate
+from planner_controller.vehicle import DEFAULT_PLANNER_PERIOD_S
 
-PERIOD_S = 0.1  # s, the planner period (10 Hz)
+PERIOD_S = DEFAULT_PLANNER_PERIOD_S  # s, the planner period unless the scenario's [run] planner_period_s says
 
 
 class Planner(Protocol):
@@ -80,6 +81,7 @@ class PlannerThread:
         self.updates = 0  # updates run
         self.busy = False  # an update is running now (read without the lock by the realtime loop's timing)
         self.error: Exception | None = None  # what stopped the thread, if it failed
+        self._flown = 0  # version of the last route `poll` handed out
 
     # ---- the control loop's side ------------------------------------------------------------------------
 
@@ -93,6 +95,18 @@ class PlannerThread:
         """(version, route): the version counts the routes published so far (0: none yet)."""
         with self._lock:
             return self._version, self._latest
+
+    def poll(self, k: int, t: float, z: ArrayLike, r: ArrayLike) -> PlanUpdate | None:
+        """The vehicle's side (vehicle.RouteSource): publish tick k's (t, z, r); the route published since the
+        last poll, if any. Raises what stopped the thread, so the run ends on the tick after the failure."""
+        self.set_state(t, z, r)
+        if self.error is not None:
+            raise self.error
+        version, plan = self.latest()
+        if version == self._flown:
+            return None
+        self._flown = version
+        return plan
 
     def wait_for(self, version: int, timeout: float) -> int:
         """Block until a route newer than `version` is published, the thread ends, or `timeout` (s) passes;

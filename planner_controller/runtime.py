@@ -32,6 +32,7 @@ from planner_controller.realtime_timing import LatenessLog, expected_ticks, wait
 from planner_controller.runlog import SESSION_FILE, RunLog, dump_json, new_run_dir, read_trace
 from planner_controller.scenario import Scenario
 from planner_controller.vector_field import Cell, cell_center, cell_of
+from planner_controller.vehicle import ClockedPlanner, Planner, RouteSource, Vehicle, planner_ticks
 from plant_fmu.contract import frame_offset
 from protocol.auth import LinkAuth, new_key
 from protocol.client import HELLO_TIMEOUT_S, LOST_S, PlantClient
@@ -227,7 +228,6 @@ class RunResult:
     fault: str | None = None  # one-line message when the run ended by a fault
 
 
-PLANNER_PERIOD_TICKS = 20  # the planner runs every 20th tick: 10 Hz at dt = 5 ms
 REALTIME_SWITCH_INTERVAL_S = 0.0005  # s, Python's GIL switch interval while the realtime threads run
 REALTIME_GUARD_S = 0.0015  # s before a realtime deadline at which the socket wait stops (it rounds up to 1 ms)
 REALTIME_SPIN_S = 0.0003  # s before a realtime deadline from which the loop spins on the clock instead of sleeping
@@ -247,8 +247,10 @@ def collides(env, pos) -> bool:
 
 
 class FlightRun:
-    """Flies a scenario against a plant session and records it: the planner (a fixed route, or the mission
-    planner) hands routes to the 200 Hz loop every PLANNER_PERIOD_TICKS ticks of simulated time."""
+    """Flies a scenario against a plant session and records it: one `Vehicle` ticked by a clock driver,
+    `lockstep` or `realtime`, with its route source made explicit there: the planner (a fixed route, or the
+    mission planner) every `[run] planner_period_s` of simulated time, or that planner in its own thread on
+    the wall clock with the same period."""
 
     def __init__(self, scenario: Scenario, log: RunLog, session: int, planner,
                  offset: tuple[float, float, float] = (0.0, 0.0, 0.0)):
@@ -268,13 +270,49 @@ class FlightRun:
         self.compute: list[float] = []  # s, wall time of each tick's control step (field, interface, Sigma_k)
         self.planner_lateness: list[float] = []  # s, realtime planner wake-ups behind their deadline
         self.assigned: set = set()  # coarse cells of every route flown
-        self.source = planner  # where events and `finished` come from: the planner, or its realtime thread
         self.loop_wall_clock_s: list[float] = []  # s, Unix time at which the tick loop began and ended
+        self.received = False  # whether a STATE has arrived: the collision check waits for the first
+        self.error: Exception | None = None  # what the planner raised, when it stopped the run
         plan = planner.start(0.0)
         self.follower = RouteFollower(plan.route(), self.law, scenario.run.dt)
-        self._take(plan, 0.0)
+        self.vehicle: Vehicle | None = None  # made by the clock driver, with its route source
+        self._fly(plan)
+        self._log(planner.events(), 0.0)
+
+    @property
+    def planner_ticks(self) -> int:
+        """Control ticks per planner period in simulated time (`[run] planner_period_s` over dt)."""
+        return planner_ticks(self.scenario.run.planner_period_s, self.scenario.run.dt)
+
+    def _vehicle(self, source: RouteSource) -> Vehicle:
+        return Vehicle(self.follower, source, self.scenario.run.duration, self._hazard, self._take)
+
+    def check(self, state: State) -> ExitStatus:
+        """Why the run must stop on the tick after this STATE, if it must: the vehicle's stop checks
+        (Vehicle.check) on its world position, at the run's simulated time."""
+        self.received = True
+        vehicle = self.vehicle or self._vehicle(ClockedPlanner(self.planner, self.planner_ticks))
+        return vehicle.check(self.sim_time, self.world(state.pos))
+
+    def _hazard(self, r: tuple[float, float, float]) -> ExitStatus | None:
+        """A collision at world position r (m), once a STATE has arrived."""
+        if not self.received:
+            return None
+        env = self.scenario.environment
+        cell = cell_of(r, env.cell_size)
+        if cell != self._clear_cell:  # the environment is fixed: a clear coarse cell stays clear
+            if collides(env, r):
+                return ExitStatus.COLLISION
+            if env.fine_region(cell) is None:
+                self._clear_cell = cell
+        return None
 
     def _take(self, plan: PlanUpdate, t: float) -> None:
+        """The vehicle flies a new route from time t (s): take it, and the planner's events that came with it."""
+        self._fly(plan)
+        self._events(t)
+
+    def _fly(self, plan: PlanUpdate) -> None:
         """Start flying a new route: its cells become assigned, its speed sets the bound."""
         h, grid = plan.h, self.scenario.environment.cell_size
         for cell in plan.cells:
@@ -282,19 +320,12 @@ class FlightRun:
         bound = self.law.tracking_bound(plan.v_max)
         self.bound = float("nan") if bound is None else bound
         self.plan_mode = plan.mode  # read by observers (the progress line)
-        self._events(t)
-
-    def plan_tick(self, t: float, r: np.ndarray) -> None:
-        """The planner's turn (every PLANNER_PERIOD_TICKS ticks): maybe a new route, and its events."""
-        plan = self.planner.update(t, self.follower.z, r)
-        if plan is None:
-            self._events(t)
-            return
-        self.follower.set_route(plan.route())
-        self._take(plan, t)
 
     def _events(self, t: float) -> None:
-        for event in self.source.events():
+        self._log(self.vehicle.source.events(), t)
+
+    def _log(self, events: list[dict[str, Any]], t: float) -> None:
+        for event in events:
             self.log.event(event.pop("t", t), event.pop("event"), **event)
 
     def world(self, pos: tuple[float, float, float]) -> tuple[float, float, float]:
@@ -302,28 +333,17 @@ class FlightRun:
         (ox, oy, oz), (x, y, z) = self._offset, pos
         return (ox + x, oy + y, oz + z)
 
-    def check(self, state: State) -> ExitStatus:
-        """Why the run must stop after this tick, if it must (checked before anything else each tick)."""
-        env, pos = self.scenario.environment, self.world(state.pos)
-        cell = cell_of(pos, env.cell_size)
-        if cell != self._clear_cell:  # the environment is fixed: a clear coarse cell stays clear
-            if collides(env, pos):
-                return ExitStatus.COLLISION
-            if env.fine_region(cell) is None:
-                self._clear_cell = cell
-        if self.source.finished:
-            return ExitStatus.GOAL
-        if self.sim_time >= self.scenario.run.duration - 1e-9:
-            return ExitStatus.HELD_SAFE if self.source.holding else ExitStatus.TIMEOUT
-        return ExitStatus.RUNNING
-
-    def control(self, k: int, t: float, r: np.ndarray, r_dot: np.ndarray, att) -> Command:
-        """One 200 Hz step: the planner's turn if due (lockstep), the control step, its trace row, the COMMAND."""
-        if k % PLANNER_PERIOD_TICKS == 0 and k > 0 and self.source is self.planner:
-            self.plan_tick(t, r)
-        started = time.perf_counter()
-        tick = self.follower.tick(t, r, r_dot)
-        self.compute.append(time.perf_counter() - started)
+    def control(self, k: int, r: np.ndarray, r_dot: np.ndarray, att) -> Command | None:
+        """Tick k of the vehicle (its stop checks, the planner's turn, the control step), its trace row and
+        the COMMAND; None once the run must stop (`status` says why)."""
+        tick = self.vehicle.step(k, r, r_dot)
+        if k % self.planner_ticks == 0:
+            self._events(k * self.scenario.run.dt)
+        if tick is None:
+            self.status, self.error = self.vehicle.status, self.vehicle.error
+            return None
+        t = tick.t
+        self.compute.append(self.vehicle.compute_s)
         self.log.trace(tick, att, self.bound)
         if tick.cell != self.last_cell:
             self.log.event(t, "enter_cell", cell=tick.cell, index=tick.index)
@@ -335,25 +355,26 @@ class FlightRun:
         return r, np.zeros(3), (0.0, 0.0, self.scenario.vehicle.yaw)
 
     def lockstep(self, client: PlantClient) -> None:
+        """Tick, COMMAND, wait for its STATE: the planner runs on every planner_ticks-th tick of simulated time."""
+        self.vehicle = self._vehicle(ClockedPlanner(self.planner, self.planner_ticks))
         dt = self.scenario.run.dt
         r, r_dot, att = self.initial()
         k = 0
-        while self.status is ExitStatus.RUNNING:
-            command = self.control(k, k * dt, r, r_dot, att)
+        while (command := self.control(k, r, r_dot, att)) is not None:
             state = client.step(command)
             sent, received = client.exchanged  # the bytes in hand, logged as they are
             self.log.datagram(sent)
             self.log.datagram(received)
+            self.received = True
             r, r_dot, att = self.world(state.pos), state.vel, state.att
             k += 1
             self.sim_time = k * dt
-            self.status = self.check(state)
 
     def realtime(self, client: PlantClient) -> None:
         """200 Hz on absolute deadlines; the plant streams STATE at its own 200 Hz; the planner runs in its
         own 10 Hz thread on the latest (t, z, r), and a new route is taken at the next tick."""
-        thread = PlannerThread(self.planner)
-        self.source = thread
+        thread = PlannerThread(self.planner, self.scenario.run.planner_period_s)
+        self.vehicle = self._vehicle(thread)
         # The planner thread holds the GIL for up to the switch interval (5 ms by default) whenever the control
         # loop wakes during a replan: a whole tick. Ask for the GIL to be handed over ten times as often.
         switch = sys.getswitchinterval()
@@ -371,13 +392,10 @@ class FlightRun:
             gc.unfreeze()  # back to the collector: this process may fly again (the API, a batch worker)
             self.planner_lateness = list(thread.lateness)
             self._events(self.sim_time)
-        if thread.error is not None:
-            raise thread.error
 
     def _realtime(self, client: PlantClient, thread: PlannerThread) -> None:
         transport = client.transport
         dropped = transport.counters.dropped
-        version = 0
         dt = self.scenario.run.dt
         window = seq_window(Mode.REALTIME, dt)
         timing = self.timing
@@ -387,7 +405,7 @@ class FlightRun:
         heard = time.monotonic()
         t0 = heard
         k = 0
-        while self.status is ExitStatus.RUNNING:
+        while True:
             deadline = t0 + k * dt
             # The socket's wait (poll) rounds its timeout up to whole milliseconds: it stops REALTIME_GUARD_S
             # early, a sleep-then-spin wait takes the tick to its deadline, and what arrived meanwhile is taken
@@ -409,33 +427,24 @@ class FlightRun:
                     dropped[DropReason.SEQ_JUMP] += 1
                 else:
                     state, heard, last_seq = msg, time.monotonic(), msg.seq
+                    self.received = True
                     self.log.datagram(transport.last_received)
             now = time.monotonic()
-            timing.tick(k * dt, now - deadline, thread.busy)
+            busy = thread.busy
             if now - heard > LOST_S:
                 raise PlantLost("realtime STATE stream", now - heard)
             if state is not None:
                 r, r_dot, att = self.offset + state.pos, np.array(state.vel), state.att
                 if state.flags & StateFlags.FAILSAFE:
                     self.failsafe_ticks += 1
-            thread.set_state(k * dt, self.follower.z, r)
-            latest, plan = thread.latest()
-            if latest != version:
-                version = latest
-                if plan is not None:
-                    self.follower.set_route(plan.route())
-                    self._take(plan, k * dt)
-            if k % PLANNER_PERIOD_TICKS == 0:
-                self._events(k * dt)
-            command = self.control(k, k * dt, r, r_dot, att)
+            command = self.control(k, r, r_dot, att)
+            if command is None:
+                break
+            timing.tick(k * dt, now - deadline, busy)  # one lateness per tick flown, as the trace has rows
             transport.send(command, client.plant_addr)
             self.log.datagram(transport.last_sent)
             k += 1
             self.sim_time = k * dt
-            if state is not None:
-                self.status = self.check(state)
-            elif self.sim_time >= self.scenario.run.duration:
-                self.status = ExitStatus.HELD_SAFE if self.source.holding else ExitStatus.TIMEOUT
 
 
 def make_planner(scenario: Scenario):
@@ -461,12 +470,13 @@ class RunObserver(Protocol):
 def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path | None = None,
               plant: Address | None = None, figures: bool = True, key: bytes | None = None,
               observer: RunObserver | None = None, style: FigureStyle | None = None,
-              link: str = "udp") -> RunResult:
+              link: str = "udp", planner: Planner | None = None) -> RunResult:
     """Fly the scenario's route; returns how it ended. The run folder is written whatever happens.
 
     plant: a running plant to use (otherwise one is started and stopped here); figures: write the figures
     (sweeps skip them), in `style` (default: PNG); key: the link key (see plant_session); observer: told
-    when the flight starts and stops; link: "udp" or "inproc" (see plant_session).
+    when the flight starts and stops; link: "udp" or "inproc" (see plant_session); planner: the route source
+    to fly (anything with `start` besides vehicle.Planner), by default `make_planner(scenario)`.
     """
     mode = mode or scenario.run.mode
     folder = new_run_dir(out, scenario.name)
@@ -490,7 +500,8 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
                 "frame_offset_m": offset})
             if offset != (0.0, 0.0, 0.0):
                 log.event(0.0, "frame_offset", offset=offset, fmu_pos0=ack.pos0)
-            run = FlightRun(scenario, log, hello.session, make_planner(scenario), offset)
+            source = make_planner(scenario) if planner is None else planner
+            run = FlightRun(scenario, log, hello.session, source, offset)
             if observer is not None:
                 observer.started(run)
             run.loop_wall_clock_s.append(time.time())  # what comes before is the run's start-up (bench/startup.py)
@@ -500,6 +511,8 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
                 else:
                     run.lockstep(client)
                 status = run.status
+                if run.error is not None:
+                    fault = f"planner failed: {type(run.error).__name__}: {run.error}"
             except PlantLost as exc:
                 status, fault = ExitStatus.PLANT_LOST, str(exc)
             except PlantClosed as exc:

@@ -18,7 +18,7 @@ request names), ``sensor_range`` (cells), ``cycles``; ``[planner]`` ``fallback``
 parameter set of the quadrotor FMU, plant_fmu/configurations.py), ``parameters`` (FMU
 parameter overrides), ``[plant.variables]`` (a name map for a foreign FMU: any contract name, the
 initial-state parameters x0 ... psi0 included, onto the FMU's own); ``[run]`` ``duration`` (s),
-``mode``, ``dt`` (s), ``hold`` (s).
+``mode``, ``dt`` (s), ``hold`` (s), ``planner_period_s`` (s).
 
 A scenario has exactly one of ``[route]`` and ``[mission]``; ``[requests]`` and ``[planner]`` go with a
 mission. A mission is checked at load time as the planner would check it at start-up (the formula parses,
@@ -61,6 +61,7 @@ from planner_controller.environment import (
 from planner_controller.interface import AccelerationLaw
 from planner_controller.laws import DEFAULT_KIND, Range, kinds, law_class, table_defaults, table_ranges
 from planner_controller.vector_field import RouteError, exit_facet
+from planner_controller.vehicle import DEFAULT_PLANNER_PERIOD_S
 from plant_fmu.configurations import CONFIGURATIONS
 from plant_fmu.contract import CONTRACT_NAMES
 from protocol.messages import MAX_NAME_LEN, MAX_PARAMS, PARAM_CAP, POS_CAP, TIME_MAX
@@ -91,6 +92,7 @@ RANGES = {
     "run.duration": Range("a duration", 0.0, 86400.0, "s", lo_open=True),
     "run.dt": Range("a tick", 1e-4, 0.1, "s"),
     "run.hold": Range("a duration", 0.0, 3600.0, "s"),
+    "run.planner_period_s": Range("a period", 1e-3, 60.0, "s"),
     "requests.local.appear": Range("a time", 0.0, TIME_MAX, "s"),
     "requests.local.priority": Range("an integer", 0, 1_000_000),
     "mission.sensor_range": Range("an integer", 1, 20, "cells"),  # a replan searches (2 range + 1)^3 cells
@@ -169,6 +171,7 @@ class RunSpec:
     mode: str  # "lockstep" or "realtime"
     dt: float  # s, control tick
     hold: float  # s, how long the goal must hold before a route run completes
+    planner_period_s: float = DEFAULT_PLANNER_PERIOD_S  # s, the planner's period, lockstep and realtime alike
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -650,12 +653,14 @@ def _plant(r: _Reader, data: Any) -> PlantSpec:
 
 
 def _run(r: _Reader, data: Any) -> RunSpec:
-    run = r.table(data, "run", ("duration", "mode", "dt", "hold"))
+    run = r.table(data, "run", ("duration", "mode", "dt", "hold", "planner_period_s"))
     return RunSpec(
         duration=r.number(run, "duration", "run", DEFAULT_DURATION, **RANGES["run.duration"].bounds()),
         mode=r.string(run, "mode", "run", "lockstep", MODES),
         dt=r.number(run, "dt", "run", 0.005, **RANGES["run.dt"].bounds()),
         hold=r.number(run, "hold", "run", 1.0, **RANGES["run.hold"].bounds()),
+        planner_period_s=r.number(run, "planner_period_s", "run", DEFAULT_PLANNER_PERIOD_S,
+                                  **RANGES["run.planner_period_s"].bounds()),
     )
 
 

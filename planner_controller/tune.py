@@ -55,12 +55,12 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from planner_controller.controller import FixedRoute, RouteFollower
+from planner_controller.controller import ExitStatus, FixedRoute, RouteFollower
 from planner_controller.interface import AccelerationLaw, BoundReport
 from planner_controller.laws import SearchSpace, kinds, law_class, table_defaults
-from planner_controller.runtime import PLANNER_PERIOD_TICKS
 from planner_controller.scenario import DEFAULT_FMU, Scenario
 from planner_controller.vector_field import DEFAULT_GAINS, Cell, Route
+from planner_controller.vehicle import DEFAULT_PLANNER_PERIOD_S, ClockedPlanner, Vehicle, planner_ticks
 from plant_fmu.contract import frame_offset
 from plant_fmu.plant import InitialState, Plant, PlantError
 
@@ -289,6 +289,7 @@ class RouteTask:
     hold: float  # s, how long z and r must stay in the goal cell
     dt: float  # s, control tick
     search: SpeedSearch = field(default_factory=SpeedSearch)
+    planner_period_s: float = DEFAULT_PLANNER_PERIOD_S  # s, the route planner's period, as in a run
 
     def __post_init__(self) -> None:
         if not self.search.margin < self.h / 2.0:
@@ -302,27 +303,37 @@ class RouteTask:
         return int(math.ceil((nominal + self.hold + ROUTE_SLACK_S) / self.dt))
 
 
+# How a vehicle's stop, under fly_route's hazard, ends a route flight
+OUTCOMES = {ExitStatus.GOAL: FlightOutcome.GOAL, ExitStatus.COLLISION: FlightOutcome.LEFT_CELLS,
+            ExitStatus.NAN_VALUE: FlightOutcome.DIVERGED, ExitStatus.TIMEOUT: FlightOutcome.TIMEOUT}
+
+
 def fly_route(law: AccelerationLaw, task: RouteTask, v_max: float, stepper: Stepper) -> FlightOutcome:
-    """Fly the route at v_max (m/s) as a lockstep run does (runtime.FlightRun with a FixedRoute)."""
+    """Fly the route at v_max (m/s) on the tick a lockstep run flies (vehicle.Vehicle with a FixedRoute every
+    planner period of simulated time), stopped once r leaves the route's cells or stops being finite."""
     assigned = frozenset(task.cells)
     planner = FixedRoute(task.cells, task.h, v_max, task.hold)
     follower = RouteFollower(Route(task.cells, v_max, task.h), law, task.dt)
+
+    def hazard(r: Sequence[float]) -> ExitStatus | None:
+        if not (math.isfinite(r[0]) and math.isfinite(r[1]) and math.isfinite(r[2])):
+            return ExitStatus.NAN_VALUE
+        if not clear_of_unassigned(r, assigned, task.h, task.search.margin):
+            return ExitStatus.COLLISION
+        return None
+
+    source = ClockedPlanner(planner, planner_ticks(task.planner_period_s, task.dt))
+    vehicle = Vehicle(follower, source, task.ticks(v_max) * task.dt, hazard)
     pos, vel = stepper.reset(tuple(follower.z))
     r, r_dot = pos, vel  # the tick takes them as they come (floats), as the lockstep loop does
-    for k in range(task.ticks(v_max)):
-        t = k * task.dt
-        if k % PLANNER_PERIOD_TICKS == 0 and k > 0:
-            planner.update(t, follower.z, r)
-            if planner.finished:
-                return FlightOutcome.GOAL
-        tick = follower.tick(t, r, r_dot)
-        pos, vel = stepper.step(t, task.dt, tick.u_a)
-        if not (math.isfinite(pos[0]) and math.isfinite(pos[1]) and math.isfinite(pos[2])):
-            return FlightOutcome.DIVERGED
+    k = 0
+    while (tick := vehicle.step(k, r, r_dot)) is not None:
+        pos, vel = stepper.step(tick.t, task.dt, tick.u_a)
         r, r_dot = pos, vel
-        if not clear_of_unassigned(pos, assigned, task.h, task.search.margin):
-            return FlightOutcome.LEFT_CELLS
-    return FlightOutcome.TIMEOUT
+        k += 1
+    if vehicle.error is not None:
+        raise vehicle.error
+    return OUTCOMES[vehicle.status]
 
 
 @dataclass(frozen=True)
@@ -550,7 +561,8 @@ def problem_for(controller: str, objective: str, scenario: Scenario | None = Non
             raise TuneError(f"{scenario.path}: route: expected a [route] section for the route objective, "
                             "found none")
         task = RouteTask(cells=scenario.route, h=scenario.environment.cell_size, hold=scenario.run.hold,
-                         dt=scenario.run.dt, search=search or SpeedSearch())
+                         dt=scenario.run.dt, search=search or SpeedSearch(),
+                         planner_period_s=scenario.run.planner_period_s)
     start = table_defaults() if spec is None else spec.params
     u_max, bound_speed = start["u_max"], max(v_max, ramp.speed)
     keys = law_class(controller).search_space(objective, u_max, bound_speed).keys

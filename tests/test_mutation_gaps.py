@@ -24,8 +24,9 @@ from planner_controller.ltl import prefix_consistent, translate
 from planner_controller.metrics import inside_grid, route_metrics
 from planner_controller.receding_horizon import Goals, TargetKind, choose
 from planner_controller.runlog import MESSAGE_LOG, read_messages, read_trace
-from planner_controller.runtime import PLANNER_PERIOD_TICKS, collides
+from planner_controller.runtime import collides
 from planner_controller.scenario import load
+from planner_controller.vehicle import planner_ticks
 from protocol.codec import decode
 from protocol.messages import State
 
@@ -116,9 +117,10 @@ def surveillance_run(di_plant, tmp_path_factory):
 
 def test_in_lockstep_the_planner_runs_on_every_tick_of_its_period_and_no_other(surveillance_run):
     scenario, result, recorder = surveillance_run
-    period = PLANNER_PERIOD_TICKS * scenario.run.dt
+    every = planner_ticks(scenario.run.planner_period_s, scenario.run.dt)  # ticks per planner turn
+    period = every * scenario.run.dt
     ticks = result.metrics["ticks"]
-    expected = [n * PLANNER_PERIOD_TICKS * scenario.run.dt for n in range(1, (ticks - 1) // PLANNER_PERIOD_TICKS + 1)]
+    expected = [n * every * scenario.run.dt for n in range(1, (ticks - 1) // every + 1)]
     assert len(expected) > 50 and recorder.turns == pytest.approx(expected, abs=1e-12)
     lines = (result.folder / "events.jsonl").read_text().splitlines()
     planner_events = [e for e in map(json.loads, lines) if e["event"] not in RUN_EVENTS]
