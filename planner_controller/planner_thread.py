@@ -11,7 +11,8 @@ running a burst of updates on stale state; every wake-up records its lateness (s
 In lockstep the control loop calls `MissionPlanner.update` itself on simulated-time ticks; this thread is
 for realtime only. Usage: fly the route of `planner.start(t)`, then `start()` the thread; each control tick,
 `set_state(t, z, r)` and, when `latest()` has a newer version, fly its route; `events()` from time to time;
-`stop()` at the end (and check `error`).
+`stop()` at the end (and check `error`). `poll` does the per-tick part for a `vehicle.Vehicle`, whose route
+source the thread is in a realtime run, and raises `error` there.
 """
 
 from __future__ import annotations

@@ -273,16 +273,12 @@ class FlightRun:
         self.loop_wall_clock_s: list[float] = []  # s, Unix time at which the tick loop began and ended
         self.received = False  # whether a STATE has arrived: the collision check waits for the first
         self.error: Exception | None = None  # what the planner raised, when it stopped the run
+        self.planner_ticks = planner_ticks(scenario.run.planner_period_s, scenario.run.dt)  # ticks per planner turn
         plan = planner.start(0.0)
         self.follower = RouteFollower(plan.route(), self.law, scenario.run.dt)
         self.vehicle: Vehicle | None = None  # made by the clock driver, with its route source
         self._fly(plan)
         self._log(planner.events(), 0.0)
-
-    @property
-    def planner_ticks(self) -> int:
-        """Control ticks per planner period in simulated time (`[run] planner_period_s` over dt)."""
-        return planner_ticks(self.scenario.run.planner_period_s, self.scenario.run.dt)
 
     def _vehicle(self, source: RouteSource) -> Vehicle:
         return Vehicle(self.follower, source, self.scenario.run.duration, self._hazard, self._take)
