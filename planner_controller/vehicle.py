@@ -15,7 +15,7 @@ vehicle at once with `ExitStatus.PLANNER_ERROR`; the exception is kept in `error
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
 import numpy as np
@@ -88,7 +88,7 @@ class ClockedPlanner:
         return self.planner.holding
 
 
-Hazard = Callable[[FloatArray], ExitStatus | None]  # why a vehicle at r (m) must stop, or None
+Hazard = Callable[[Sequence[float]], ExitStatus | None]  # why a vehicle at r (m) must stop, or None
 
 
 class Vehicle:
@@ -111,7 +111,7 @@ class Vehicle:
         self.error: Exception | None = None  # what the route source raised, if it stopped the vehicle
         self.compute_s = 0.0  # s, wall time of the last control step (field, interface, Sigma_k)
 
-    def check(self, t: float, r: FloatArray) -> ExitStatus:
+    def check(self, t: float, r: Sequence[float]) -> ExitStatus:
         """Why the vehicle must stop at time t (s) at position r (m), if it must."""
         found = self.hazard(r)
         if found is not None:
@@ -122,7 +122,7 @@ class Vehicle:
             return ExitStatus.HELD_SAFE if self.source.holding else ExitStatus.TIMEOUT
         return ExitStatus.RUNNING
 
-    def step(self, k: int, r: FloatArray, r_dot: FloatArray) -> Tick | None:
+    def step(self, k: int, r: Sequence[float], r_dot: Sequence[float]) -> Tick | None:
         """Tick k (at k * dt s) on the vehicle's position r (m) and velocity r_dot (m/s); None once stopped
         (`status` says why)."""
         t = k * self.dt
