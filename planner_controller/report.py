@@ -2,26 +2,30 @@
 
 `experiments` decides which runs to fly; this module reads what they recorded (metrics.json, the trace,
 events.jsonl), computes the few derived numbers (the highest safe speed of a sweep, the steady error after
-turns), and renders them. The markdown is rendered from results.json alone, so `publish` can re-render it,
-without the links into run folders, for the committed copy under docs/results/.
+turns), and renders them. The experiment modules (planner_controller/experiments/) render their sections with these
+helpers; experiments/results.py puts report.md together from results.json's records alone, so `publish` can
+re-render it, without the links into run folders, for the committed copy under docs/results/.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
 from collections.abc import Iterable, Mapping, Sequence
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
 from planner_controller.interface import DEFAULT_ALPHA
-from planner_controller.laws import THESIS_LAWS, kinds, law_class
-from planner_controller.runlog import dump_json, read_trace
+from planner_controller.laws import THESIS_LAWS
+from planner_controller.runlog import read_trace
+
+if TYPE_CHECKING:
+    from planner_controller.experiments.records import Figure, Row, Sweep
 
 ASR, PD = THESIS_LAWS  # the laws the report compares
+R = TypeVar("R", bound="Row")
 
 SETTLE_S = 2.0  # s after a turn before the error counts as steady
 TOLERANCE_M = 0.05  # m outside the assigned cells that the 5 cm safety criterion allows (E1, E7)
@@ -144,18 +148,17 @@ def route_shape(route: Sequence[Sequence[int]]) -> dict[str, int]:
     return {"cells": len(route), "turns_in_plane": turns, "climbs": legs.count(1), "descents": legs.count(-1)}
 
 
-def flown(rows: Iterable[Mapping[str, Any]], link: str = "run") -> tuple[list[Mapping[str, Any]], int]:
-    """The rows whose run was flown and has a max tracking error (under `link`, the key of the run's link),
-    and how many of the rows failed (no run, or no error recorded)."""
+def flown(rows: Iterable[R], link: str = "run") -> tuple[list[R], int]:
+    """The rows whose run was flown and has a max tracking error (`link`: "run" for table rows, "folder" for
+    listed ones), and how many of the rows failed (no run, or no error recorded)."""
     rows = list(rows)
-    ok = [x for x in rows if x.get(link) and x["values"].get("max_tracking_error_m") is not None]
+    ok = [x for x in rows if getattr(x, link) and x.values.get("max_tracking_error_m") is not None]
     return ok, len(rows) - len(ok)
 
 
-def bound_ratio(row: Mapping[str, Any]) -> float | None:
+def bound_ratio(row: Row) -> float | None:
     """max |r - z| / (2 v_max / k) of a row's run."""
-    values = row.get("values", {})
-    error, bound = values.get("max_tracking_error_m"), values.get("bound_m")
+    error, bound = row.values.get("max_tracking_error_m"), row.values.get("bound_m")
     return error / bound if error is not None and bound else None
 
 
@@ -172,7 +175,7 @@ def fmt(value: Any, key: str = "") -> str:
         return "yes" if value else "no"
     if isinstance(value, float):
         return f"{value:.4g}" if key in SHORT_KEYS else f"{value:.3f}"
-    if isinstance(value, list):
+    if isinstance(value, list | tuple):
         parts = [f"{x['name']} at {x['t']:.1f} s" if isinstance(x, dict) else fmt(x) for x in value]
         return ", ".join(parts) or "none"
     return str(value)
@@ -192,39 +195,39 @@ class Markdown:
     def add(self, *lines: str) -> None:
         self.lines.extend(lines)
 
-    def run(self, row: Mapping[str, Any] | None, text: str = "run") -> str:
+    def run(self, row: Row | None, text: str = "run") -> str:
         if row is None:
             return "n/a"
-        if row.get("run") is None:
-            return f"error: {row.get('error')}"
-        return f"[{text}]({row['run']})" if self.links else f"`{row['name']}`"
+        if row.run is None:
+            return f"error: {row.error}"
+        return f"[{text}]({row.run})" if self.links else f"`{row.name}`"
 
     def table(self, headers: Sequence[str], rows: Iterable[Sequence[str]]) -> None:
         self.add("", "| " + " | ".join(headers) + " |", "|" + "---|" * len(headers))
         self.add(*("| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows))
         self.add("")
 
-    def figures(self, items: Iterable[Mapping[str, str]]) -> None:
+    def figures(self, items: Iterable[Figure]) -> None:
         for item in items:
-            self.add("", f"![{item['caption']}]({item['file']})", "", f"*{item['caption']}*")
+            self.add("", f"![{item.caption}]({item.file})", "", f"*{item.caption}*")
         self.add("")
 
 
-def row_at(rows: Iterable[Mapping[str, Any]], v_max: float) -> Mapping[str, Any] | None:
+def row_at(rows: Iterable[R], v_max: float) -> R | None:
     """The row of a sweep's run at v_max (m/s), if that run was flown."""
-    return next((x for x in rows if x["run"] and x["values"].get("v_max") == v_max), None)
+    return next((x for x in rows if x.run and x.values.get("v_max") == v_max), None)
 
 
-def cells(row: Mapping[str, Any] | None, keys: Sequence[str]) -> list[str]:
+def cells(row: Row | None, keys: Sequence[str]) -> list[str]:
     """The table cells of a row's values, in `keys` order."""
     if row is None:
         return ["n/a"] * len(keys)
-    return [fmt(row["values"].get(key), key) for key in keys]
+    return [fmt(row.values.get(key), key) for key in keys]
 
 
 # ---- the tables' columns ---------------------------------------------------------------------------------
 # A table row of report.md shows one run's metrics.json values under these keys, in this order (a dotted key
-# reads a nested table); experiments.py copies exactly these into the row's "values" in results.json.
+# reads a nested table); the experiment modules copy exactly these into the row's "values" in results.json.
 
 E1_RUN_KEYS = ("v_max", "status", "left_assigned_cells", "max_excursion_m", "max_tracking_error_m")
 E1_BOUNDARY_KEYS = ("v_max", "max_excursion_m", "max_tracking_error_m")
@@ -346,361 +349,46 @@ python -m planner_controller experiments --quick   # the reduced grid, under a m
 """
 
 
-def _join(values: Iterable[float]) -> str:
+def join(values: Iterable[float]) -> str:
     return ", ".join(f"{v:g}" for v in values)
 
 
-def _paragraph(md: Markdown, text: str) -> None:
+def paragraph(md: Markdown, text: str) -> None:
     md.add(*text.rstrip("\n").split("\n"), "")
 
 
-def _gallery(md: Markdown, items: Sequence[Mapping[str, str]], columns: int = 3) -> None:
+def gallery(md: Markdown, items: Sequence[Figure], columns: int = 3) -> None:
     """Figures side by side, `columns` per row, caption above each."""
     for start in range(0, len(items), columns):
         chunk = items[start:start + columns]
-        md.table([item["caption"] for item in chunk],
-                 [[f"![{item['caption']}]({item['file']})" for item in chunk]])
+        md.table([item.caption for item in chunk], [[f"![{item.caption}]({item.file})" for item in chunk]])
 
 
-def _link(md: Markdown, path: str, text: str) -> str:
+def link(md: Markdown, path: str | None, text: str) -> str:
     return f"[`{text}`]({path})" if md.links else f"`{text}`"
 
 
-def _sweep_cells(md: Markdown, row: Mapping[str, Any] | None) -> list[str]:
-    """One controller's cells of a row of E1's every-run table (the speed is the row's first cell)."""
-    return [*cells(row, E1_RUN_KEYS[1:]), md.run(row)]
+def next_cells(sweep: Sweep) -> list[str]:
+    """The cells of a sweep's next grid step: its speed, status and max excursion."""
+    return cells(sweep.next, NEXT_KEYS) if sweep.next else ["end of grid", "", ""]
 
 
-def _next(sweep: Mapping[str, Any]) -> list[str]:
-    return cells(sweep["next"], NEXT_KEYS) if sweep["next"] else ["end of grid", "", ""]
+def sweep_runs(md: Markdown, sweep: Sweep) -> str:
+    return f"{md.run(sweep.boundary, 'at it')} · {md.run(sweep.next, 'next step')}"
 
 
-def _runs(md: Markdown, sweep: Mapping[str, Any]) -> str:
-    return f"{md.run(sweep['boundary'], 'at it')} · {md.run(sweep['next'], 'next step')}"
-
-
-def _failed(count: int) -> str:
+def failed_text(count: int) -> str:
     return f", {count} failed run{'s' if count != 1 else ''} not counted" if count else ""
 
 
-def _route_text(shape: Mapping[str, int] | None) -> str:
-    if not shape:
-        return ""
-    parts = [f"{shape['turns_in_plane']} turns in the plane", f"{shape['climbs']} climbs"]
-    parts += [f"{shape['descents']} descents"] if shape["descents"] else []
-    return f" ({shape['cells']} cells: {', '.join(parts)})"
-
-
-def _interface_text(rows: Iterable[Mapping[str, Any]]) -> str:
-    """The ASR gains of rows with an "interface" entry: " (α = 1, k = 1)", or each pair if they differ."""
-    pairs = sorted({(x["interface"]["alpha"], x["interface"]["k"]) for x in rows if x.get("interface")})
-    return f" ({'; '.join(f'α = {a:g}, k = {k:g}' for a, k in pairs)})" if pairs else ""
-
-
-def _header(md: Markdown, r: Mapping[str, Any]) -> None:
-    command = "python -m planner_controller experiments" + (" --quick" if r["quick"] else "")
+def header(md: Markdown, quick: bool, run_count: int, workers: int, wall_time_s: float) -> None:
+    """The report's title, how it was made, where its numbers come from and its conventions."""
+    command = "python -m planner_controller experiments" + (" --quick" if quick else "")
     md.add("# Chapter 6 experiments: the thesis's numbers and ours", "",
-           f"Written by `{command}`: {r['run_count']} runs in lockstep over {r['workers']} worker processes, "
-           f"{r['wall_time_s']:.0f} s of wall time for the runs (and the tuning they need).")
-    if r["quick"]:
+           f"Written by `{command}`: {run_count} runs in lockstep over {workers} worker processes, "
+           f"{wall_time_s:.0f} s of wall time for the runs (and the tuning they need).")
+    if quick:
         md.add("This is the reduced `--quick` grid: its numbers are a smoke test, not the results.")
     md.add("")
-    _paragraph(md, SOURCES if md.links else PUBLISHED)
-    _paragraph(md, CONVENTIONS)
-
-
-def _summary(md: Markdown, r: Mapping[str, Any]) -> None:
-    e1, e2, e3, e4, e5 = (r[name] for name in ("E1", "E2", "E3", "E4", "E5"))
-    rows = [[f"E1: highest safe v_max, {kind.upper()}", f"{s['thesis_max_safe_v_max']:g} m/s",
-             f"{speed(s['max_safe_v_max'])} m/s"] for kind, s in e1["sweeps"].items()]
-    counted, failed = flown(e2["rows"])
-    violated = sum(bool(row["values"].get("bound_violated")) for row in counted)
-    rows.append([f"E2: bound violated on the {len(e2['routes'])} routes at {_join(e2['speeds'])} m/s",
-                 "never", f"{violated} of {len(counted)} runs{_failed(failed)}"])
-    by_kind = {row["values"].get("controller"): row["values"] for row in e3["rows"] if row["run"]}
-    asr, pd = by_kind.get(ASR, {}), by_kind.get(PD, {})
-    rows.append([f"E3: at {e3['v_max']:g} m/s, ASR reaches the goal / PD collides", "yes / yes",
-                 f"{fmt(asr.get('completed'))} / {fmt(pd.get('collided'))}"])
-    if e4.get("row") and e4["row"]["run"]:
-        v = e4["row"]["values"]
-        rows.append(["E4: the trajectory satisfies the mission / bound violated", "yes / never",
-                     f"consistent: {fmt(v.get('mission_consistent'))}, {fmt(v.get('cycles'))} cycles, "
-                     f"satisfied: {fmt(v.get('mission_satisfied'), 'mission_satisfied')} / "
-                     f"{fmt(v.get('bound_violated'))}"])
-        rows.append(["E4: steady error after turns", f"about {r['thesis_steady_error']:g} m",
-                     f"{fmt(e4['steady']['median_m'])} m"])
-    if e5.get("row") and e5["row"]["run"]:
-        modes = " -> ".join(["receding_horizon", *(s["mode"] for s in e5["mode_switches"])])
-        rows.append(["E5: flies through the fine area, then back to the coarse grid", "yes",
-                     f"{fmt(e5['row']['values'].get('completed'))}; modes: {modes}"])
-    md.add("## Summary")
-    md.table(["experiment", "thesis", "ours"], rows)
-
-
-def _e1(md: Markdown, r: Mapping[str, Any], figures: Mapping[str, list]) -> None:
-    e1 = r["E1"]
-    grid, sweeps = e1["grid"], e1["sweeps"]
-    md.add("## E1. Velocity sweep on the comparison route (figures 16-34)", "",
-           f"Route `{e1['route']}`{_route_text(e1.get('route_shape'))}, v_max on the "
-           f"grid {grid[0]:g} ... {grid[-1]:g} m/s ({len(grid)} speeds), ASR and PD, the same u_max.")
-    md.table(["controller", "thesis (m/s)", "ours: v_max (m/s)", "max excursion (m)", "max error (m)",
-              "next step (m/s)", "its status", "its max excursion (m)", "5 cm: v_max (m/s)", "runs"],
-             [[kind.upper(), f"{s['thesis_max_safe_v_max']:g}", *cells(s["boundary"], E1_BOUNDARY_KEYS),
-               *_next(s), speed(s.get("tolerant_max_safe_v_max")), _runs(md, s)] for kind, s in sweeps.items()])
-    md.add("Strict (ours: v_max): never outside the assigned cells on any 5 ms tick; 5 cm: never more than "
-           f"{TOLERANCE_M:g} m outside them (the thesis judged by eye from its plots).")
-    md.figures(figures.get("E1", []))
-    md.add("Every run of the sweep (excursion: the largest distance of r outside the assigned cells):")
-    headers = ("status", "left cells", "excursion (m)", "max error (m)", "run")
-    md.table(["v_max (m/s)", *[f"{kind.upper()} {h}" for kind in sweeps for h in headers]],
-             [[f"{v:g}", *[c for kind in sweeps for c in _sweep_cells(md, row_at(sweeps[kind]["runs"], v))]]
-              for v in grid])
-    for kind in sweeps:
-        if figures.get(f"E1 {kind}"):
-            md.add(f"{kind.upper()} trajectories in the x-y plane (green z, red r, yellow the error at the "
-                   "same instant) at the thesis's speeds that are on our grid, and at our boundary and its "
-                   "next step (each run folder has the 3D view too):")
-            _gallery(md, figures[f"E1 {kind}"])
-    if figures.get("E1 error"):
-        md.add("Tracking error of the ASR against its bound 2 v_max / k (figures 33 and 34):")
-        _gallery(md, figures["E1 error"], columns=2)
-
-
-def _e2(md: Markdown, r: Mapping[str, Any], figures: Mapping[str, list]) -> None:
-    e2 = r["E2"]
-    md.add("## E2. Tracking error against the bound on the Appendix-A routes (figures 40-42)", "",
-           f"ASR{_interface_text(e2['rows'])} on {len(e2['routes'])} routes at {_join(e2['speeds'])} m/s. "
-           "The steady error is the median error over the ticks at which z moves, 2 s or more after a turn "
-           "(defined under E4).")
-    counted, failed = flown(e2["rows"])
-    summary = []
-    for v in e2["speeds"]:
-        rows = [x for x in counted if x["values"].get("v_max") == v]
-        worst = max(rows, key=lambda x: x["values"]["max_tracking_error_m"], default=None)
-        violated = sum(bool(x["values"].get("bound_violated")) for x in rows)
-        bounds = sorted({x["values"]["bound_m"] for x in rows if x["values"].get("bound_m") is not None})
-        summary.append([f"{v:g}", fmt(worst["values"]["max_tracking_error_m"]) if worst else "n/a",
-                        worst["route"] if worst else "n/a", ", ".join(fmt(b) for b in bounds) or "n/a",
-                        f"{violated} of {len(rows)}"])
-    md.table(["v_max (m/s)", "largest max error (m)", "on route", "bound 2 v_max / k (m)",
-              "runs violating it"], summary)
-    if failed:
-        md.add(f"{failed} of the {len(e2['rows'])} runs failed and are not counted above (see the runs that "
-               "failed).", "")
-    md.table(["route", "v_max (m/s)", "max error (m)", "bound (m)", "violated", "steady error (m)", "run"],
-             [[x["route"], *cells(x, E2_KEYS), fmt((x.get("steady") or {}).get("median_m")), md.run(x)]
-              for x in e2["rows"]])
-    md.figures(figures.get("E2", []))
-
-
-def _e3(md: Markdown, r: Mapping[str, Any], figures: Mapping[str, list]) -> None:
-    e3 = r["E3"]
-    source = ("the mission (three global requests visited in order)" if e3["mission"] else
-              "the fixed route through the corridor: " + (e3["not_mission_because"] or ""))
-    md.add("## E3. Narrow passage (figures 35 and 36)", "",
-           f"Scenario `{e3['scenario']}`, {source}; both controllers at v_max {e3['v_max']:g} m/s. Walls of "
-           "obstacle cells stand beside every cell of the corridor, so cutting a corner is a collision.")
-    md.table(["controller", "status", "completed", "collided", "left cells", "max excursion (m)",
-              "min obstacle distance (m)", "max error (m)", "run"],
-             [[*cells(x, E3_KEYS), md.run(x)] for x in e3["rows"]])
-    _gallery(md, figures.get("E3", []), columns=2)
-
-
-def _skipped(md: Markdown, entry: Mapping[str, Any]) -> bool:
-    if entry.get("skipped"):
-        md.add(f"Not run: {entry['skipped']}.", "")
-        return True
-    if entry["row"]["run"] is None:
-        md.add(f"The run failed: {entry['row']['error']}", "")
-        return True
-    return False
-
-
-def _e4(md: Markdown, r: Mapping[str, Any], figures: Mapping[str, list]) -> None:
-    e4 = r["E4"]
-    md.add("## E4. Surveillance mission (figures 37-39)", "",
-           f"Scenario `{e4['scenario']}`: formula 8 (photo and upload, in turn, forever) with the local "
-           "requests assist and extinguish, served by priority within the sensor range.")
-    if _skipped(md, e4):
-        return
-    row = e4["row"]
-    md.table([*MISSION_HEADERS, "run"], [[*cells(row, MISSION_KEYS), md.run(row)]])
-    visits = " -> ".join("+".join(v) or "-" for v in e4.get("visits") or [])
-    md.add(f"Request visits, in order: {visits}. Local requests served, in order: "
-           f"{fmt(e4['local_requests_served'])}. Events: {_link(md, e4['events'], 'events.jsonl')}.", "")
-    _paragraph(md, MISSION_VERDICT)
-    st = e4["steady"]
-    _paragraph(md, STEADY_DEFINITION.format(fraction=MOVING_FRACTION, settle=st["settle_s"]))
-    md.table(["quantity", "thesis", "ours"], [
-        ["steady error after turns (m)", f"about {r['thesis_steady_error']:g}", fmt(st["median_m"])],
-        ["ticks / windows it is taken over", "", f"{st['ticks']} / {st['windows']}"],
-        ["median speed of z over them (m/s)", "", fmt(st["median_speed"])],
-        ["the interface's steady lag at that speed, 2 α |v| / (k (1 + α)) (m)", "",
-         fmt(st.get("predicted_lag_m"))],
-    ])
-    _paragraph(md, LAG_NOTE)
-    md.figures(figures.get("E4", []))
-
-
-def _e5(md: Markdown, r: Mapping[str, Any], figures: Mapping[str, list]) -> None:
-    e5 = r["E5"]
-    md.add("## E5. Fine-resolution area (figure 43)", "",
-           f"Scenario `{e5['scenario']}`: a coarse cell blocked at the grid's resolution but passable at a "
-           "finer one; the planner switches to the fine resolution (at v_slow), then back to the receding "
-           "horizon.")
-    if _skipped(md, e5):
-        return
-    row = e5["row"]
-    md.table([*MISSION_HEADERS, "run"], [[*cells(row, MISSION_KEYS), md.run(row)]])
-    switches = e5["mode_switches"]
-    md.add(f"Mode switches ({len(switches)}, from {_link(md, e5['events'], 'events.jsonl')}):")
-    md.table(["t (s)", "from", "to", "reason", "cell"],
-             [[f"{s['t']:.3f}", s["previous"], s["mode"], s.get("reason", ""), str(s.get("cell"))]
-              for s in switches])
-    md.figures(figures.get("E5", []))
-
-
-def _tuning(md: Markdown, tuning: Mapping[str, Any]) -> None:
-    for kind in kinds():
-        t = tuning.get(kind)
-        if t is None:
-            continue
-        if t["error"]:
-            md.add(f"- Tuning {kind.upper()} failed: {t['error']}")
-            continue
-        keys = law_class(kind).parameters()  # its parameters, in the law's order
-        gains = ", ".join(f"{k} = {t['controller'][k]:.4g}" for k in keys if k in t["controller"])
-        where = f" (`{t['gains_file']}`)" if t["gains_file"] else ""
-        md.add(f"- Tuned {kind.upper()} ({t['wall_time_s']:.0f} s): {gains}{where}")
-    if tuning.get("note"):
-        md.add(f"- Tuned gains: {tuning['note']}.")
-    md.add("")
-
-
-def _e6(md: Markdown, r: Mapping[str, Any], figures: Mapping[str, list]) -> None:
-    e6 = r["E6"]
-    tuning = e6["tuning"]
-    md.add("## E6. Beyond the thesis", "",
-           "### The highest safe v_max against the time scale k (quadrotor)", "")
-    _paragraph(md, E6_INTRO.format(ks=_join(e6["k"]), objective=tuning["objective"], alpha=f"{DEFAULT_ALPHA:g}"))
-    _tuning(md, tuning)
-    asr = sorted((s for s in e6["sweeps"] if s["kind"] == ASR), key=lambda s: (s["gains"], s["k"]))
-    tuned_k = ((tuning.get(ASR) or {}).get("controller") or {}).get("k")
-    md.table(["ASR gains", "α", "k (1/s)", "highest safe v_max (m/s)", "max excursion (m)", "max error (m)",
-              "bound (m)", "violated", "next step (m/s)", "its status", "its max excursion (m)", "runs"],
-             [[s["gains"] + (", the tuned k" if s["gains"] == "tuned" and s["k"] == tuned_k else ""),
-               *(cells(s["boundary"], E6_ASR_KEYS) if s["boundary"]
-                 else ["", f"{s['k']:.4g}", "none", *[""] * 4]),
-               *_next(s), _runs(md, s)] for s in asr])
-    pd = [s for s in e6["sweeps"] if s["kind"] == PD]
-    if pd:
-        md.table(["PD gains", "kp xy", "kd xy", "kp z", "kd z", "highest safe v_max (m/s)",
-                  "max excursion (m)", "max error (m)", "next step (m/s)", "its status",
-                  "its max excursion (m)", "runs"],
-                 [[s["gains"], *(cells(s["boundary"], E6_PD_KEYS) if s["boundary"]
-                                 else [*[""] * 4, "none", "", ""]), *_next(s), _runs(md, s)] for s in pd])
-    md.add(f"PD with Table 1 (E1): {speed(e6['pd_table_1'])} m/s.", "")
-    md.figures(figures.get("E6", []))
-    di = e6["double_integrator"]
-    md.add("### The bound as a theorem (double integrator)", "")
-    _paragraph(md, DI_INTRO.format(routes=len(r["E2"]["routes"]), speeds=_join(di["speeds"]),
-                                   ks=_join(di["k"])))
-    md.table(["k (1/s)", "v_max (m/s)", "max error (m)", "bound (m)", "input bound within u_max",
-              "max error / bound", "worst route", "run"],
-             [[*cells(row["worst"], DI_KEYS), fmt(row["max_ratio"]),
-               row["worst"]["route"] if row["worst"] else "n/a", md.run(row["worst"])] for row in di["rows"]])
-    ratios = [row["max_ratio"] for row in di["rows"] if row["max_ratio"] is not None]
-    if ratios:
-        verdict = "below 1: the theorem holds in every run" if max(ratios) < 1 else "NOT below 1"
-        runs, failed = flown((x for row in di["rows"] for x in row["runs"]), link="folder")
-        md.add(f"Largest ratio over all {len(runs)} runs: {max(ratios):.3f} ({verdict}{_failed(failed)}).", "")
-    md.figures(figures.get("E6 di", []))
-
-
-def _findings(r: Mapping[str, Any]) -> list[str]:
-    """The data-driven half of the differences: what our runs found where the thesis reports a number."""
-    found = []
-    sweeps = r["E1"]["sweeps"]
-    asr, pd = sweeps[ASR]["max_safe_v_max"], sweeps[PD]["max_safe_v_max"]
-    if asr is not None and pd is not None:
-        relation = "as fast as" if asr == pd else "faster than"
-        order = ("the thesis's order (ASR faster than PD)" if asr > pd else
-                 f"the opposite of the thesis's order: our PD baseline is {relation} our ASR at k = 1")
-        found.append(f"- **E1**: ASR {asr:g} m/s against the thesis's 1.4, PD {pd:g} m/s against 0.9: "
-                     f"{order}.")
-    rows = {row["values"].get("controller"): row["values"] for row in r["E3"]["rows"] if row["run"]}
-    if ASR in rows and PD in rows:
-        outcome = ("collides, as in the thesis" if rows[PD].get("collided")
-                   else "does not collide, unlike the thesis's")
-        closest = {kind: fmt(rows[kind].get("min_obstacle_distance_m")) for kind in (ASR, PD)}
-        found.append(f"- **E3**: in our corridor at {r['E3']['v_max']:g} m/s the PD baseline {outcome}; its "
-                     f"closest approach to a wall is {closest[PD]} m against the ASR's {closest[ASR]} m.")
-    steady = r["E4"].get("steady") or {}
-    if steady.get("median_m") is not None:
-        found.append(f"- **E4**: our steady error after turns is {steady['median_m']:.3f} m at |v| = "
-                     f"{steady['median_speed']:.3f} m/s; the interface's own lag at that speed is "
-                     f"{fmt(steady['predicted_lag_m'])} m. The thesis does not say at which v_max it flew "
-                     "the mission; its 0.15 m is the lag of its |v| = 0.48 m/s at α = 0.185.")
-    defaults = sorted((x for x in r["E6"]["sweeps"] if x["kind"] == ASR and x["gains"] == "defaults"),
-                      key=lambda x: x["k"])
-    if len(defaults) > 1:
-        at_k = [f"{'at least ' if x['end_of_grid'] else ''}{speed(x['max_safe_v_max'])} m/s at k = {x['k']:g}"
-                for x in defaults]
-        found.append(f"- **E6**: the time scale is the knob the thesis left at 1: with α = {DEFAULT_ALPHA:g} the ASR's "
-                     f"highest safe v_max is {', '.join(at_k)} (PD with Table 1: {speed(pd)} m/s).")
-    return found
-
-
-def _differences(md: Markdown, r: Mapping[str, Any]) -> None:
-    md.add("## Where our numbers differ from the thesis's, and why", "", *_findings(r))
-    _paragraph(md, DIFFERENCES)
-
-
-def _failures(md: Markdown, r: Mapping[str, Any]) -> None:
-    if r["errors"]:
-        md.add("## Runs that failed", "")
-        md.table(["run", "status", "what happened", "folder"],
-                 [[e["name"], fmt(e["values"].get("status")), e["error"], md.run(e) if e["run"] else "none"]
-                  for e in r["errors"]])
-
-
-def render(results: Mapping[str, Any], links: bool = True) -> str:
-    """report.md from results.json (with `links`, each row links to its run's metrics.json)."""
-    from planner_controller import conditions  # E7 and the verdicts; it builds on this module
-
-    md = Markdown(links)
-    figures = results.get("figures", {})
-    _header(md, results)
-    conditions.render_verdicts(md, results)
-    _summary(md, results)
-    for section in (_e1, _e2, _e3, _e4, _e5, _e6, conditions.render):
-        section(md, results, figures)
-    _differences(md, results)
-    _failures(md, results)
-    _paragraph(md, REPRODUCE)
-    return "\n".join(md.lines)
-
-
-def write(folder: Path, results: Mapping[str, Any]) -> Path:
-    """results.json and report.md into the experiments folder (figures drawn already); returns report.md."""
-    dump_json(folder / RESULTS, dict(results))
-    path = folder / REPORT
-    path.write_text(render(results, links=True))
-    return path
-
-
-def publish(folder: Path, dest: Path) -> Path:
-    """The committed copy: report.md without run links, its figures and results.json, into `dest`."""
-    results = json.loads((Path(folder) / RESULTS).read_text())
-    dest = Path(dest)
-    dest.mkdir(parents=True, exist_ok=True)
-    if (dest / FIGURES).exists():
-        shutil.rmtree(dest / FIGURES)
-    (dest / FIGURES).mkdir()
-    for items in results["figures"].values():
-        for item in items:
-            shutil.copy2(Path(folder) / item["file"], dest / item["file"])
-    shutil.copy2(Path(folder) / RESULTS, dest / RESULTS)
-    path = dest / REPORT
-    path.write_text(render(results, links=False))
-    return path
+    paragraph(md, SOURCES if md.links else PUBLISHED)
+    paragraph(md, CONVENTIONS)

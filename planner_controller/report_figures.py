@@ -1,4 +1,5 @@
-"""The figures of the experiments' report, drawn from the run folders that results.json names.
+"""The figures of the experiments' report, drawn from the run folders that results.json names (each
+experiment module's `draw` says which).
 
 In the style of the thesis's chapter 6 (plots.py): trajectories with the kinematic model z and the vehicle r
 (figures 16-32, 35-38, 43), the tracking error against the bound (33-34, 39-42), and the sweeps' own plots
@@ -10,15 +11,20 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from planner_controller import plots
 from planner_controller.environment import Environment
+from planner_controller.experiments.records import Figure, Row, Steady
 from planner_controller.figure_style import file_figure
-from planner_controller.report import ASR, FIGURES, PD, RunFolder, row_at, steady_mask
-from planner_controller.scenario import REPO_ROOT, load
+from planner_controller.report import ASR, FIGURES, PD, RunFolder, steady_mask
+from planner_controller.scenario import load
+
+if TYPE_CHECKING:
+    from planner_controller.experiments.e1 import E1Sweep
+    from planner_controller.experiments.e6 import E6, DoubleIntegrator
 
 
 def _positions(trace: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -148,20 +154,21 @@ class Figures:
     def __init__(self, folder: Path):
         self.folder = Path(folder)
         (self.folder / FIGURES).mkdir(exist_ok=True)
-        self.made: dict[str, list[dict[str, str]]] = {}
+        self.made: dict[str, list[Figure]] = {}
 
     def path(self, section: str, name: str, caption: str) -> Path:
-        self.made.setdefault(section, []).append({"file": f"{FIGURES}/{name}", "caption": caption})
+        """Where a figure of `section` goes; it is listed in `made`."""
+        self.made.setdefault(section, []).append(Figure(f"{FIGURES}/{name}", caption))
         return self.folder / FIGURES / name
 
-    def run(self, row: Mapping[str, Any] | None) -> RunFolder | None:
+    def run(self, row: Row | None) -> RunFolder | None:
         """The run folder of a row, if it recorded a trajectory to draw."""
-        if row is None or row.get("run") is None:
+        if row is None or row.run is None:
             return None
-        run = RunFolder((self.folder / row["run"]).parent, self.folder)
+        run = RunFolder((self.folder / row.run).parent, self.folder)
         return run if (run.metric("ticks") or 0) >= 2 else None
 
-    def trajectory_xy(self, section: str, name: str, caption: str, row: Mapping[str, Any] | None,
+    def trajectory_xy(self, section: str, name: str, caption: str, row: Row | None,
                       scenario: Path, obstacles: bool = True) -> None:
         """z, r and the error between them from above (thesis figures 16-19, 25-28, 38); `obstacles` False
         leaves out the obstacle cells, which in a 3D world would cover the whole plane."""
@@ -173,23 +180,23 @@ class Figures:
         plots.trajectory_xy(self.path(section, name, caption), z, r, s.environment.cell_size, s.route or (),
                             s.environment.obstacle_cells() if obstacles else (), caption)
 
-    def sweep(self, section: str, name: str, caption: str, sweeps: Mapping[str, Mapping[str, Any]]) -> None:
+    def sweep(self, section: str, name: str, caption: str, sweeps: Mapping[str, E1Sweep]) -> None:
         """Max excursion and max tracking error against v_max per controller; ours and the thesis's marked."""
         fig = file_figure(figsize=(11, 4))
         axes = fig.subplots(1, 2)
         for (kind, sweep), color in zip(sweeps.items(), ("tab:blue", "tab:orange"), strict=False):
-            runs = [x for x in sweep["runs"] if x["run"] and x["values"]["max_excursion_m"] is not None
-                    and x["values"]["max_tracking_error_m"] is not None]
-            v = [x["values"]["v_max"] for x in runs]
-            axes[0].plot(v, [x["values"]["max_excursion_m"] for x in runs], "o-", ms=3, color=color,
+            runs = [x for x in sweep.runs if x.run and x.values["max_excursion_m"] is not None
+                    and x.values["max_tracking_error_m"] is not None]
+            v = [x.values["v_max"] for x in runs]
+            axes[0].plot(v, [x.values["max_excursion_m"] for x in runs], "o-", ms=3, color=color,
                          label=kind.upper())
-            axes[1].plot(v, [x["values"]["max_tracking_error_m"] for x in runs], "o-", ms=3, color=color,
+            axes[1].plot(v, [x.values["max_tracking_error_m"] for x in runs], "o-", ms=3, color=color,
                          label=kind.upper())
             for ax in axes:
-                if sweep["max_safe_v_max"] is not None:
-                    ax.axvline(sweep["max_safe_v_max"], color=color, linewidth=1.0,
+                if sweep.max_safe_v_max is not None:
+                    ax.axvline(sweep.max_safe_v_max, color=color, linewidth=1.0,
                                label=f"{kind.upper()} highest safe v_max (ours)")
-                ax.axvline(sweep["thesis_max_safe_v_max"], color=color, linewidth=1.0, linestyle=":",
+                ax.axvline(sweep.thesis_max_safe_v_max, color=color, linewidth=1.0, linestyle=":",
                            label=f"{kind.upper()} thesis")
         axes[0].set_ylabel("max distance of r outside the assigned cells (m)")
         axes[1].set_ylabel("max tracking error |r - z| (m)")
@@ -201,7 +208,7 @@ class Figures:
         fig.tight_layout()
         fig.savefig(self.path(section, name, caption), dpi=100)
 
-    def errors(self, section: str, name: str, caption: str, rows: Iterable[Mapping[str, Any]],
+    def errors(self, section: str, name: str, caption: str, rows: Iterable[Row],
                label_key: str = "route") -> None:
         """Tracking error over time of several runs (thesis figures 33-34, 40-42) against their bounds."""
         series, bounds = {}, set()
@@ -210,7 +217,7 @@ class Figures:
             if run is None:
                 continue
             trace = run.trace()
-            series[row.get(label_key, row["name"])] = (trace["t"], trace["error"])
+            series[getattr(row, label_key, row.name)] = (trace["t"], trace["error"])
             if run.metric("bound_m") is not None:
                 bounds.add(run.metric("bound_m"))
         if not series:
@@ -234,21 +241,20 @@ class Figures:
         fig.tight_layout()
         fig.savefig(self.path(section, name, caption), dpi=100)
 
-    def steady(self, section: str, name: str, caption: str, row: Mapping[str, Any],
-               steady: Mapping[str, Any]) -> None:
+    def steady(self, section: str, name: str, caption: str, row: Row, steady: Steady) -> None:
         """The tracking error with the ticks that count as steady highlighted (thesis figure 39)."""
         run = self.run(row)
         if run is None:
             return
         trace = run.trace()
-        mask = steady_mask(trace, steady["moving_speed"], steady["settle_s"])
+        mask = steady_mask(trace, steady.moving_speed, steady.settle_s)
         highlighted = np.where(mask, trace["error"], np.nan)
-        bound = row["values"].get("bound_m")
+        bound = row.values.get("bound_m")
         series = {"|r - z|": (trace["t"], trace["error"]),
-                  f"steady: moving, >= {steady['settle_s']:g} s after a turn": (trace["t"], highlighted)}
+                  f"steady: moving, >= {steady.settle_s:g} s after a turn": (trace["t"], highlighted)}
         plots.tracking_error(self.path(section, name, caption), series, bound, caption)
 
-    def world(self, section: str, name: str, caption: str, row: Mapping[str, Any], scenario: Path) -> None:
+    def world(self, section: str, name: str, caption: str, row: Row, scenario: Path) -> None:
         """The trajectory in its world, in 3D and seen from above (thesis figures 37, 38 and 43)."""
         run = self.run(row)
         if run is None:
@@ -265,7 +271,7 @@ class Figures:
         fig.suptitle(caption, fontsize=10)
         fig.savefig(self.path(section, name, caption), dpi=100, bbox_inches="tight")
 
-    def modes(self, section: str, name: str, caption: str, row: Mapping[str, Any],
+    def modes(self, section: str, name: str, caption: str, row: Row,
               switches: Sequence[Mapping[str, Any]]) -> None:
         """Tracking error and bound over time, the planner's modes as shaded spans (figure 43's switches)."""
         run = self.run(row)
@@ -295,36 +301,34 @@ class Figures:
         fig.tight_layout()
         fig.savefig(self.path(section, name, caption), dpi=100)
 
-    def safe_vs_k(self, section: str, name: str, caption: str, e6: Mapping[str, Any], u_max: float) -> None:
+    def safe_vs_k(self, section: str, name: str, caption: str, e6: E6, u_max: float) -> None:
         """E6: the highest safe v_max against k, defaults and tuned; PD's as horizontal lines; the speed up to
         which the interface's input bound k v_max (1 + 1/(2 alpha)) stays within u_max."""
         fig = file_figure(figsize=(10, 4.5))
         ax = fig.subplots()
-        ks = np.linspace(min(e6["k"]) * 0.9, max(e6["k"]) * 1.05, 100)
+        ks = np.linspace(min(e6.k) * 0.9, max(e6.k) * 1.05, 100)
         for (gains, marker), color in zip((("defaults", "o"), ("tuned", "s")), ("tab:blue", "tab:orange"),
                                           strict=True):
-            sweeps = sorted((s for s in e6["sweeps"] if s["kind"] == ASR and s["gains"] == gains),
-                            key=lambda s: s["k"])
+            sweeps = sorted((s for s in e6.sweeps if s.kind == ASR and s.gains == gains), key=lambda s: s.k)
             if not sweeps:
                 continue
-            ax.plot([s["k"] for s in sweeps], [s["max_safe_v_max"] or 0.0 for s in sweeps], marker=marker,
+            ax.plot([s.k for s in sweeps], [s.max_safe_v_max or 0.0 for s in sweeps], marker=marker,
                     color=color, label=f"ASR, {gains}")
             for s in sweeps:
-                if s["end_of_grid"]:
-                    ax.annotate(f">= {s['max_safe_v_max']:g} (the end of the grid)",
-                                (s["k"], s["max_safe_v_max"]), textcoords="offset points", xytext=(-118, 2),
+                if s.end_of_grid:
+                    ax.annotate(f">= {s.max_safe_v_max:g} (the end of the grid)",
+                                (s.k, s.max_safe_v_max), textcoords="offset points", xytext=(-118, 2),
                                 fontsize=7, color=color)
-            alpha = next((s["boundary"]["values"]["interface.alpha"] for s in sweeps if s["boundary"]), None)
+            alpha = next((s.boundary.values["interface.alpha"] for s in sweeps if s.boundary), None)
             if alpha is not None:
                 ax.plot(ks, u_max / (ks * (1 + 1 / (2 * alpha))), color=color, linestyle=":", linewidth=1.0,
                         label=rf"input bound $k\,v_{{max}}(1 + 1/(2\alpha)) = u_{{max}}$ at $\alpha$ = {alpha:.3g}")
-        pd_lines = [("PD, Table 1 (E1)", e6["pd_table_1"], "0.3")]
-        pd_lines += [("PD, tuned", s["max_safe_v_max"], "tab:green") for s in e6["sweeps"]
-                     if s["kind"] == PD]
+        pd_lines = [("PD, Table 1 (E1)", e6.pd_table_1, "0.3")]
+        pd_lines += [("PD, tuned", s.max_safe_v_max, "tab:green") for s in e6.sweeps if s.kind == PD]
         for label, value, color in pd_lines:
             if value is not None:
                 ax.axhline(value, color=color, linestyle="--", linewidth=1.0, label=label)
-        ax.set_ylim(0, max(e6["grid"]) * 1.05)
+        ax.set_ylim(0, max(e6.grid) * 1.05)
         ax.set_xlabel("interface time scale k (1/s)")
         ax.set_ylabel(r"highest safe $v_{max}$ (m/s)")
         ax.grid(True, linewidth=0.3)
@@ -333,13 +337,12 @@ class Figures:
         fig.tight_layout()
         fig.savefig(self.path(section, name, caption), dpi=100)
 
-    def bound_ratios(self, section: str, name: str, caption: str, di: Mapping[str, Any]) -> None:
+    def bound_ratios(self, section: str, name: str, caption: str, di: DoubleIntegrator) -> None:
         """E6 double integrator: max over the routes of error / bound, against v_max, one line per k."""
         fig = file_figure(figsize=(7, 4))
         ax = fig.subplots()
-        for k in di["k"]:
-            found = [(row["v_max"], row["max_ratio"]) for row in di["rows"]
-                     if row["k"] == k and row["max_ratio"]]
+        for k in di.k:
+            found = [(row.v_max, row.max_ratio) for row in di.rows if row.k == k and row.max_ratio]
             if found:
                 ax.plot(*zip(*found, strict=True), "o-", label=f"k = {k:g}")
         ax.axhline(1.0, color="red", linewidth=1.2, label="the bound 2 v_max / k")
@@ -352,7 +355,7 @@ class Figures:
         fig.tight_layout()
         fig.savefig(self.path(section, name, caption), dpi=100)
 
-    def trajectory_3d(self, section: str, name: str, caption: str, row: Mapping[str, Any] | None,
+    def trajectory_3d(self, section: str, name: str, caption: str, row: Row | None,
                       scenario: Path) -> None:
         run = self.run(row)
         if run is None:
@@ -361,64 +364,3 @@ class Figures:
         z, r = _positions(run.trace())
         plots.trajectory_3d(self.path(section, name, caption), z, r, s.environment.cell_size, s.route or (),
                             s.environment.obstacle_cells(), caption)
-
-
-def _e1(f: Figures, results: Mapping[str, Any]) -> None:
-    e1 = results["E1"]
-    f.sweep("E1", "e1_sweep.png", "E1: comparison route, safety and tracking error against v_max",
-            e1["sweeps"])
-    for kind, sweep in e1["sweeps"].items():
-        thesis = [v for v in results["thesis_e1_speeds"][kind] if v in e1["grid"]]
-        ours = [x["values"]["v_max"] for x in (sweep["boundary"], sweep["next"]) if x]
-        for v in sorted({*thesis, *ours}):
-            f.trajectory_xy(f"E1 {kind}", f"e1_xy_{kind}_v{v:g}.png", f"{kind.upper()} at v_max {v:g} m/s",
-                            row_at(sweep["runs"], v), REPO_ROOT / e1["route"])
-    for v in results["thesis_e1_error_speeds"]:
-        row = row_at(e1["sweeps"][ASR]["runs"], v)
-        if row is not None:
-            f.errors("E1 error", f"e1_error_asr_v{v:g}.png", f"E1: ASR tracking error at v_max {v:g} m/s",
-                     [row], label_key="name")
-
-
-def _e2_e3(f: Figures, results: Mapping[str, Any]) -> None:
-    e2 = results["E2"]
-    for v in e2["speeds"]:
-        f.errors("E2", f"e2_error_v{v:g}.png",
-                 f"E2: tracking error of the Appendix-A routes at v_max {v:g} m/s",
-                 [row for row in e2["rows"] if row["values"].get("v_max") == v])
-    e3 = results["E3"]
-    for row in e3["rows"]:
-        kind = row["values"].get("controller") or row["name"]
-        caption = f"E3: narrow passage, {str(kind).upper()} at {e3['v_max']:g} m/s"
-        f.trajectory_xy("E3", f"e3_xy_{kind}.png", caption + " (x-y)", row, REPO_ROOT / e3["scenario"])
-        f.trajectory_3d("E3", f"e3_3d_{kind}.png", caption, row, REPO_ROOT / e3["scenario"])
-
-
-def _missions(f: Figures, results: Mapping[str, Any]) -> None:
-    e4, e5 = results["E4"], results["E5"]
-    if e4.get("row") and e4["row"]["run"]:
-        scenario = REPO_ROOT / e4["scenario"]
-        f.world("E4", "e4_world.png", "E4: surveillance mission in its environment", e4["row"], scenario)
-        f.trajectory_xy("E4", "e4_xy.png", "E4: the mission trajectory from above (figure 38)", e4["row"],
-                        scenario, obstacles=False)
-        f.steady("E4", "e4_error.png", "E4: tracking error over time against the bound", e4["row"],
-                 e4["steady"])
-    if e5.get("row") and e5["row"]["run"]:
-        f.world("E5", "e5_world.png", "E5: the fine-resolution area", e5["row"], REPO_ROOT / e5["scenario"])
-        f.modes("E5", "e5_modes.png", "E5: planner modes over time", e5["row"], e5["mode_switches"])
-
-
-def draw(folder: Path, results: Mapping[str, Any]) -> dict[str, list[dict[str, str]]]:
-    """Every figure of the report, from the run folders the results name; returns them per section."""
-    f = Figures(folder)
-    _e1(f, results)
-    _e2_e3(f, results)
-    _missions(f, results)
-    e6 = results["E6"]
-    f.safe_vs_k("E6", "e6_safe_vs_k.png", "E6: highest safe v_max on the comparison route against k", e6,
-                e6["u_max"])
-    if e6["double_integrator"]["rows"]:
-        f.bound_ratios("E6 di", "e6_double_integrator.png",
-                       "E6: the bound on the double integrator (max over the routes)",
-                       e6["double_integrator"])
-    return f.made

@@ -608,13 +608,20 @@ def _controller(r: _Reader, data: Any) -> ControllerSpec:
     values = {"kind": DEFAULT_KIND}
     if gains_file is not None:
         r.existing_file(gains_file, "controller.gains", "an existing gains file")
-        values.update(_load_gains(gains_file))
+        values.update(_gains_values(gains_file))
     values.update(_controller_values(r, c, "controller"))  # the scenario's own keys win
     kind = values.pop("kind")
     return ControllerSpec(kind, values, gains_file=gains_file)
 
 
-def _load_gains(path: Path) -> dict[str, Any]:
+def load_gains(path: str | Path) -> ControllerSpec:
+    """A gains file (as written by `tune`) as a scenario's `[controller] gains = "..."` reads it: its keys
+    over the defaults. Raises ScenarioError (one line, naming the file and field)."""
+    path = Path(path).resolve()
+    return _controller(_Reader(path), {"gains": str(path)})
+
+
+def _gains_values(path: Path) -> dict[str, Any]:
     """A gains file (as written by `tune`): a [controller] table, or bare keys, of the controller keys."""
     data = _parse(path)[1]
     g = _Reader(path)

@@ -11,9 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner_controller import cli, conditions, experiments, report
+from planner_controller import cli, experiments, report
+from planner_controller.experiments import e7 as conditions
+from planner_controller.experiments import records, results
+from planner_controller.experiments.e1 import E1, E1Sweep
+from planner_controller.experiments.e2 import E2
+from planner_controller.experiments.e3 import E3
+from planner_controller.experiments.e4 import E4
+from planner_controller.experiments.e5 import E5
 from planner_controller.laws import AsrLaw
-from planner_controller.scenario import ControllerSpec, ScenarioError, load
+from planner_controller.scenario import ControllerSpec, ScenarioError, load, load_gains
 from tests.flights import trace_sha256
 
 REFERENCE = Path(__file__).parent / "data" / "experiments_quick_reference.json"
@@ -170,7 +177,7 @@ def test_e1_answer_is_the_boundary(quick, kind):
         assert sweep["next"]["values"]["v_max"] == grid[boundary + 1]
     else:
         assert sweep["end_of_grid"]
-    assert sweep["thesis_max_safe_v_max"] == experiments.THESIS_MAX_SAFE[kind]
+    assert sweep["thesis_max_safe_v_max"] == experiments.e1.THESIS_MAX_SAFE[kind]
 
 
 def test_e6_sweeps_stop_at_their_first_unsafe_speed_and_use_the_given_gains(quick):
@@ -232,7 +239,7 @@ def test_steady_errors_and_mode_switches_come_from_the_run_folders(quick):
 
 def test_published_copy_drops_run_links_and_keeps_its_figures(quick, tmp_path):
     result, _ = quick
-    path = report.publish(result.folder, tmp_path / "results")
+    path = results.publish(result.folder, tmp_path / "results")
     text = path.read_text()
     assert "metrics.json)" not in text and "events.jsonl)" not in text
     for section in SECTIONS:
@@ -242,6 +249,42 @@ def test_published_copy_drops_run_links_and_keeps_its_figures(quick, tmp_path):
                              for item in items)
     size = sum(p.stat().st_size for p in (tmp_path / "results").rglob("*") if p.is_file())
     assert size < 5_000_000
+
+
+def test_results_json_reads_back_into_the_records_and_renders_the_same_report(quick):
+    result, _ = quick
+    data = json.loads((result.folder / "results.json").read_text())
+    assert data["schema_version"] == records.SCHEMA_VERSION
+    loaded = results.load(result.folder / "results.json")
+    assert loaded == result.records
+    assert loaded.to_json() == data
+    assert isinstance(loaded.of(E1).sweeps["asr"].runs[0].safe, bool)
+    assert results.render(loaded) == result.report.read_text()
+
+
+@pytest.mark.parametrize(("change", "where"), [
+    pytest.param(lambda d: d.pop("schema_version"), "results.schema_version", id="no version"),
+    pytest.param(lambda d: d.update(schema_version=records.SCHEMA_VERSION + 1), "results.schema_version",
+                 id="a later version"),
+    pytest.param(lambda d: d["E1"]["sweeps"]["asr"].update(max_safe_v_max="fast"),
+                 "results.E1.sweeps.asr.max_safe_v_max", id="a string for a speed"),
+    pytest.param(lambda d: d["E1"]["sweeps"]["pd"]["runs"][0].update(safe=1), "results.E1.sweeps.pd.runs[0].safe",
+                 id="a number for a boolean"),
+    pytest.param(lambda d: d["E2"].pop("rows"), "results.E2", id="a missing field"),
+    pytest.param(lambda d: d["E6"].update(sweeps={}), "results.E6.sweeps", id="a table for a list"),
+])
+def test_results_json_that_does_not_hold_the_records_is_one_line_naming_the_field(quick, change, where):
+    result, _ = quick
+    data = json.loads((result.folder / "results.json").read_text())
+    change(data)
+    with pytest.raises(records.ResultsError) as caught:
+        results.Results.from_json(data)
+    assert str(caught.value).startswith(f"{where}:") and "\n" not in str(caught.value)
+
+
+def test_synthetic_results_round_trip():
+    r = synthetic_results(1.1, 1.2, [(1.3, 1.1), (1.4, 0.9)])
+    assert results.Results.from_json(json.loads(json.dumps(r.to_json()))) == r
 
 
 def summary_cell(text: str, experiment: str) -> str:
@@ -263,7 +306,7 @@ def test_e2_states_the_runs_own_bound_and_gains(quick):
     for row in r["E2"]["rows"]:  # as if E2 had flown alpha = 3, k = 4: the bound is 2 v_max / 4
         row["interface"] = {"alpha": 3.0, "k": 4.0}
         row["values"]["bound_m"] = 0.5 * row["values"]["v_max"]
-    text = report.render(r)
+    text = results.render(r)
     assert "ASR (α = 3, k = 4) on" in text and "k = 1" not in text[text.index("## E2."):text.index("## E3.")]
     for v in r["E2"]["speeds"]:
         assert e2_speed_line(text, v)[3] == report.fmt(0.5 * v)
@@ -281,7 +324,7 @@ def test_failed_runs_are_not_counted_as_keeping_the_bound(quick):
     rows[0] = {"run": None, "name": rows[0]["name"], "error": "boom", "values": {}, "route": rows[0]["route"]}
     di_runs = [x for row in r["E6"]["double_integrator"]["rows"] for x in row["runs"]]
     di_runs[0].update(folder=None, values={})
-    text = report.render(r)
+    text = results.render(r)
     violated = sum(bool(x["values"].get("bound_violated")) for x in rows[1:])
     assert summary_cell(text, "E2:") == f"{violated} of {len(rows) - 1} runs, 1 failed run not counted"
     assert f"1 of the {len(rows)} runs failed and are not counted above" in text
@@ -298,7 +341,7 @@ def test_e1_states_the_shape_of_its_route(quick):
     assert "comparison.toml` (16 cells: 4 turns in the plane, 2 climbs), v_max" in result.report.read_text()
     r = json.loads(json.dumps(result.results))
     r["E1"]["route_shape"] = {"cells": 9, "turns_in_plane": 1, "climbs": 0, "descents": 3}
-    assert "(9 cells: 1 turns in the plane, 0 climbs, 3 descents), v_max" in report.render(r)
+    assert "(9 cells: 1 turns in the plane, 0 climbs, 3 descents), v_max" in results.render(r)
 
 
 @pytest.mark.parametrize(("route", "expected"), [
@@ -415,10 +458,11 @@ def test_a_non_empty_out_folder_is_refused_with_exit_code_2(tmp_path, capsys):
 def test_a_gains_file_loads_through_the_scenario_loader_and_a_scenario_is_not_one(tmp_path):
     gains = tmp_path / "gains.toml"
     gains.write_text("[controller]\nalpha = 0.5\nk = 2.5\n")
-    spec = experiments.controller_from_gains(gains, tmp_path / "probe.toml")
+    spec = load_gains(gains)
     assert (spec.params["alpha"], spec.params["k"], spec.gains_file) == (0.5, 2.5, gains.resolve())
     with pytest.raises(ScenarioError, match="controller"):  # the tuning folder also holds scenarios
-        experiments.controller_from_gains(experiments.COMPARISON, tmp_path / "probe.toml")
+        load_gains(experiments.COMPARISON)
+    assert list(tmp_path.iterdir()) == [gains]  # read in place: no probe scenario written beside it
 
 
 # ---- E7, the conditions map ----------------------------------------------------------------------------
@@ -528,16 +572,22 @@ def test_a_condition_s_scenario_file_carries_its_parameters(tmp_path):
     assert condition.parameters()["command_delay"] == 0.2 and condition.parameters()["wind_x"] == 3.0
 
 
-def synthetic_results(asr: float, pd: float, pairs: list[tuple[float, float]]) -> dict:
-    """The parts of results.json the verdicts read: E1's answers and E7's pairs (ASR, PD) (strict)."""
-    entries = [{"alpha": 0.185, "u_max": 7.0, "plant": f"plant {i}", "wind": False,
-                "strict": {"asr": a, "pd": p, "asr_ahead": a > p}, "tolerant": {"asr": a, "pd": p,
-                                                                               "asr_ahead": a > p}}
-               for i, (a, p) in enumerate(pairs)]
-    return {"E1": {"sweeps": {"asr": {"max_safe_v_max": asr}, "pd": {"max_safe_v_max": pd}}},
-            "E2": {"rows": []}, "E3": {"rows": []}, "E4": {}, "E5": {}, "thesis_steady_error": 0.15,
-            "E7": {"pairs": entries, "thesis_alpha": 0.185,
-                   "closest": {c: conditions.closest_to_thesis(entries, c) for c in ("strict", "tolerant")}}}
+def synthetic_results(asr: float, pd: float, pairs: list[tuple[float, float]]) -> results.Results:
+    """The parts of the results the verdicts read: E1's answers and E7's pairs (ASR, PD) (strict); E2 and E3
+    without runs, E4 and E5 not flown."""
+    entries = tuple(conditions.Pair(0.185, 7.0, f"plant {i}", False, {"asr": False, "pd": False},
+                                    conditions.Margin(a, p, a > p), conditions.Margin(a, p, a > p))
+                    for i, (a, p) in enumerate(pairs))
+
+    def sweep(v: float) -> E1Sweep:
+        return E1Sweep(v, None, None, False, (), thesis_max_safe_v_max=0.0, tolerant_max_safe_v_max=None)
+
+    found = {"E1": E1("route.toml", None, (0.2,), {"asr": sweep(asr), "pd": sweep(pd)}), "E2": E2((), (), ()),
+             "E3": E3("e3.toml", False, None, 0.8, ()), "E4": E4("e4.toml", "synthetic"),
+             "E5": E5("e5.toml", "synthetic"),
+             "E7": conditions.E7(0.05, 0.185, 7.0, (0.185,), (7.0,), (0.2,), (), (), entries,
+                         {c: conditions.closest_to_thesis(entries, c) for c in ("strict", "tolerant")}, None, 0.0, 0)}
+    return results.Results(True, 1, "inproc", 0.0, experiments.QUICK, {}, 0, {}, (), 0.15, found, ())
 
 
 @pytest.mark.parametrize(("asr", "pd", "pairs", "ordering", "speeds"), [
