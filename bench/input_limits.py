@@ -3,8 +3,9 @@ process in a forked child (bounded.run_capped) instead of in the caller.
 
 Printed beside the baseline of the same run: Spot's translation of the thesis's formula 8 and the DFA of
 formula 9's local expression built in this process, against the same work through the capped child (the
-per-process cache cleared before each repetition, so every capped figure includes a fork); and the load of
-the surveillance scenario, which translates the formula and its negation and builds the DFA.
+per-process cache cleared before each repetition, so every capped figure includes a fork); and the check of
+the surveillance scenario's mission (`Scenario.compile_mission`: the formula and its negation translated, the
+DFA, the product), which a run does once before it flies; and its load alone (syntax and ranges, no automata).
 """
 
 from __future__ import annotations
@@ -54,13 +55,16 @@ def main() -> None:
          median_ms(lambda: DFA.from_nfa(NFA.from_regex(encoded, input_symbols=set(symbols.values())))),
          median_ms(lambda: local_spec.LocalSpec.compile(LOCAL_9, names), clear)),
     ]
-    cached = median_ms(lambda: load(SURVEILLANCE))
-    cold = median_ms(lambda: load(SURVEILLANCE), clear)
+    scenario = load(SURVEILLANCE)
+    cached = median_ms(scenario.compile_mission)
+    cold = median_ms(scenario.compile_mission, clear)
+    loading = median_ms(lambda: load(SURVEILLANCE))
     print(f"input limits: median of {REPEATS}, ms (in process | capped child, a fork each | ratio)")
     for name, direct, capped in rows:
         print(f"  {name:<32} {direct:8.2f} | {capped:8.2f} | {capped / direct:6.1f}x")
-    print(f"  {'load surveillance.toml':<32} {cached:8.2f} | {cold:8.2f} | {cold / cached:6.1f}x"
+    print(f"  {'surveillance.toml: its mission':<32} {cached:8.2f} | {cold:8.2f} | {cold / cached:6.1f}x"
           "   (cached automata | built in capped children)")
+    print(f"  {'surveillance.toml: load alone':<32} {loading:8.2f} | (syntax and ranges: no automata, no product)")
 
 
 if __name__ == "__main__":

@@ -109,7 +109,9 @@ def load_scenario(source: str | Path | Mapping[str, Any], overrides: Mapping[str
     first (dotted keys: ``{"vehicle.v_max": 1.0, "run.duration": 20}``).
 
     A dict's relative paths (plant.fmu, controller.gains) are relative to the working directory. Raises
-    ScenarioError (a ValueError; one line naming the field) for anything a file would be refused for.
+    ScenarioError (a ValueError; one line naming the field) for anything a file would be refused for; a
+    mission's meaning (its formula against the requests, the caps) is checked once, by
+    `Scenario.compile_mission`, which `fly` calls before it makes the run folder.
     docs/scenarios.md lists every key.
     """
     if isinstance(source, Mapping):

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 from planner_controller.environment import Cell, Environment, manhattan
+from planner_controller.mission import DEFAULT_PATIENCE
 from planner_controller.product import PlanningError, Product, ProductState
 from planner_controller.receding_horizon import LocalPlan, ModeSwitch, PlannerMode, TargetKind, cost_to_go
 
@@ -47,7 +48,7 @@ class LivelockReason(Enum):
 class LivelockParams:
     """Detector settings."""
 
-    patience: int = 8  # replans without a decrease of the plan's cost-to-go before declaring a live-lock
+    patience: int = DEFAULT_PATIENCE  # replans without a decrease of the plan's cost-to-go before declaring a live-lock
 
     def __post_init__(self) -> None:
         if isinstance(self.patience, bool) or not isinstance(self.patience, int) or self.patience < 1:

@@ -49,56 +49,19 @@ from planner_controller.controller import PlanUpdate
 from planner_controller.environment import Cell, Environment, LocalRequest
 from planner_controller.fine_resolution import FineResolutionSupervisor, resolve
 from planner_controller.livelock import LivelockParams, LivelockSupervisor
-from planner_controller.local_spec import LocalSpec
 from planner_controller.ltl import (
     Buchi,
     Letter,
-    SpecificationError,
     decided_satisfied,
     lasso_satisfies,
     prefix_consistent,
     translate,
 )
 from planner_controller.metrics import percentile_ms
-from planner_controller.product import Lasso, PlanningError, Product, ProductState, build_product
+from planner_controller.mission import CompiledMission, MissionSpec, MissionSpecError, compile_mission
+from planner_controller.product import Lasso, PlanningError, ProductState
 from planner_controller.receding_horizon import LocalPlan, ModeSwitch, PlannerMode, TargetKind, Window, local_step
 from planner_controller.vector_field import cell_center, cell_of
-
-DEFAULT_PATIENCE = LivelockParams().patience  # replans, the live-lock detector's default
-
-
-class MissionSpecError(SpecificationError):
-    """Mission parameters out of their range (the scenario loader checks them first, with field paths)."""
-
-
-def _is_int(value: object, lo: int) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= lo
-
-
-@dataclass(frozen=True)
-class MissionSpec:
-    """What a scenario's [mission] and [planner] sections ask of the planner."""
-
-    formula: str  # global LTL formula over global request names (thesis formula 8)
-    local: str | None  # regular expression over local request names, e.g. "(extinguish|assist)*"; None: all
-    sensor_range: int  # cells: the sensing cube has a side of 2 * sensor_range + 1 cells
-    cycles: int  # finish after this many returns to the first accepting product state
-    fallback: bool = True  # the global A* fallback out of a live-lock (thesis 5.4)
-    fine_resolution: bool = True  # the local plan resolver on refined grids (thesis 5.3)
-    patience: int = DEFAULT_PATIENCE  # replans without a decrease of the cost-to-go that declare a live-lock
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.formula, str) or not self.formula.strip():
-            raise MissionSpecError(f"mission formula must be a non-empty string, found {self.formula!r}")
-        if self.local is not None and not isinstance(self.local, str):
-            raise MissionSpecError(f"local specification must be a string or None, found {self.local!r}")
-        for name, lo in (("sensor_range", 1), ("cycles", 1), ("patience", 1)):
-            if not _is_int(getattr(self, name), lo):
-                found = getattr(self, name)
-                raise MissionSpecError(f"mission {name} must be an integer >= {lo}, found {found!r}")
-        for name in ("fallback", "fine_resolution"):
-            if not isinstance(getattr(self, name), bool):
-                raise MissionSpecError(f"planner {name} must be true or false, found {getattr(self, name)!r}")
 
 
 @dataclass(frozen=True)
@@ -130,18 +93,6 @@ def _state(p: ProductState) -> list[Any]:
     return [list(p[0]), p[1]]
 
 
-def check_mission(env: Environment, mission: MissionSpec, start: Cell) -> tuple[Product, LocalSpec | None]:
-    """The offline part of a mission: its product (with energy) and its local specification.
-
-    Raises FormulaSyntaxError, UnknownPropositionError, EmptyLanguageError or LocalSpecError (all
-    SpecificationError, one line), or a WorldError for a bad start cell.
-    """
-    product = build_product(env, start, mission.formula)
-    names = {r.name for r in env.local_requests}
-    spec = None if mission.local is None else LocalSpec.compile(mission.local, names)
-    return product, spec
-
-
 def verify_visits(formula: str, visits: Iterable[Iterable[str]]) -> dict[str, bool | None]:
     """Check a run's visit sequence (L(start) first) against the formula (DESIGN.md, "LTL semantics").
 
@@ -164,6 +115,7 @@ class MissionPlanner:
         v_max: float,
         v_slow: float,
         clock: Callable[[], float] = time.perf_counter,
+        compiled: CompiledMission | None = None,
     ) -> None:
         if not (0 < v_slow <= v_max and math.isfinite(v_max)):
             raise MissionSpecError(f"speeds must satisfy 0 < v_slow <= v_max, found {v_slow}, {v_max} m/s")
@@ -172,7 +124,8 @@ class MissionPlanner:
         self.v_max = float(v_max)  # m/s
         self.v_slow = float(v_slow)  # m/s
         self._clock = clock
-        self.product, self._spec = check_mission(env, mission, start)
+        compiled = compiled or compile_mission(env, mission, start)  # given: built once, by the run
+        self.product, self._spec = compiled.product, compiled.local
         self.start_cell = self.product.ts.start
         self.lasso: Lasso = self.product.global_plan()
         self.plan_verified = lasso_satisfies(mission.formula, self.lasso.prefix_word, self.lasso.cycle_word)

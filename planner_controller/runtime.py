@@ -43,6 +43,7 @@ from protocol.transport import Address, UdpEndpoint
 if TYPE_CHECKING:
     from planner_controller.figure_style import FigureStyle
     from planner_controller.inproc import InprocClient
+    from planner_controller.mission import CompiledMission
 
 PLANT_START_TIMEOUT_S = 20.0  # s for the plant process to load its FMU and bind
 PLANT_STOP_TIMEOUT_S = 5.0  # s for the plant process to exit after SIGTERM
@@ -443,14 +444,15 @@ class FlightRun:
             self.sim_time = k * dt
 
 
-def make_planner(scenario: Scenario):
-    """The planner of a scenario: the mission planner (receding horizon on the product automaton), or the
-    scenario's fixed route."""
+def make_planner(scenario: Scenario, compiled: CompiledMission | None = None):
+    """The planner of a scenario: the mission planner (receding horizon on the product automaton, `compiled`
+    by `Scenario.compile_mission` if the run did already), or the scenario's fixed route."""
     vehicle = scenario.vehicle
     if scenario.mission is not None:
         from planner_controller.planner import MissionPlanner
 
-        return MissionPlanner(scenario.environment, scenario.mission, vehicle.start, vehicle.v_max, vehicle.v_slow)
+        return MissionPlanner(scenario.environment, scenario.mission, vehicle.start, vehicle.v_max, vehicle.v_slow,
+                              compiled=compiled)
     return FixedRoute(scenario.route, scenario.environment.cell_size, vehicle.v_max, scenario.run.hold)
 
 
@@ -475,6 +477,7 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
     to fly (anything with `start` besides vehicle.Planner), by default `make_planner(scenario)`.
     """
     mode = mode or scenario.run.mode
+    compiled = scenario.compile_mission()  # a mission's meaning checked (ScenarioError) before any folder
     folder = new_run_dir(out, scenario.name)
     log = RunLog(folder, scenario.text, run_metadata(scenario, mode))
     wall_start = time.monotonic()
@@ -496,7 +499,7 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
                 "frame_offset_m": offset})
             if offset != (0.0, 0.0, 0.0):
                 log.event(0.0, "frame_offset", offset=offset, fmu_pos0=ack.pos0)
-            source = make_planner(scenario) if planner is None else planner
+            source = make_planner(scenario, compiled) if planner is None else planner
             run = FlightRun(scenario, log, hello.session, source, offset)
             if observer is not None:
                 observer.started(run)

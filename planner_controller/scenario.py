@@ -21,9 +21,11 @@ initial-state parameters x0 ... psi0 included, onto the FMU's own); ``[run]`` ``
 ``mode``, ``dt`` (s), ``hold`` (s), ``planner_period_s`` (s).
 
 A scenario has exactly one of ``[route]`` and ``[mission]``; ``[requests]`` and ``[planner]`` go with a
-mission. A mission is checked at load time as the planner would check it at start-up (the formula parses,
-names only propositions some request carries, and some run of the environment satisfies it; the local
-specification parses), and every request cell is free, used by no other request, and reachable from the start.
+mission. Every request cell is free, used by no other request, and reachable from the start. Loading reads
+syntax and ranges and imports no automata library; a mission's meaning (the formula parses, names only
+propositions some request carries, and some run of the environment satisfies it; the local specification
+parses; the caps) is checked once, by `Scenario.compile_mission`, which builds the product the planner
+flies with: a run calls it before it makes its run folder.
 
 A route may visit a cell twice only by ending where it started (a closed loop): a cell visited twice in the
 middle would make "the route position of z" ambiguous to the controller's progress index and to the
@@ -46,9 +48,8 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from planner_controller.bounded import FIELD_CELLS, PRODUCT_EDGES, CapExceeded
 from planner_controller.environment import (
     Box,
     Cell,
@@ -60,14 +61,12 @@ from planner_controller.environment import (
 )
 from planner_controller.interface import AccelerationLaw
 from planner_controller.laws import DEFAULT_KIND, Range, kinds, law_class, table_defaults, table_ranges
+from planner_controller.mission import DEFAULT_PATIENCE, CompiledMission, MissionSpec, compile_mission, mission_field
 from planner_controller.vector_field import RouteError, exit_facet
 from planner_controller.vehicle import DEFAULT_PLANNER_PERIOD_S
 from plant_fmu.configurations import CONFIGURATIONS
 from plant_fmu.contract import CONTRACT_NAMES
 from protocol.messages import MAX_NAME_LEN, MAX_PARAMS, PARAM_CAP, POS_CAP, TIME_MAX
-
-if TYPE_CHECKING:
-    from planner_controller.planner import MissionSpec
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_FMU = REPO_ROOT / "build" / "fmu" / "quadrotor.fmu"
@@ -190,6 +189,22 @@ class Scenario:
     plant: PlantSpec
     run: RunSpec
     mission: MissionSpec | None = None  # the mission, or None for a fixed route
+    source: Path | None = None  # the file as it was named (or the API's "<dict>"), for errors found later
+
+    def compile_mission(self) -> CompiledMission | None:
+        """The mission's offline part (`mission.compile_mission`), for the run to build once and hand to the
+        planner; its meaning is checked here: ScenarioError (one line, naming the field) for a formula that
+        does not parse, names no request, has no run in the environment or passes a cap, or a bad local
+        specification. None for a fixed route."""
+        if self.mission is None:
+            return None
+        try:
+            return compile_mission(self.environment, self.mission, self.vehicle.start)
+        except Exception as exc:
+            where = mission_field(exc, self.environment)
+            if where is None:
+                raise
+            raise ScenarioError(self.source or self.path, *where, str(exc)) from None
 
 
 def _describe(value: Any) -> str:
@@ -507,22 +522,9 @@ def _requests(r: _Reader, data: Any, env: Environment, start: Cell) -> Environme
         raise r.error("requests", "valid requests", str(exc)) from None
 
 
-def _mission(r: _Reader, data: Any, planner: Any, env: Environment, start: Cell) -> MissionSpec:
-    """[mission] and [planner], checked as the planner checks them at start-up (it builds the product).
-
-    The mission stack (Spot, automata-lib, networkx) is imported here, for a scenario with a mission: a
-    fixed route never loads it."""
-    from planner_controller.local_spec import LocalSpecError
-    from planner_controller.ltl import (
-        EmptyLanguageError,
-        FormulaSyntaxError,
-        SpecificationError,
-        UnknownPropositionError,
-        check_propositions,
-        translate,
-    )
-    from planner_controller.planner import DEFAULT_PATIENCE, MissionSpec, check_mission
-
+def _mission(r: _Reader, data: Any, planner: Any) -> MissionSpec:
+    """[mission] and [planner]: their syntax and ranges. Their meaning (the formula against the requests,
+    the caps) is `Scenario.compile_mission`'s, done once, where the run builds the product."""
     m = r.table(data, "mission", ("formula", "local", "sensor_range", "cycles"))
     formula = r.string(m, "formula", "mission", None)
     if not formula.strip():
@@ -538,30 +540,6 @@ def _mission(r: _Reader, data: Any, planner: Any, env: Environment, start: Cell)
         fine_resolution=r.boolean(p, "fine_resolution", "planner", True),
         patience=r.counted(p, "patience", "planner", DEFAULT_PATIENCE),
     )
-    known = ", ".join(sorted(env.global_requests)) or "none"
-    try:
-        check_propositions(formula, env.global_requests)
-        nodes, cells = len(env.global_request_cells()) + 1, math.prod(env.shape)  # the start and the requests
-        FIELD_CELLS.check(nodes * cells, f"{nodes} x {cells} = ")  # before the planner computes them
-        states = len(translate(formula).states)
-        PRODUCT_EDGES.check(nodes**2 * states, f"{nodes}^2 x {states} = ")  # before the planner builds it
-        check_mission(env, mission, start)
-        translate(f"!({formula})")  # the planner's and the verification's automaton of the negation
-    except CapExceeded as exc:
-        where = "mission.local" if exc.subject == "local" else "mission.formula"
-        raise r.error(where, "a specification within the planner's caps", str(exc)) from None
-    except FormulaSyntaxError as exc:
-        raise r.error("mission.formula", "an LTL formula", str(exc)) from None
-    except UnknownPropositionError as exc:
-        raise r.error("mission.formula", f"propositions of requests.global ({known})", str(exc)) from None
-    except EmptyLanguageError as exc:
-        raise r.error("mission.formula", "a formula that some run of the environment satisfies",
-                      str(exc)) from None
-    except LocalSpecError as exc:
-        raise r.error("mission.local", "a regular expression over the local request names",
-                      str(exc)) from None
-    except SpecificationError as exc:
-        raise r.error("mission.formula", "an LTL formula", str(exc)) from None
     return mission
 
 
@@ -756,7 +734,7 @@ def from_data(path: Path, text: str, data: dict[str, Any]) -> Scenario:
     mission = None
     if route is None:
         environment = _requests(r, data.get("requests"), environment, vehicle.start)
-        mission = _mission(r, data["mission"], data.get("planner"), environment, vehicle.start)
+        mission = _mission(r, data["mission"], data.get("planner"))
     return Scenario(
         name=name,
         path=path.resolve(),
@@ -768,4 +746,5 @@ def from_data(path: Path, text: str, data: dict[str, Any]) -> Scenario:
         plant=_plant(r, data.get("plant")),
         run=_run(r, data.get("run")),
         mission=mission,
+        source=path,
     )

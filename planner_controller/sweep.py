@@ -262,7 +262,8 @@ def grid(path: Path, settings: Sequence[Setting], until: str | None = None) -> l
     if size > MAX_POINTS:
         raise SweepInputError(f"--set: expected a grid of at most {MAX_POINTS} runs, found {size}")
 
-    def scenario(overrides: Iterable[tuple[Setting, Any]]) -> tuple[dict[str, Any], Scenario]:
+    def scenario(overrides: Iterable[tuple[Setting, Any]], meaning: bool = False) -> tuple[dict[str, Any], Scenario]:
+        """A point's scenario; `meaning`: its mission checked too (`Scenario.compile_mission`)."""
         data = copy.deepcopy(base)
         data.setdefault("run", {})
         if isinstance(data["run"], dict):
@@ -273,14 +274,17 @@ def grid(path: Path, settings: Sequence[Setting], until: str | None = None) -> l
             except ValueError as exc:
                 raise SweepInputError(f"{path}: {setting.option}: {exc}") from None
         try:
-            return data, from_data(path, text, data)
+            found = from_data(path, text, data)
+            if meaning:
+                found.compile_mission()
+            return data, found
         except ScenarioError as exc:
             given = ", ".join(f"{s.key}={json.dumps(v)}" for s, v in overrides)
             raise ScenarioError(exc.file, exc.field_path, exc.expected, f"{exc.found} (with {given})") from None
 
     for setting in settings:  # each value alone first: the error names the one --set that is wrong
         for value in setting.values:
-            scenario([(setting, value)])
+            scenario([(setting, value)], meaning=True)
     points = []
     for index, picks in enumerate(itertools.product(*(range(len(s.values)) for s in settings))):
         pairs = [(setting, setting.values[i]) for setting, i in zip(settings, picks, strict=True)]

@@ -171,7 +171,7 @@ def test_more_bad_inputs_are_one_line_scenario_errors(tmp_path, monkeypatch, mak
         monkeypatch.setenv(name, value)
     path = make(tmp_path, text)
     with pytest.raises(ScenarioError) as caught:
-        load(path)
+        load(path).compile_mission()  # a mission's meaning is checked there, once, before a run flies
     message = str(caught.value)
     assert message.startswith(f"{path}: {field}: ") and fragment in message and "\n" not in message, message
 

@@ -103,8 +103,8 @@ def surveillance_run(di_plant, tmp_path_factory):
     scenario = dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, duration=30.0))
     recorders: list[RecordingPlanner] = []
 
-    def make_planner(s):
-        recorders.append(RecordingPlanner(make_real(s)))
+    def make_planner(s, compiled=None):
+        recorders.append(RecordingPlanner(make_real(s, compiled)))
         return recorders[-1]
 
     make_real = runtime.make_planner

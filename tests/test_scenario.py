@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +17,7 @@ from planner_controller.scenario import (
     DEFAULT_FMU,
     ControllerSpec,
     RunSpec,
+    Scenario,
     ScenarioError,
     load,
 )
@@ -367,7 +370,7 @@ def test_a_bad_file_gets_a_one_line_error_naming_file_field_expected_and_found(
     for name, content in files.items():
         (tmp_path / name).write_bytes(content if isinstance(content, bytes) else content.encode())
     with pytest.raises(ScenarioError) as caught:
-        load(tmp_path / "scenario.toml")
+        checked(tmp_path / "scenario.toml")
     err, message = caught.value, str(caught.value)
     assert "\n" not in message and "\r" not in message
     assert err.file == str(tmp_path / named) and err.field_path == field_path
@@ -423,6 +426,13 @@ FUZZ_VALUES = [
 ]
 
 
+def checked(path: Path) -> Scenario:
+    """A scenario loaded and, for a mission, its meaning checked as a run checks it before it flies."""
+    scenario = load(path)
+    scenario.compile_mission()
+    return scenario
+
+
 def fuzz_rejections(path, base: str, values) -> int:
     """Replace every value line of `base` by each of `values` in turn: each file either loads or gives a one-line
     ScenarioError naming the file. Returns how many were rejected (most should be: the few that load are valid)."""
@@ -435,7 +445,7 @@ def fuzz_rejections(path, base: str, values) -> int:
         for value in values:
             path.write_text("\n".join([*lines[:i], f"{key} = {value}", *lines[i + 1:]]) + "\n")
             try:
-                load(path)
+                checked(path)
             except ScenarioError as exc:
                 assert "\n" not in str(exc) and str(exc).startswith(f"{path.parent}"), (key, value, str(exc))
                 rejected += 1
@@ -618,3 +628,45 @@ def test_a_named_plant_configuration_gives_its_parameters_and_the_file_overrides
     path.write_text(scenario_text(rest='[plant]\nconfig = "wind"\nparameters = {wind_x = -2.0, mass = 4.5}'))
     parameters = dict(load(path).plant.parameters)
     assert parameters == {**WIND, "wind_x": -2.0, "mass": 4.5}
+
+
+# ---- one validation layer: loading builds nothing the run builds again -----------------------------------
+
+
+def test_loading_a_mission_scenario_imports_no_automata_library():
+    """Syntax and ranges at load; Spot (and the product) only once the mission's meaning is checked."""
+    code = ("import sys\nfrom planner_controller.scenario import load\n"
+            "s = load('scenarios/surveillance.toml')\nassert s.mission is not None\n"
+            "heavy = ('spot', 'planner_controller.ltl', 'planner_controller.product', 'automata')\n"
+            "print(sorted(m for m in heavy if m in sys.modules))\n"
+            "s.compile_mission()\nprint('spot' in sys.modules)\n")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parent.parent, capture_output=True,
+                          text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split("\n")[:2] == ["[]", "True"]
+
+
+def test_the_run_builds_the_product_once_and_hands_it_to_the_planner(monkeypatch):
+    from planner_controller import product, runtime
+
+    built = []
+    real = product.build_product
+    monkeypatch.setattr(product, "build_product", lambda *a, **k: built.append(a) or real(*a, **k))
+    scenario = load(Path(__file__).parent.parent / "scenarios" / "surveillance.toml")
+    assert built == []
+    compiled = scenario.compile_mission()
+    planner = runtime.make_planner(scenario, compiled)
+    assert len(built) == 1 and planner.product is compiled.product
+
+
+def test_a_mission_error_found_after_loading_names_the_source_and_the_field():
+    from planner_controller import api
+
+    data = {"environment": {"shape": [4, 4, 1]}, "requests": {"global": {"photo": [[3, 3, 0]]}},
+            "mission": {"formula": "GF photo & GF uplaod"}, "vehicle": {"start": [0, 0, 0]}}
+    scenario = api.load_scenario(data)
+    with pytest.raises(ScenarioError) as caught:
+        scenario.compile_mission()
+    assert str(caught.value).startswith("<dict>: mission.formula: expected propositions of requests.global "
+                                        "(photo), found ")
+    assert "uplaod" in str(caught.value) and "\n" not in str(caught.value)
