@@ -272,6 +272,7 @@ def test_results_json_reads_back_into_the_records_and_renders_the_same_report(qu
                  id="a number for a boolean"),
     pytest.param(lambda d: d["E2"].pop("rows"), "results.E2", id="a missing field"),
     pytest.param(lambda d: d["E6"].update(sweeps={}), "results.E6.sweeps", id="a table for a list"),
+    pytest.param(lambda d: d["config"].update(grid=[1.5, 0.9]), "results.config", id="a record's own check"),
 ])
 def test_results_json_that_does_not_hold_the_records_is_one_line_naming_the_field(quick, change, where):
     result, _ = quick

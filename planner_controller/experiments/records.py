@@ -77,8 +77,11 @@ def from_json(cls: Any, data: Any, path: str = "results") -> Any:
                    and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
         if missing:
             raise ResultsError(f"{path}: {cls.__name__} needs {', '.join(missing)}, found none")
-        return cls(**{f.name: from_json(hints[f.name], data[f.name], f"{path}.{f.name}")
-                      for f in fields if f.name in data})
+        values = {f.name: from_json(hints[f.name], data[f.name], f"{path}.{f.name}") for f in fields if f.name in data}
+        try:
+            return cls(**values)
+        except ValueError as exc:  # a record's own check (ExperimentConfig's grid ascends, ...)
+            raise ResultsError(f"{path}: {exc}") from None
     if origin is tuple:
         _list(data, path)
         return tuple(from_json(args[0], x, f"{path}[{i}]") for i, x in enumerate(data))
@@ -162,6 +165,8 @@ class Sweep:
 
 @dataclass(frozen=True)
 class Figure:
+    """A figure of the report."""
+
     file: str  # the PNG, relative to the experiments folder
     caption: str
 
