@@ -149,7 +149,7 @@ def test_every_table_row_matches_its_runs_metrics(quick):
     result, _ = quick
     text = result.report.read_text()
     rows = list(table_rows(result.results))
-    assert len(rows) >= 25
+    assert len(rows) >= 20  # 24 since z waits for the vehicle (fewer sweep speeds flown past the first unsafe one)
     for row in rows:
         run = report.RunFolder((result.folder / row["run"]).parent, result.folder)
         assert (result.folder / row["run"]).is_file(), row["run"]

@@ -93,7 +93,7 @@ def test_a_planner_thread_exception_stops_a_realtime_run_long_before_its_duratio
 def test_the_cli_exits_3_on_a_planner_failure_and_keeps_the_run_folder(quadrotor_fmu, tmp_path, monkeypatch,
                                                                        capsys):
     make = runtime.make_planner
-    monkeypatch.setattr(runtime, "make_planner", lambda s: Recording(make(s), fail_at=2))
+    monkeypatch.setattr(runtime, "make_planner", lambda s, compiled=None: Recording(make(s, compiled), fail_at=2))
     out = tmp_path / "runs"
     code = cli.main(["run", str(L_TURN), "--fmu", str(quadrotor_fmu), "--link", "inproc", "--out", str(out),
                      "--no-recording"])
