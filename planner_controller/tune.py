@@ -313,7 +313,9 @@ def fly_route(law: AccelerationLaw, task: RouteTask, v_max: float, stepper: Step
     planner period of simulated time), stopped once r leaves the route's cells or stops being finite."""
     assigned = frozenset(task.cells)
     planner = FixedRoute(task.cells, task.h, v_max, task.hold)
-    follower = RouteFollower(Route(task.cells, v_max, task.h), law, task.dt)
+    # the law alone is measured: z does not wait for the vehicle (controller.py), or a speed search would
+    # find the wait's margin rather than the law's
+    follower = RouteFollower(Route(task.cells, v_max, task.h), law, task.dt, wait_limit=0.0)
 
     def hazard(r: Sequence[float]) -> ExitStatus | None:
         if not (math.isfinite(r[0]) and math.isfinite(r[1]) and math.isfinite(r[2])):

@@ -126,7 +126,7 @@ class Vehicle:
         """Tick k (at k * dt s) on the vehicle's position r (m) and velocity r_dot (m/s); None once stopped
         (`status` says why)."""
         t = k * self.dt
-        if self.status is ExitStatus.RUNNING:
+        if self.status is ExitStatus.RUNNING and k > 0:  # the first tick always flies: a run has a trace
             self.status = self.check(t, r)
         if self.status is not ExitStatus.RUNNING:
             return None

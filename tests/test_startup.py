@@ -83,8 +83,10 @@ def test_a_fixed_route_run_imports_no_mission_stack_and_no_figures_means_no_imag
 
 
 def test_a_mission_still_loads_the_mission_stack():
+    """Loading reads syntax and ranges only; checking the mission's meaning (what a run does first) loads it."""
     found = imported("import json, sys\nfrom planner_controller.scenario import load\n"
-                     "load('scenarios/surveillance.toml')\nprint(json.dumps({'modules': sorted(sys.modules)}))")
+                     "load('scenarios/surveillance.toml').compile_mission()\n"
+                     "print(json.dumps({'modules': sorted(sys.modules)}))")
     assert {"spot", "automata", "networkx"} <= set(found["modules"])
 
 

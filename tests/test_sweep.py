@@ -366,11 +366,11 @@ def test_bad_options_are_one_line_and_exit_code_2(tmp_path, double_integrator_fm
 
 
 def test_until_unsafe_keeps_each_series_up_to_its_first_unsafe_run(tmp_path, quadrotor_fmu):
-    """The section 6.2 route on the quadrotor: with k = 1 the ASR leaves its cells at 1.5 m/s (the
-    experiments' E1), with k = 3 it stays inside up to 2.1 m/s. Each series of speeds ends at its first unsafe
-    run, every run below it was safe, and a series without one is complete."""
+    """The section 6.2 route on the quadrotor: since z waits in its cell for the vehicle (controller.py), the
+    ASR with k = 1 and with k = 3 first leaves its cells at 2.1 m/s. Each series of speeds ends at its first
+    unsafe run (2.7 m/s is not flown), every run below it was safe, and a series without one is complete."""
     out = tmp_path / "sweep"
-    speeds = (0.9, 1.5, 2.1)
+    speeds = (0.9, 1.5, 2.1, 2.7)
     assert cli.main(["sweep", str(REPO / "scenarios" / "routes" / "comparison.toml"), "--set",
                      "vehicle.v_max=" + ",".join(map(str, speeds)), "--set", "controller.k=1,3",
                      "--until-unsafe", "vehicle.v_max", "--workers", "1", "--out", str(out)]) == 0
@@ -380,8 +380,8 @@ def test_until_unsafe_keeps_each_series_up_to_its_first_unsafe_run(tmp_path, qua
         safe = [sweep.safe({"metrics": r}) for r in series]
         assert [r["vehicle.v_max"] for r in series] == list(speeds[:len(series)])
         assert all(safe[:-1]) and (not safe[-1] or len(series) == len(speeds)), (k, safe)
-    assert [r["vehicle.v_max"] for r in rows if r["controller.k"] == 1] == [0.9, 1.5]
-    assert len([r for r in rows if r["controller.k"] == 3]) == 3
+    for k in (1, 3):
+        assert [r["vehicle.v_max"] for r in rows if r["controller.k"] == k] == [0.9, 1.5, 2.1]
 
 
 def test_the_api_sweep_is_the_command_s_grid(tmp_path, serial, double_integrator_fmu):
