@@ -164,6 +164,7 @@ class RouteFollower:
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(w)):
             raise ValueError(f"z0 must be three finite numbers (m), found {z0!r}")
         self._z: Vec3 = (x, y, w)  # m, the model's position
+        self._z_cell: Cell = cell_of(self._z, route.h)  # the cell of _z, found when _z is set
         self._cell: Cell | None = None  # the cell of z when `_field` was looked up; None: look it up
         self._field: CellField | None = None  # the field of route position `index`
 
@@ -177,6 +178,7 @@ class RouteFollower:
         self.route = route
         self.model = KinematicModel(route.v_max)
         self.index = route.advance(self._z, 0)
+        self._z_cell = cell_of(self._z, route.h)  # a fine route has its own cell size
         self._cell = None
         self.waited = 0.0
 
@@ -188,8 +190,7 @@ class RouteFollower:
     def tick(self, t: float, r: Sequence[float], r_dot: Sequence[float]) -> Tick:
         """One control step at time t (s) with the vehicle at r (m) moving at r_dot (m/s): floats are the
         fast form, numpy arrays work too."""
-        z, route, dt = self._z, self.route, self.dt
-        cell = cell_of(z, route.h)
+        z, route, dt, cell = self._z, self.route, self.dt, self._z_cell
         if cell != self._cell:  # the same cell gives the same index: Route.advance is idempotent
             index = route.advance_to(cell, self.index)
             if index != self.index:
@@ -200,17 +201,19 @@ class RouteFollower:
         index = self.index
         v = self._field.velocity(z)
         z_next = self.model.tick_step(z, v, dt)
+        next_cell = cell_of(z_next, route.h)  # also the next tick's cell
         here = route.cells[index]
         wait = (index < len(route) - 1 and self.waited < self.wait_limit
-                and (self.waiting or cell_of(z_next, route.h) != here)
+                and (self.waiting or next_cell != here)
                 and cell_of(r, route.h) not in (here, route.cells[index + 1]))
         if wait:
             v = route.hover_cell_field(index).velocity(z)
             z_next = self.model.tick_step(z, v, dt)
+            next_cell = cell_of(z_next, route.h)
             self.waits += not self.waiting
             self.waited += dt
             self.wait_time += dt
         self.waiting = wait
         u_a = self.law.tick_command(v, z, r, r_dot)
-        self._z = z_next
+        self._z, self._z_cell = z_next, next_cell
         return Tick(t, z, v, r, r_dot, u_a, cell, index)
