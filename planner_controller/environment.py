@@ -22,6 +22,7 @@ from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,8 +46,25 @@ def _label(mask: NDArray[np.bool_]) -> tuple[NDArray[np.int32], int]:
     return ndimage.label(mask)
 
 
+class Subject(NamedTuple):
+    """What a world error is about, in the world's own terms; a loader names its file's field from it."""
+
+    kind: str  # "obstacle", "obstacle_box", "fine_region", "global", "local" or "start"
+    key: str | int | None = None  # a request's name, a box's or a fine region's index; None
+    cell: Cell | None = None  # the cell at fault, if one is
+
+
 class WorldError(ValueError):
-    """Base of the errors a bad environment description raises; each message is one line."""
+    """Base of the errors a bad environment description raises; each message is one line.
+
+    `subject` is what the error is about and `other`, for a conflict (two requests on a cell, a fine region
+    given twice, a request cut off), what it conflicts with; None where the error concerns no one entry.
+    """
+
+    def __init__(self, message: str, subject: Subject | None = None, other: Subject | None = None):
+        super().__init__(message)
+        self.subject = subject
+        self.other = other
 
 
 class OutOfBoundsError(WorldError):
@@ -95,9 +113,10 @@ def is_request_name(name: object) -> bool:
     return isinstance(name, str) and _NAME.fullmatch(name) is not None and name not in _RESERVED_NAMES
 
 
-def _check_name(name: str, what: str) -> None:
+def _check_name(name: str, what: str, subject: Subject | None = None) -> None:
     if not is_request_name(name):
-        raise RequestNameError(f"{what}: request name {name!r} must match [a-z][a-z0-9_]* and not be 'true' or 'false'")
+        raise RequestNameError(
+            f"{what}: request name {name!r} must match [a-z][a-z0-9_]* and not be 'true' or 'false'", subject)
 
 
 @dataclass(frozen=True)
@@ -238,6 +257,7 @@ class Environment:
     _labels: Mapping[Cell, frozenset[str]] = field(init=False, repr=False)
     _fine: Mapping[Cell, FineRegion] = field(init=False, repr=False)
     _pad_cache: list[NDArray] = field(init=False, repr=False)  # see _padded
+    _component_cache: list[NDArray] = field(init=False, repr=False)  # see _components
 
     def __post_init__(self) -> None:
         shape = tuple(self.shape)
@@ -247,11 +267,12 @@ class Environment:
         set_(self, "shape", shape)
         if not (math.isfinite(self.cell_size) and self.cell_size > 0):
             raise WorldError(f"cell size must be a finite length > 0 m, found {self.cell_size}")
-        set_(self, "obstacles", frozenset(self._in_bounds(c, "obstacle") for c in self.obstacles))
+        cells = (_as_cell(c, "obstacle") for c in self.obstacles)
+        set_(self, "obstacles", frozenset(self._in_bounds(c, "obstacle", Subject("obstacle", None, c)) for c in cells))
         boxes = tuple(b if isinstance(b, Box) else Box(*b) for b in self.obstacle_boxes)
-        for b in boxes:
-            self._in_bounds(b.lo, "obstacle box lo")
-            self._in_bounds(b.hi, "obstacle box hi")
+        for i, b in enumerate(boxes):
+            self._in_bounds(b.lo, "obstacle box lo", Subject("obstacle_box", i, b.lo))
+            self._in_bounds(b.hi, "obstacle box hi", Subject("obstacle_box", i, b.hi))
         set_(self, "obstacle_boxes", boxes)
         blocked = np.zeros(shape, dtype=bool)
         for c in self.obstacles:
@@ -260,13 +281,15 @@ class Environment:
             blocked[b.lo[0] : b.hi[0] + 1, b.lo[1] : b.hi[1] + 1, b.lo[2] : b.hi[2] + 1] = True
         impassable = blocked.copy()
         fine: dict[Cell, FineRegion] = {}
-        for region in self.fine_regions:
-            c = self._in_bounds(region.cell, "fine region")
+        index: dict[Cell, int] = {}
+        for i, region in enumerate(self.fine_regions):
+            here = Subject("fine_region", i, region.cell)
+            c = self._in_bounds(region.cell, "fine region", here)
             if c in fine:
-                raise FineRegionError(f"fine region {c} is given twice")
+                raise FineRegionError(f"fine region {c} is given twice", here, Subject("fine_region", index[c], c))
             if blocked[c]:
-                raise FineRegionError(f"fine region {c} is also an obstacle cell")
-            fine[c] = region
+                raise FineRegionError(f"fine region {c} is also an obstacle cell", here)
+            fine[c], index[c] = region, i
             blocked[c] = True
             impassable[c] = not region.is_traversable()
         set_(self, "fine_regions", tuple(fine.values()))
@@ -274,44 +297,55 @@ class Environment:
         set_(self, "_impassable", impassable)
         set_(self, "_fine", MappingProxyType(fine))
         set_(self, "_pad_cache", [])
+        set_(self, "_component_cache", [])
         self._set_requests()
         self._check_connected()
 
     # ---- validation -------------------------------------------------------------------------------------
 
-    def _in_bounds(self, value: Iterable[int], what: str) -> Cell:
+    def _in_bounds(self, value: Iterable[int], what: str, subject: Subject | None = None) -> Cell:
         cell = _as_cell(value, what)
         if not self.in_bounds(cell):
-            raise OutOfBoundsError(f"{what} cell {cell} is outside the grid of shape {self.shape}")
+            raise OutOfBoundsError(f"{what} cell {cell} is outside the grid of shape {self.shape}", subject)
         return cell
 
+    def _components(self) -> NDArray[np.int32]:
+        """The face-connected components of the passable cells, labelled once per environment."""
+        if not self._component_cache:
+            self._component_cache.append(_label(~self._impassable)[0])
+        return self._component_cache[0]
+
     def _set_requests(self) -> None:
-        owner: dict[Cell, str] = {}
+        owner: dict[Cell, tuple[str, Subject]] = {}
         labels: dict[Cell, frozenset[str]] = {}
         requests: dict[str, frozenset[Cell]] = {}
 
-        def claim(cell: Cell, what: str) -> None:
+        def claim(cell: Cell, what: str, subject: Subject) -> None:
             if self._blocked[cell]:
-                raise BlockedCellError(f"{what} is on cell {cell}, which is an obstacle or a fine region")
+                raise BlockedCellError(f"{what} is on cell {cell}, which is an obstacle or a fine region", subject)
             if cell in owner:
-                raise OverlappingRequestsError(f"{what} and {owner[cell]} are both on cell {cell}")
-            owner[cell] = what
+                other, by = owner[cell]
+                raise OverlappingRequestsError(f"{what} and {other} are both on cell {cell}", subject, by)
+            owner[cell] = (what, subject)
 
         for name, cells in self.global_requests.items():
-            _check_name(name, "global request")
-            cell_set = frozenset(self._in_bounds(c, f"global request {name!r}") for c in cells)
+            _check_name(name, "global request", Subject("global", name))
+            cell_set = frozenset(self._in_bounds(c, f"global request {name!r}", Subject("global", name, tuple(c)))
+                                 for c in cells)
             if not cell_set:
-                raise WorldError(f"global request {name!r} has no cell")
+                raise WorldError(f"global request {name!r} has no cell", Subject("global", name))
             for cell in sorted(cell_set):
-                claim(cell, f"global request {name!r}")
+                claim(cell, f"global request {name!r}", Subject("global", name, cell))
                 labels[cell] = frozenset({name})
             requests[name] = cell_set
         local = tuple(self.local_requests)
         for req in local:
             if req.name in requests:
-                raise RequestNameError(f"request name {req.name!r} is used by both a global and a local request")
-            self._in_bounds(req.cell, f"local request {req.name!r}")
-            claim(req.cell, f"local request {req.name!r}")
+                raise RequestNameError(f"request name {req.name!r} is used by both a global and a local request",
+                                       Subject("local", req.name), Subject("global", req.name))
+            subject = Subject("local", req.name, req.cell)
+            self._in_bounds(req.cell, f"local request {req.name!r}", subject)
+            claim(req.cell, f"local request {req.name!r}", subject)
         object.__setattr__(self, "global_requests", MappingProxyType(requests))
         object.__setattr__(self, "local_requests", local)
         object.__setattr__(self, "_labels", MappingProxyType(labels))
@@ -320,29 +354,47 @@ class Environment:
         cells = sorted(self.request_cells())
         if len(cells) < 2:
             return
-        components, _ = _label(~self._impassable)
+        components = self._components()
         home = components[cells[0]]
         for cell in cells[1:]:
             if components[cell] != home:
                 raise UnreachableRequestError(
                     f"{self.describe(cell)} at cell {cell} cannot be reached from "
-                    f"{self.describe(cells[0])} at cell {cells[0]}: obstacles separate them"
-                )
+                    f"{self.describe(cells[0])} at cell {cells[0]}: obstacles separate them",
+                    self._request_subject(cell), self._request_subject(cells[0]))
+
+    def _request_subject(self, cell: Cell) -> Subject:
+        for name in sorted(self.labels(cell)):
+            return Subject("global", name, cell)
+        for req in self.local_requests:
+            if req.cell == cell:
+                return Subject("local", req.name, cell)
+        raise KeyError(cell)
 
     def check_start(self, start: Iterable[int]) -> Cell:
-        """Validate a start cell: in the grid, free, and connected to every request cell. Returns it."""
-        cell = self._in_bounds(start, "start")
+        """Validate a start cell: in the grid, free, and connected to every request cell. Returns it.
+
+        The components of the free space are labelled once per environment, so the loader's check and the
+        product's are one labelling."""
+        cell = _as_cell(start, "start")
+        here = Subject("start", None, cell)
+        self._in_bounds(cell, "start", here)
         if self._blocked[cell]:
-            raise BlockedCellError(f"start cell {cell} is an obstacle or a fine region")
+            raise BlockedCellError(f"start cell {cell} is an obstacle or a fine region", here)
         requests = sorted(self.request_cells())
         if requests:
-            components, _ = _label(~self._impassable)
+            components = self._components()
             for req in requests:
                 if components[req] != components[cell]:
                     raise UnreachableRequestError(
-                        f"{self.describe(req)} at cell {req} cannot be reached from the start cell {cell}"
-                    )
+                        f"{self.describe(req)} at cell {req} cannot be reached from the start cell {cell}",
+                        self._request_subject(req), here)
         return cell
+
+    def connected(self, a: Cell, b: Cell) -> bool:
+        """Whether free space (passable fine regions included) connects cells a and b."""
+        components = self._components()
+        return bool(components[a] != 0 and components[a] == components[b])
 
     def describe(self, cell: Cell) -> str:
         """A short name for what is on a request cell (for messages)."""

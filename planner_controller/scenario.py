@@ -22,7 +22,10 @@ initial-state parameters x0 ... psi0 included, onto the FMU's own); ``[run]`` ``
 
 A scenario has exactly one of ``[route]`` and ``[mission]``; ``[requests]`` and ``[planner]`` go with a
 mission. Every request cell is free, used by no other request, and reachable from the start. Loading reads
-syntax and ranges and imports no automata library; a mission's meaning (the formula parses, names only
+syntax and ranges and imports no automata library. The world's meaning (cells free, requests apart and
+connected to the start, fine regions on free cells and given once) is the `Environment`'s to check, once:
+its errors name their subject (`environment.Subject`) and `_world_error` says them of the file's field. A
+mission's meaning (the formula parses, names only
 propositions some request carries, and some run of the environment satisfies it; the local specification
 parses; the caps) is checked once, by `Scenario.compile_mission`, which builds the product the planner
 flies with: a run calls it before it makes its run folder.
@@ -51,11 +54,17 @@ from pathlib import Path
 from typing import Any
 
 from planner_controller.environment import (
+    BlockedCellError,
     Box,
     Cell,
     Environment,
     FineRegion,
+    FineRegionError,
     LocalRequest,
+    OutOfBoundsError,
+    OverlappingRequestsError,
+    Subject,
+    UnreachableRequestError,
     WorldError,
     is_request_name,
 )
@@ -376,25 +385,32 @@ def _environment(r: _Reader, data: Any) -> Environment:
         lo, hi = r.cell(b["lo"], f"{where}.lo"), r.cell(b["hi"], f"{where}.hi")
         _in_grid(r, lo, shape, f"{where}.lo")
         _in_grid(r, hi, shape, f"{where}.hi")
-        if any(lo[a] > hi[a] for a in range(3)):
-            raise r.error(where, "lo <= hi on every axis", f"lo {list(lo)}, hi {list(hi)}")
-        boxes.append(Box(lo, hi))
+        try:
+            boxes.append(Box(lo, hi))
+        except WorldError:
+            raise r.error(where, "lo <= hi on every axis", f"lo {list(lo)}, hi {list(hi)}") from None
+    fields = _Fields(obstacles)
     try:
         base = Environment(shape=shape, cell_size=cell_size, obstacles=frozenset(obstacles),
                            obstacle_boxes=tuple(boxes))
-        regions = _fine_regions(r, env.get("fine_regions", []), base)
-        return replace(base, fine_regions=regions) if regions else base
     except WorldError as exc:
-        raise r.error("environment", "a valid environment", str(exc)) from None
+        raise _world_error(r, exc, fields, None) from None
+    regions = _fine_regions(r, env.get("fine_regions", []), shape)
+    if not regions:
+        return base
+    try:
+        return replace(base, fine_regions=regions)
+    except WorldError as exc:
+        raise _world_error(r, exc, fields, base) from None
 
 
-def _fine_regions(r: _Reader, data: Any, env: Environment) -> tuple[FineRegion, ...]:
-    """The [[environment.fine_regions]]: cells free of coarse obstacles, with obstacles at a finer grid."""
+def _fine_regions(r: _Reader, data: Any, shape: tuple[int, int, int]) -> tuple[FineRegion, ...]:
+    """The [[environment.fine_regions]]: each a coarse cell with obstacles at a finer grid (syntax and ranges;
+    that the cell is free and given once is the Environment's to check)."""
     if not isinstance(data, list):
         raise r.error("environment.fine_regions", "an array of {cell, refinement, obstacles} tables",
                       _describe(data))
     regions: list[FineRegion] = []
-    seen: dict[Cell, int] = {}
     for i, raw in enumerate(data):
         where = f"environment.fine_regions[{i}]"
         region = r.table(raw, where, ("cell", "refinement", "obstacles"))
@@ -402,14 +418,7 @@ def _fine_regions(r: _Reader, data: Any, env: Environment) -> tuple[FineRegion, 
             if key not in region:
                 raise r.error(f"{where}.{key}", "a value", "nothing (the key is required)")
         cell = r.cell(region["cell"], f"{where}.cell")
-        _in_grid(r, cell, env.shape, f"{where}.cell")
-        if not env.is_free(cell):
-            raise r.error(f"{where}.cell", "a cell that is not an obstacle",
-                          f"{list(cell)}, {_blocker(env, cell)}")
-        if cell in seen:
-            raise r.error(f"{where}.cell", "a cell no other fine region uses",
-                          f"{list(cell)}, also environment.fine_regions[{seen[cell]}]")
-        seen[cell] = i
+        _in_grid(r, cell, shape, f"{where}.cell")
         refinement = region["refinement"]
         if isinstance(refinement, bool) or refinement not in REFINEMENTS:
             raise r.error(f"{where}.refinement", "2 or 3", _describe(refinement))
@@ -423,6 +432,54 @@ def _fine_regions(r: _Reader, data: Any, env: Environment) -> tuple[FineRegion, 
                               str(list(f)))
         regions.append(FineRegion(cell, refinement, frozenset(fine)))
     return tuple(regions)
+
+
+@dataclass
+class _Fields:
+    """Where in the file each entry of the world came from: names a world error's subject as a field."""
+
+    obstacles: list[Cell]  # environment.obstacles, in file order
+    global_cells: dict[str, list[Cell]] = field(default_factory=dict)  # requests.global.<name>, in file order
+    local_names: list[str] = field(default_factory=list)  # requests.local[i].name
+
+    def of(self, s: Subject) -> str:
+        if s.kind == "obstacle":
+            return f"environment.obstacles[{self.obstacles.index(s.cell)}]"
+        if s.kind == "obstacle_box":
+            return f"environment.obstacle_boxes[{s.key}]"
+        if s.kind == "fine_region":
+            return f"environment.fine_regions[{s.key}].cell"
+        if s.kind == "global":
+            where = f"requests.global.{s.key}"
+            return where if s.cell is None else f"{where}[{self.global_cells[str(s.key)].index(s.cell)}]"
+        if s.kind == "local":
+            where = f"requests.local[{self.local_names.index(str(s.key))}]"
+            return f"{where}.cell" if s.cell is not None else f"{where}.name"
+        return "vehicle.start"
+
+
+def _world_error(r: _Reader, exc: WorldError, fields: _Fields, env: Environment | None,
+                 start: Cell | None = None) -> ScenarioError:
+    """A world's own check, said of the file's field: the Environment judges, the file names."""
+    s, other = exc.subject, exc.other
+    if s is None or s.cell is None:  # an error of no one cell (a name, a request without cells)
+        return r.error("environment" if s is None else fields.of(s), "a valid world", str(exc))
+    where, cell = fields.of(s), list(s.cell)
+    if isinstance(exc, BlockedCellError) and env is not None:
+        return r.error(where, "a free cell", f"{cell}, {_blocker(env, s.cell)}")
+    if isinstance(exc, OverlappingRequestsError) and other is not None:
+        return r.error(where, "a cell no other request uses", f"{cell}, also {fields.of(other)}")
+    if isinstance(exc, UnreachableRequestError) and env is not None and start is not None and other is not None:
+        cut = s if not env.connected(start, s.cell) else other  # the one of the two that start cannot reach
+        return r.error(fields.of(cut), f"a cell reachable from vehicle.start {list(start)}",
+                       f"{list(cut.cell)}, which obstacles cut off")
+    if isinstance(exc, FineRegionError) and other is not None:
+        return r.error(where, "a cell no other fine region uses", f"{cell}, also environment.fine_regions[{other.key}]")
+    if isinstance(exc, FineRegionError) and env is not None:
+        return r.error(where, "a cell that is not an obstacle", f"{cell}, {_blocker(env, s.cell)}")
+    if isinstance(exc, OutOfBoundsError) and env is not None:
+        return r.error(where, f"a cell inside the grid {list(env.shape)}", str(cell))
+    return r.error(where, "a valid entry of the world", str(exc))
 
 
 def _blocker(env: Environment, cell: Cell) -> str:
@@ -469,19 +526,13 @@ def _route(r: _Reader, data: Any, env: Environment) -> tuple[Cell, ...] | None:
 def _requests(r: _Reader, data: Any, env: Environment, start: Cell) -> Environment:
     """The environment with a mission's [requests]: each on a free cell of its own, reachable from start."""
     req = r.table(data, "requests", ("global", "local"))
-    owners: dict[Cell, str] = {}
-    reach = env.distance_field(start)
+    fields = _Fields(sorted(env.obstacles))
 
-    def claim(cell: Cell, where: str) -> None:
+    def claim(cell: Cell, where: str, listed: list[Cell], name: str) -> None:
         _in_grid(r, cell, env.shape, where)
-        if not env.is_free(cell):
-            raise r.error(where, "a free cell", f"{list(cell)}, {_blocker(env, cell)}")
-        if cell in owners:
-            raise r.error(where, "a cell no other request uses", f"{list(cell)}, also {owners[cell]}")
-        if not math.isfinite(reach[cell]):
-            raise r.error(where, f"a cell reachable from vehicle.start {list(start)}",
-                          f"{list(cell)}, which obstacles cut off")
-        owners[cell] = where
+        if cell in listed:  # the world holds a request's cells as a set: a repeat is the file's to catch
+            raise r.error(where, "a cell no other request uses", f"{list(cell)}, also {name}[{listed.index(cell)}]")
+        listed.append(cell)
 
     table = r.table(req.get("global"), "requests.global", None)
     global_requests: dict[str, frozenset[Cell]] = {}
@@ -491,8 +542,9 @@ def _requests(r: _Reader, data: Any, env: Environment, start: Cell) -> Environme
         cells = r.cells(table, name, "requests.global")
         if not cells:
             raise r.error(where, "at least one cell", "an empty array")
+        listed = fields.global_cells.setdefault(name, [])
         for i, cell in enumerate(cells):
-            claim(cell, f"{where}[{i}]")
+            claim(cell, f"{where}[{i}]", listed, where)
         global_requests[name] = frozenset(cells)
     raw = req.get("local", [])
     if not isinstance(raw, list):
@@ -508,7 +560,8 @@ def _requests(r: _Reader, data: Any, env: Environment, start: Cell) -> Environme
         if name in global_requests:
             raise r.error(f"{where}.name", "a name no global request uses", _describe(name))
         cell = r.cell(item["cell"], f"{where}.cell")
-        claim(cell, f"{where}.cell")
+        _in_grid(r, cell, env.shape, f"{where}.cell")
+        fields.local_names.append(name)
         appear = r.number(item, "appear", where, 0.0, **RANGES["requests.local.appear"].bounds())
         disappear = None
         if "disappear" in item:
@@ -516,10 +569,12 @@ def _requests(r: _Reader, data: Any, env: Environment, start: Cell) -> Environme
                                  what=f"a time after {where}.appear ({appear:g} s)")
         priority = r.counted(item, "priority", where, 0)
         local.append(LocalRequest(name, cell, appear, disappear, priority))
-    try:
-        return replace(env, global_requests=global_requests, local_requests=tuple(local))
+    try:  # each request on a free cell of its own, all connected to one another and to the start
+        world = replace(env, global_requests=global_requests, local_requests=tuple(local))
+        world.check_start(start)
     except WorldError as exc:
-        raise r.error("requests", "valid requests", str(exc)) from None
+        raise _world_error(r, exc, fields, env, start) from None
+    return world
 
 
 def _mission(r: _Reader, data: Any, planner: Any) -> MissionSpec:
@@ -552,8 +607,10 @@ def _vehicle(r: _Reader, data: Any, env: Environment, route: tuple[Cell, ...] | 
     else:
         raise r.error("vehicle.start", "a start cell (or a [route])", "nothing")
     _in_grid(r, start, env.shape, "vehicle.start")
-    if not env.is_free(start):
-        raise r.error("vehicle.start", "a free cell", f"{list(start)}, {_blocker(env, start)}")
+    try:
+        env.check_start(start)  # free (env has no requests yet: their reach is `_requests`'s check)
+    except WorldError as exc:
+        raise _world_error(r, exc, _Fields([]), env) from None
     if route and start != route[0]:
         raise r.error("vehicle.start", f"the first route cell {list(route[0])}", str(list(start)))
     v_max = r.number(v, "v_max", "vehicle", 0.6, **RANGES["vehicle.v_max"].bounds())

@@ -361,6 +361,16 @@ BAD_MISSIONS = [
         "[8, 8, 2], the fine-resolution region environment.fine_regions[0]"),
     bad("start in a fine region", mission_text(environment=fine(cell="[3, 1, 2]")),
         "vehicle.start", "a free cell", "[3, 1, 2], the fine-resolution region environment.fine_regions[0]"),
+    bad("fine region given twice", mission_text(environment=fine() + FINE.format(
+        cell="[8, 8, 2]", refinement=3, obstacles="[[1, 1, 1]]")),
+        "environment.fine_regions[1].cell", "a cell no other fine region uses",
+        "[8, 8, 2], also environment.fine_regions[0]"),
+    bad("the request the start cannot reach is the one named, not the other of the pair",
+        mission_text(environment=WALLED, vehicle="start = [10, 1, 2]"),
+        "requests.global.photo[0]", "a cell reachable from vehicle.start [10, 1, 2]",
+        "[3, 1, 2], which obstacles cut off"),
+    bad("a cell repeated in one request", mission_text(requests=upload_at("[9, 13, 5], [9, 13, 5]")),
+        "requests.global.upload[1]", "a cell no other request uses", "[9, 13, 5], also requests.global.upload[0]"),
 ]
 
 
@@ -657,6 +667,18 @@ def test_the_run_builds_the_product_once_and_hands_it_to_the_planner(monkeypatch
     compiled = scenario.compile_mission()
     planner = runtime.make_planner(scenario, compiled)
     assert len(built) == 1 and planner.product is compiled.product
+
+
+def test_loading_and_the_product_label_the_free_space_once(monkeypatch):
+    """The loader's reach check and the product's start check are one labelling of the grid (the world's)."""
+    from planner_controller import environment
+
+    grids = []
+    real = environment._label
+    monkeypatch.setattr(environment, "_label", lambda mask: grids.append(mask.shape) or real(mask))
+    scenario = load(Path(__file__).parent.parent / "scenarios" / "surveillance.toml")
+    scenario.compile_mission()
+    assert grids.count(scenario.environment.shape) == 1
 
 
 def test_a_mission_error_found_after_loading_names_the_source_and_the_field():
