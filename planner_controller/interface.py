@@ -14,10 +14,10 @@ Default alpha = 0.185, the value the thesis's own numbers imply: at constant v t
 2 alpha |v| / (k (1 + alpha)), and the thesis's steady error of about 0.15 m at its mission's leg speed of
 0.48 m/s gives alpha = l / (2 |v| - l) = 0.185 (MATH.md). The experiments bear it out (E7 of
 docs/results/report.md): with it the surveillance mission's steady error is 0.150 m, the ASR stays in its
-cells on the comparison route up to the thesis's 1.4 m/s (alpha = 1: 1.1), ahead of PD (1.2), and it is
-ahead of PD in 26 of E7's 28 plant conditions (alpha = 1: 12), wind among them: its stiffer position gain
-k^2 (1 + alpha) / (4 alpha) = 1.6 k^2 holds off the drag that at alpha = 1 (0.5 k^2) pushes the vehicle out
-of its cells at any speed. Under a 0.3 s command lag alpha = 1 does better (1.3 against 0.9).
+cells on the comparison route up to 1.6 m/s (the thesis: 1.4), ahead of PD (1.2), and it is ahead of PD in
+all 28 of E7's plant conditions, wind among them: its stiffer position gain k^2 (1 + alpha) / (4 alpha) =
+1.6 k^2 holds off the drag that at alpha = 1 (0.5 k^2) pushes the vehicle out of its cells at any speed.
+Without wind alpha = 1 stays in its cells at every speed E7 flies (z waits for the slow vehicle at each cell).
 The price is the input bound k v_max (1 + 1/(2 alpha)) = 3.7 k v_max: within u_max = 4 m/s^2 only up to
 v_max = 1.08 m/s at k = 1, and the paper's sufficient condition needs u_max of about 5 v_max (7.0 m/s^2 at
 1.4 m/s). Above that the clamp can act and 2 v_max / k is not a theorem even on a double integrator; on the
