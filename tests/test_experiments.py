@@ -665,3 +665,14 @@ def test_the_progress_total_is_fixed_and_reached_when_sweeps_stop_early():
     assert tally.done == tally.total == 9
     tally.close()
     assert "9/9" in stream.getvalue() and "5 flown, 4 not needed" in stream.getvalue()
+
+
+def test_the_committed_report_is_what_the_code_renders_from_the_committed_results():
+    """docs/results/report.md is no hand edit: the records of docs/results/results.json render to it exactly,
+    and every figure it shows is committed beside it."""
+    docs = Path(__file__).resolve().parent.parent / "docs" / "results"
+    loaded = results.load(docs / report.RESULTS)
+    text = (docs / report.REPORT).read_text()
+    assert results.render(loaded, links=False) == text
+    shown = set(re.findall(r"\]\((figures/[^)]+)\)", text))
+    assert shown and all((docs / f).is_file() for f in shown)
