@@ -41,9 +41,10 @@ from bench.plant_roundtrip import bare_rate, child
 from planner_controller import runtime
 from planner_controller.api import Run
 from planner_controller.controller import RouteFollower
+from planner_controller.grid import cell_of
 from planner_controller.kinematic import KinematicModel
 from planner_controller.scenario import Scenario, load
-from planner_controller.vector_field import Vec3, cell_of
+from planner_controller.vector_field import Vec3
 from plant_fmu import build
 from protocol import new_key
 from protocol.auth import LinkAuth

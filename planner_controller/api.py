@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from planner_controller.controller import ExitStatus
+from planner_controller.grid import cell_of
 from planner_controller.scenario import MAX_FILE_BYTES, Scenario, ScenarioError, _parse, from_data, parse_bytes
 
 if TYPE_CHECKING:
@@ -213,7 +214,7 @@ class Run:
         h, cells = 1.0, {}
         if self.scenario is not None:
             h = self.scenario.environment.cell_size
-            visited = {tuple(int(v) for v in np.floor(p / h)) for p in z}
+            visited = {cell_of(p, h) for p in z}
             cells = runtime.figure_cells(self.scenario, visited)
         draw = plots.trajectory_3d if kind == "trajectory_3d" else plots.trajectory_xy
         return draw(path, z, r, h, title=title, dpi=dpi, **cells)

@@ -44,9 +44,10 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from planner_controller.grid import Cell, cell_center, cell_of
 from planner_controller.interface import AccelerationLaw
 from planner_controller.kinematic import KinematicModel
-from planner_controller.vector_field import Cell, CellField, Route, Vec3, cell_center, cell_of
+from planner_controller.vector_field import CellField, Route, Vec3
 
 WAIT_LIMIT_S = 5.0  # s, longest z holds a route cell for the vehicle (module docstring)
 

@@ -27,9 +27,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-Cell = tuple[int, int, int]
+from planner_controller.grid import FACE_STEPS, Cell, add
 
-FACE_STEPS: tuple[Cell, ...] = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
 FINE_REFINEMENTS = (2, 3)
 _NAME = re.compile(r"[a-z][a-z0-9_]*")
 _RESERVED_NAMES = frozenset({"true", "false"})
@@ -89,16 +88,6 @@ class RequestNameError(WorldError):
 
 class FineRegionError(WorldError):
     """A malformed fine-resolution region."""
-
-
-def add(cell: Cell, step: Cell) -> Cell:
-    """The cell `cell + step`."""
-    return (cell[0] + step[0], cell[1] + step[1], cell[2] + step[2])
-
-
-def manhattan(a: Cell, b: Cell) -> int:
-    """|a - b|_1 in cells (the heuristic of Ulusoy & Belta 2014)."""
-    return abs(a[0] - b[0]) + abs(a[1] - b[1]) + abs(a[2] - b[2])
 
 
 def _as_cell(value: Iterable[int], what: str) -> Cell:

@@ -26,7 +26,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import product as cartesian
 
-from planner_controller.environment import Cell, Environment, LocalRequest
+from planner_controller.environment import Environment, LocalRequest
+from planner_controller.grid import Cell, coarse_of, fine_cells_of
 from planner_controller.product import PlanningError, Product, ProductState
 from planner_controller.receding_horizon import (
     Choice,
@@ -59,17 +60,6 @@ class FineRoute:
             if not out or out[-1] != c:
                 out.append(c)
         return tuple(out)
-
-
-def coarse_of(fine: Cell, refinement: int) -> Cell:
-    """The coarse cell that contains a fine cell."""
-    return (fine[0] // refinement, fine[1] // refinement, fine[2] // refinement)
-
-
-def fine_cells_of(cell: Cell, refinement: int) -> list[Cell]:
-    """The R^3 fine cells of a coarse cell."""
-    r = refinement
-    return [(cell[0] * r + a, cell[1] * r + b, cell[2] * r + c) for a, b, c in cartesian(range(r), repeat=3)]
 
 
 def refinement_near(env: Environment, window: Window) -> int | None:

@@ -30,7 +30,8 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
-from planner_controller.environment import Cell, Environment, manhattan
+from planner_controller.environment import Environment
+from planner_controller.grid import Cell, manhattan
 from planner_controller.mission import DEFAULT_PATIENCE
 from planner_controller.product import PlanningError, Product, ProductState
 from planner_controller.receding_horizon import LocalPlan, ModeSwitch, PlannerMode, TargetKind, cost_to_go

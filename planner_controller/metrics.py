@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner_controller.environment import Environment
-from planner_controller.vector_field import Cell
+from planner_controller.grid import Cell
 
 FloatArray = NDArray[np.float64]
 

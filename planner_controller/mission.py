@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from planner_controller.bounded import FIELD_CELLS, PRODUCT_EDGES, CapExceeded
-from planner_controller.environment import Cell, Environment
+from planner_controller.environment import Environment
+from planner_controller.grid import Cell
 
 if TYPE_CHECKING:
     from planner_controller.local_spec import LocalSpec

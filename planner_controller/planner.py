@@ -46,8 +46,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from planner_controller.controller import PlanUpdate
-from planner_controller.environment import Cell, Environment, LocalRequest
+from planner_controller.environment import Environment, LocalRequest
 from planner_controller.fine_resolution import FineResolutionSupervisor, resolve
+from planner_controller.grid import Cell, cell_center, cell_of
 from planner_controller.livelock import LivelockParams, LivelockSupervisor
 from planner_controller.ltl import (
     Buchi,
@@ -61,7 +62,6 @@ from planner_controller.metrics import percentile_ms
 from planner_controller.mission import CompiledMission, MissionSpec, MissionSpecError, compile_mission
 from planner_controller.product import Lasso, PlanningError, ProductState
 from planner_controller.receding_horizon import LocalPlan, ModeSwitch, PlannerMode, TargetKind, Window, local_step
-from planner_controller.vector_field import cell_center, cell_of
 
 
 @dataclass(frozen=True)

@@ -18,8 +18,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from planner_controller.figure_style import DEFAULT_DPI, file_figure
+from planner_controller.grid import Cell
 from planner_controller.runlog import private_open
-from planner_controller.vector_field import Cell
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

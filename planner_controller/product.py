@@ -26,7 +26,8 @@ from types import MappingProxyType
 
 import networkx as nx
 
-from planner_controller.environment import Cell, Environment, GoalFields
+from planner_controller.environment import Environment, GoalFields
+from planner_controller.grid import Cell
 from planner_controller.ltl import Buchi, EmptyLanguageError, Letter, check_propositions, translate
 
 ProductState = tuple[Cell, int]  # (cell of T, state of B)

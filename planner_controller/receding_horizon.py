@@ -56,7 +56,8 @@ from enum import Enum
 
 import numpy as np
 
-from planner_controller.environment import FACE_STEPS, Cell, Environment, GoalFields, LocalRequest, add
+from planner_controller.environment import Environment, GoalFields, LocalRequest
+from planner_controller.grid import FACE_STEPS, Cell, add
 from planner_controller.product import SELF_LOOP, Product, ProductState
 
 

@@ -19,6 +19,7 @@ from planner_controller import plots
 from planner_controller.environment import Environment
 from planner_controller.experiments.records import Figure, Row, Steady
 from planner_controller.figure_style import file_figure
+from planner_controller.grid import cell_of
 from planner_controller.report import ASR, FIGURES, PD, RunFolder, steady_mask
 from planner_controller.scenario import load
 
@@ -126,7 +127,7 @@ def world_slice(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
     from matplotlib.patches import Rectangle
 
     h = env.cell_size
-    inside = np.array([env.fine_region(tuple(int(x) for x in np.floor(p / h))) is not None for p in r])
+    inside = np.array([env.fine_region(cell_of(p, h)) is not None for p in r])
     y = float(np.median(r[inside, 1])) if inside.any() else float(np.median(r[:, 1]))
     for c in env.obstacle_cells():
         if c[1] * h <= y < (c[1] + 1) * h:

@@ -27,11 +27,11 @@ import numpy as np
 
 from planner_controller import metrics, plant_spawn
 from planner_controller.controller import ExitStatus, FixedRoute, PlanUpdate, RouteFollower
+from planner_controller.grid import Cell, cell_center, cell_of, fine_index
 from planner_controller.planner_thread import PlannerThread
 from planner_controller.realtime_timing import LatenessLog, expected_ticks, wait_until
 from planner_controller.runlog import SESSION_FILE, RunLog, dump_json, new_run_dir, read_trace
 from planner_controller.scenario import Scenario
-from planner_controller.vector_field import Cell, cell_center, cell_of
 from planner_controller.vehicle import ClockedPlanner, Planner, RouteSource, Vehicle, planner_ticks
 from plant_fmu.contract import frame_offset
 from protocol.auth import LinkAuth, new_key
@@ -242,9 +242,7 @@ def collides(env, pos) -> bool:
     region = env.fine_region(cell)
     if region is None:
         return False
-    fine = env.cell_size / region.refinement
-    local = tuple(int(np.floor((p - c * env.cell_size) / fine)) for p, c in zip(pos, cell, strict=True))
-    return local in region.obstacles
+    return fine_index(pos, cell, env.cell_size, region.refinement) in region.obstacles
 
 
 class FlightRun:

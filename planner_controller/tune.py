@@ -56,10 +56,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner_controller.controller import ExitStatus, FixedRoute, RouteFollower
+from planner_controller.grid import Cell
 from planner_controller.interface import AccelerationLaw, BoundReport
 from planner_controller.laws import SearchSpace, kinds, law_class, table_defaults
 from planner_controller.scenario import DEFAULT_FMU, Scenario
-from planner_controller.vector_field import DEFAULT_GAINS, Cell, Route
+from planner_controller.vector_field import DEFAULT_GAINS, Route
 from planner_controller.vehicle import DEFAULT_PLANNER_PERIOD_S, ClockedPlanner, Vehicle, planner_ticks
 from plant_fmu.contract import frame_offset
 from plant_fmu.plant import InitialState, Plant, PlantError

@@ -3,8 +3,9 @@
 Sources: Belta & Habets 2006 (multi-affine fields on rectangles); thesis section 2.3; `shared/MATH.md`,
 sections "Conventions" and "Multi-affine vector fields on cells".
 
-A cell (i, j, k) of size h spans [i*h, (i+1)*h) x [j*h, (j+1)*h) x [k*h, (k+1)*h). Each field here is the
-multi-affine interpolation of velocities chosen at the cell's 8 vertices, written in closed form, so that
+A cell (i, j, k) of size h spans [i*h, (i+1)*h) x [j*h, (j+1)*h) x [k*h, (k+1)*h) (grid.py: the geometry
+the planner and the controller share). Each field here is the multi-affine interpolation of velocities chosen
+at the cell's 8 vertices, written in closed form, so that
 evaluating it is a few numpy operations on a 3-vector and never a loop over vertices:
 
 - exit field toward facet s*e_i: f(z) = s*v_e*e_i - kappa * sum_{j != i} 2(z_j - c_j)/h * e_j
@@ -33,17 +34,17 @@ from itertools import pairwise
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-Cell = tuple[int, int, int]
+from planner_controller.grid import Cell, FloatArray, GridError, cell_center, cell_of
+from planner_controller.grid import check_positive as _check_positive
+
 Vec3 = tuple[float, float, float]  # a world-frame 3-vector as plain floats (the 200 Hz tick's form)
-FloatArray = NDArray[np.float64]
 
 _SQRT3 = math.sqrt(3.0)
 
 
-class VectorFieldError(ValueError):
-    """Base of the errors raised by this module."""
+VectorFieldError = GridError  # the base of this module's errors, and of grid.py's (cell_of, cell_center)
 
 
 class FieldGainError(VectorFieldError):
@@ -91,29 +92,6 @@ class FieldGains:
 
 
 DEFAULT_GAINS = FieldGains()
-
-
-def _check_positive(name: str, value: float) -> float:
-    value = float(value)
-    if not (math.isfinite(value) and value > 0.0):
-        raise VectorFieldError(f"{name} must be a finite number > 0, got {value!r}")
-    return value
-
-
-def cell_of(point: ArrayLike, h: float = 1.0) -> Cell:
-    """The cell (i, j, k) that contains a point (m), for cells of size h (m): i = floor(x / h), etc."""
-    h = _check_positive("h", h)
-    x, y, z = point  # type: ignore[misc]
-    try:
-        return (math.floor(x / h), math.floor(y / h), math.floor(z / h))
-    except (ValueError, OverflowError) as exc:
-        raise VectorFieldError(f"point {point!r} is not finite") from exc
-
-
-def cell_center(cell: Sequence[int], h: float = 1.0) -> FloatArray:
-    """The centre ((i + 1/2) h, (j + 1/2) h, (k + 1/2) h) of a cell, in m."""
-    h = _check_positive("h", h)
-    return (np.asarray(cell, dtype=float) + 0.5) * h
 
 
 def exit_facet(cell: Sequence[int], next_cell: Sequence[int]) -> Facet:

@@ -6,13 +6,13 @@ from itertools import pairwise
 
 import pytest
 
-from planner_controller.environment import Box, Environment, FineRegion, manhattan
+from planner_controller.environment import Box, Environment, FineRegion
 from planner_controller.fine_resolution import (
     FineResolutionSupervisor,
-    coarse_of,
     refinement_near,
     resolve,
 )
+from planner_controller.grid import coarse_of, manhattan
 from planner_controller.product import build_product
 from planner_controller.receding_horizon import PlannerMode, TargetKind, Window, local_step
 

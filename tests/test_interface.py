@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from planner_controller.grid import cell_center, cell_of
 from planner_controller.interface import (
     DEFAULT_ALPHA,
     AccelerationLaw,
@@ -20,7 +21,7 @@ from planner_controller.interface import (
     tracking_bound,
 )
 from planner_controller.kinematic import KinematicModel
-from planner_controller.vector_field import DEFAULT_GAINS, Route, cell_center, cell_of
+from planner_controller.vector_field import DEFAULT_GAINS, Route
 
 DT = 0.005  # s, the controller's tick
 

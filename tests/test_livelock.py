@@ -7,7 +7,8 @@ from itertools import pairwise
 import numpy as np
 import pytest
 
-from planner_controller.environment import Box, Environment, LocalRequest, manhattan
+from planner_controller.environment import Box, Environment, LocalRequest
+from planner_controller.grid import manhattan
 from planner_controller.livelock import (
     LivelockDetector,
     LivelockParams,

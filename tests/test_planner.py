@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from planner_controller.controller import PlanUpdate, RouteFollower
-from planner_controller.environment import Box, Environment, LocalRequest, manhattan
-from planner_controller.fine_resolution import coarse_of
+from planner_controller.environment import Box, Environment, LocalRequest
+from planner_controller.grid import cell_center, cell_of, coarse_of, manhattan
 from planner_controller.interface import AsrInterface
 from planner_controller.ltl import EmptyLanguageError, FormulaSyntaxError, UnknownPropositionError
 from planner_controller.planner import MissionPlanner, MissionSpec, MissionSpecError, verify_visits
@@ -27,7 +27,6 @@ from planner_controller.planner_thread import PlannerThread
 from planner_controller.product import PlanningError
 from planner_controller.receding_horizon import PlannerMode
 from planner_controller.scenario import Scenario, load
-from planner_controller.vector_field import cell_center, cell_of
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 DT = 0.005  # s, the control tick

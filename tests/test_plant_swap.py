@@ -24,9 +24,9 @@ from hypothesis import strategies as st
 
 from planner_controller import cli, replay, runtime
 from planner_controller.controller import ExitStatus
+from planner_controller.grid import cell_center
 from planner_controller.runlog import MESSAGE_LOG, read_messages, read_trace
 from planner_controller.scenario import ScenarioError, load
-from planner_controller.vector_field import cell_center
 from plant_fmu import build
 from plant_fmu.contract import CONTRACT_NAMES, MapError, Missing, check_map
 from plant_fmu.inspection import propose

@@ -7,7 +7,8 @@ from itertools import pairwise
 import numpy as np
 import pytest
 
-from planner_controller.environment import Box, Environment, LocalRequest, UnreachableRequestError, manhattan
+from planner_controller.environment import Box, Environment, LocalRequest, UnreachableRequestError
+from planner_controller.grid import manhattan
 from planner_controller.product import build_product
 from planner_controller.receding_horizon import TargetKind, Window, local_step, progress_allowed
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from planner_controller.grid import cell_center
 from planner_controller.interface import DEFAULT_ALPHA, DEFAULT_K, DEFAULT_U_MAX, AsrInterface, PdController
 from planner_controller.kinematic import fly
 from planner_controller.laws import PD_TABLE_1
@@ -21,7 +22,7 @@ from planner_controller.scenario import (
     ScenarioError,
     load,
 )
-from planner_controller.vector_field import Route, cell_center
+from planner_controller.vector_field import Route
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 ALL_FILES = sorted(SCENARIOS.rglob("*.toml"))
