@@ -30,7 +30,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from planner_controller.controller import RouteFollower
+from planner_controller.controller import RouteFollower, route_of
 from planner_controller.environment import Environment, LocalRequest
 from planner_controller.interface import AsrInterface
 from planner_controller.planner import MissionPlanner
@@ -52,13 +52,13 @@ def surveillance_latency() -> tuple[float, float, int]:
     """Replan latency p50, p99 (ms) and the number of replans, over the whole surveillance mission."""
     s = load(SURVEILLANCE)
     planner = MissionPlanner(s.environment, s.mission, s.vehicle.start, s.vehicle.v_max, s.vehicle.v_slow)
-    follower = RouteFollower(planner.start(0.0).route(), AsrInterface(), 0.005)
+    follower = RouteFollower(route_of(planner.start(0.0)), AsrInterface(), 0.005)
     k = 0
     while not planner.finished and k * 0.005 < s.run.duration:
         if k % 20 == 0 and k:
             plan = planner.update(k * 0.005, follower.z, follower.z)
             if plan is not None:
-                follower.set_route(plan.route())
+                follower.set_route(route_of(plan))
         follower.tick(k * 0.005, follower.z, np.zeros(3))
         k += 1
     v = planner.verification()

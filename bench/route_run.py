@@ -40,7 +40,7 @@ from bench.fmu_step import tick_cost_us
 from bench.plant_roundtrip import bare_rate, child
 from planner_controller import runtime
 from planner_controller.api import Run
-from planner_controller.controller import RouteFollower
+from planner_controller.controller import RouteFollower, route_of
 from planner_controller.grid import cell_of
 from planner_controller.kinematic import KinematicModel
 from planner_controller.scenario import Scenario, load
@@ -161,7 +161,7 @@ def isolated_math_s(scenario: Scenario, folder: Path) -> tuple[float, float]:
     the tick as it was before issue 15). Checks that both replays command what the run commanded."""
     times, r, r_dot, recorded = replayed_states(folder)
     plan = runtime.make_planner(scenario).start(0.0)
-    law, dt, route = scenario.controller.law(), scenario.run.dt, plan.route()
+    law, dt, route = scenario.controller.law(), scenario.run.dt, route_of(plan)
     follower = RouteFollower(route, law, dt)
     model, z, index = KinematicModel(route.v_max), follower.z, 0
     clock = time.perf_counter

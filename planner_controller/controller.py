@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from enum import Enum
 from typing import NamedTuple
 
@@ -47,6 +46,7 @@ from numpy.typing import ArrayLike, NDArray
 from planner_controller.grid import Cell, cell_center, cell_of
 from planner_controller.interface import AccelerationLaw
 from planner_controller.kinematic import KinematicModel
+from planner_controller.plan import PlanUpdate
 from planner_controller.vector_field import CellField, Route, Vec3
 
 WAIT_LIMIT_S = 5.0  # s, longest z holds a route cell for the vehicle (module docstring)
@@ -75,17 +75,9 @@ class ExitStatus(Enum):
         return self in (ExitStatus.GOAL, ExitStatus.HELD_SAFE)
 
 
-@dataclass(frozen=True)
-class PlanUpdate:
-    """A route handed from the planner to the control loop."""
-
-    cells: tuple[Cell, ...]  # face-adjacent cells of size h; the first is the cell z is in
-    h: float  # m, size of those cells (the grid's, or a refined size for a fine-resolution route)
-    v_max: float  # m/s, speed bound of Sigma_k on this route (normal, or slow in fine regions)
-    mode: str  # which planner mode produced it
-
-    def route(self) -> Route:
-        return Route(self.cells, self.v_max, self.h)
+def route_of(plan: PlanUpdate) -> Route:
+    """The route (cells and their fields) that flies a planner's route."""
+    return Route(plan.cells, plan.v_max, plan.h)
 
 
 class FixedRoute:
@@ -94,7 +86,7 @@ class FixedRoute:
 
     def __init__(self, cells: tuple[Cell, ...], h: float, v_max: float, hold: float):
         self.plan = PlanUpdate(tuple(cells), h, v_max, "fixed_route")
-        self.route = self.plan.route()
+        self.route = route_of(self.plan)
         self.index = 0  # progress of z along the route (a closed loop starts in its goal cell)
         self.goal = self.plan.cells[-1]
         self.hold = hold

@@ -45,7 +45,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from planner_controller.controller import PlanUpdate
 from planner_controller.environment import Environment, LocalRequest
 from planner_controller.fine_resolution import FineResolutionSupervisor, resolve
 from planner_controller.grid import Cell, cell_center, cell_of
@@ -60,6 +59,7 @@ from planner_controller.ltl import (
 )
 from planner_controller.metrics import percentile_ms
 from planner_controller.mission import CompiledMission, MissionSpec, MissionSpecError, compile_mission
+from planner_controller.plan import PlanUpdate
 from planner_controller.product import Lasso, PlanningError, ProductState
 from planner_controller.receding_horizon import LocalPlan, ModeSwitch, PlannerMode, TargetKind, Window, local_step
 

@@ -26,7 +26,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from planner_controller.controller import PlanUpdate
+from planner_controller.plan import PlanUpdate
 from planner_controller.vehicle import DEFAULT_PLANNER_PERIOD_S
 
 PERIOD_S = DEFAULT_PLANNER_PERIOD_S  # s, the planner period unless the scenario's [run] planner_period_s says

@@ -26,8 +26,9 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from planner_controller import metrics, plant_spawn
-from planner_controller.controller import ExitStatus, FixedRoute, PlanUpdate, RouteFollower
+from planner_controller.controller import ExitStatus, FixedRoute, RouteFollower, route_of
 from planner_controller.grid import Cell, cell_center, cell_of, fine_index
+from planner_controller.plan import PlanUpdate
 from planner_controller.planner_thread import PlannerThread
 from planner_controller.realtime_timing import LatenessLog, expected_ticks, wait_until
 from planner_controller.runlog import SESSION_FILE, RunLog, dump_json, new_run_dir, read_trace
@@ -274,7 +275,7 @@ class FlightRun:
         self.error: Exception | None = None  # what the planner raised, when it stopped the run
         self.planner_ticks = planner_ticks(scenario.run.planner_period_s, scenario.run.dt)  # ticks per planner turn
         plan = planner.start(0.0)
-        self.follower = RouteFollower(plan.route(), self.law, scenario.run.dt)
+        self.follower = RouteFollower(route_of(plan), self.law, scenario.run.dt)
         self.vehicle: Vehicle | None = None  # made by the clock driver, with its route source
         self._fly(plan)
         self._log(planner.events(), 0.0)

@@ -21,7 +21,8 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from planner_controller.controller import ExitStatus, PlanUpdate, RouteFollower, Tick
+from planner_controller.controller import ExitStatus, RouteFollower, Tick, route_of
+from planner_controller.plan import PlanUpdate
 
 FloatArray = NDArray[np.float64]
 DEFAULT_PLANNER_PERIOD_S = 0.1  # s, the planner's period: 10 Hz (thesis section 6.1)
@@ -136,7 +137,7 @@ class Vehicle:
             self.status, self.error = ExitStatus.PLANNER_ERROR, exc
             return None
         if plan is not None:
-            self.follower.set_route(plan.route())
+            self.follower.set_route(route_of(plan))
             if self.on_route is not None:
                 self.on_route(plan, t)
         started = time.perf_counter()

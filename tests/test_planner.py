@@ -17,11 +17,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner_controller.controller import PlanUpdate, RouteFollower
+from planner_controller.controller import RouteFollower, route_of
 from planner_controller.environment import Box, Environment, LocalRequest
 from planner_controller.grid import cell_center, cell_of, coarse_of, manhattan
 from planner_controller.interface import AsrInterface
 from planner_controller.ltl import EmptyLanguageError, FormulaSyntaxError, UnknownPropositionError
+from planner_controller.plan import PlanUpdate
 from planner_controller.planner import MissionPlanner, MissionSpec, MissionSpecError, verify_visits
 from planner_controller.planner_thread import PlannerThread
 from planner_controller.product import PlanningError
@@ -71,7 +72,7 @@ def fly(env: Environment, mission: MissionSpec, start, v_max: float, v_slow: flo
     update = planner.start(0.0)
     z0 = cell_center(start, env.cell_size)
     flight.updates.append((0.0, z0.copy(), update))
-    follower = RouteFollower(update.route(), law or AsrInterface(), DT, z0=z0)
+    follower = RouteFollower(route_of(update), law or AsrInterface(), DT, z0=z0)
     r, r_dot = z0.copy(), np.zeros(3)
     flight.events += planner.events()
     for k in range(round(t_max / DT)):
@@ -81,7 +82,7 @@ def fly(env: Environment, mission: MissionSpec, start, v_max: float, v_slow: flo
             update = planner.update(t, follower.z, r)
             if update is not None:
                 flight.updates.append((t, follower.z.copy(), update))
-                follower.set_route(update.route())
+                follower.set_route(route_of(update))
             flight.events += planner.events()
             if planner.finished:
                 break
