@@ -16,7 +16,8 @@ Speed contract: a FineRoute is flown with the same vector fields on cells of siz
 slow speed (the scenario's `slow_speed`): the tracking-error bound 2*v_max/k scales with the speed and must
 fit the finer cells (thesis sections 2.5 and 5.3). Switching back: the target is a free coarse cell and the
 fine route ends inside it, so once the vehicle's coarse cell is the target, it is out of the fine region and
-the receding horizon resumes at normal speed (`FineResolutionSupervisor.on_cell`).
+the receding horizon resumes at normal speed (`FineRoute.ends_in`). The mode itself is the planner's (modes.py):
+this module only decides (`fine_route`, `FineRoute.ends_in`) and keeps no state.
 """
 
 from __future__ import annotations
@@ -28,11 +29,10 @@ from itertools import product as cartesian
 
 from planner_controller.environment import Environment, LocalRequest
 from planner_controller.grid import Cell, coarse_of, fine_cells_of
-from planner_controller.product import PlanningError, Product, ProductState
+from planner_controller.product import Product, ProductState
 from planner_controller.receding_horizon import (
     Choice,
-    ModeSwitch,
-    PlannerMode,
+    LocalPlan,
     TargetKind,
     Window,
     choose,
@@ -51,6 +51,11 @@ class FineRoute:
     cell_size: float  # m, h / R
     target: Cell  # the coarse target cell; the route ends in its first fine cell
     choice: Choice  # the goal chosen, as the coarse step would report it
+
+    def ends_in(self, cell: Cell) -> bool:
+        """Whether the vehicle in coarse cell `cell` has flown the route: it is in the coarse target (the guard of
+        the switch back to the receding horizon)."""
+        return cell == self.target
 
     def coarse_cells(self) -> tuple[Cell, ...]:
         """The coarse cells the route passes, in order, without repeats."""
@@ -123,29 +128,31 @@ def resolve(
     return route
 
 
-class FineResolutionSupervisor:
-    """The mode switch in and out of fine resolution (thesis section 5.4, Algorithm 2).
+def short_of_cost_to_go(plan: LocalPlan) -> bool:
+    """Whether the window found no target, or only ones scored above the known cost-to-go J(c, p): something
+    d does not know (a fine region, a sensed local request) lies on the shortest way."""
+    if plan.kind in (TargetKind.LOCAL_REQUEST, TargetKind.HOLD):
+        return False
+    return plan.kind is TargetKind.NONE or plan.choice.cost > plan.choice.cost_to_go
 
-    `engage` is called with a route from `resolve`; `on_cell` with every coarse cell the vehicle enters,
-    and it switches back to the receding horizon once the vehicle is in the route's coarse target cell.
-    """
 
-    def __init__(self) -> None:
-        self.mode = PlannerMode.RECEDING_HORIZON
-        self.route: FineRoute | None = None
-
-    def engage(self, route: FineRoute, cell: Cell) -> ModeSwitch:
-        """Start flying a fine route (at the slow speed)."""
-        if self.route is not None:
-            raise PlanningError("a fine route is already being flown")
-        self.route = route
-        self.mode = PlannerMode.FINE_RESOLUTION
-        return ModeSwitch(PlannerMode.RECEDING_HORIZON, PlannerMode.FINE_RESOLUTION, "no_coarse_route", cell)
-
-    def on_cell(self, cell: Cell) -> ModeSwitch | None:
-        """Switch back once the vehicle's coarse cell is the fine route's target."""
-        if self.route is None or cell != self.route.target:
-            return None
-        self.route = None
-        self.mode = PlannerMode.RECEDING_HORIZON
-        return ModeSwitch(PlannerMode.FINE_RESOLUTION, PlannerMode.RECEDING_HORIZON, "left_fine_region", cell)
+def fine_route(
+    env: Environment,
+    product: Product,
+    p: ProductState,
+    cell: Cell,
+    position: Sequence[float],
+    sensor_range: int,
+    plan: LocalPlan,
+    local_requests: Sequence[LocalRequest] = (),
+    enabled: frozenset[str] = frozenset(),
+) -> FineRoute | None:
+    """The fine route to fly instead of the coarse `plan` made in `cell` (the guard of the switch to fine
+    resolution): when the plan is short of the cost-to-go, the route of `resolve` if it scores below the
+    plan; otherwise None. A pure function of its arguments."""
+    if not short_of_cost_to_go(plan):
+        return None
+    fine = resolve(env, product, p, cell, position, sensor_range, local_requests, enabled)
+    if fine is None or not fine.choice.cost < plan.choice.cost:
+        return None
+    return fine

@@ -21,6 +21,10 @@ the route's goal is reached. J is a non-negative integer and every episode ends 
 product state has at most J episodes: the fallback cannot ping-pong with the receding horizon. Without
 the fallback an episode ends the same way, when the receding horizon itself beats that value; until then
 the detector's further alarms belong to the same episode and are not counted again.
+
+`LivelockPolicy` makes these decisions without state of its own: what it remembers between replans (the
+detector's history, the open episode, the episodes) is a `LivelockMemory` the planner owns and passes in,
+and the mode is the planner's (modes.py).
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from planner_controller.environment import Environment
 from planner_controller.grid import Cell, manhattan
 from planner_controller.mission import DEFAULT_PATIENCE
 from planner_controller.product import PlanningError, Product, ProductState
-from planner_controller.receding_horizon import LocalPlan, ModeSwitch, PlannerMode, TargetKind, cost_to_go
+from planner_controller.receding_horizon import LocalPlan, TargetKind, cost_to_go
 
 
 class LivelockReason(Enum):
@@ -171,88 +175,96 @@ class FallbackRoute:
         return len(self.route) - 1 - self.route.index(cell)
 
 
-class LivelockSupervisor:
-    """The mode machine between the receding horizon and the global fallback (thesis section 5.4).
+@dataclass
+class LivelockMemory:
+    """What live-lock detection remembers between replans: the detector's history and the episodes. The planner
+    owns it and passes it to `LivelockPolicy`, which keeps nothing of its own."""
 
-    In RECEDING_HORIZON mode, call `on_replan` with each local plan; it may start an episode and switch to
-    GLOBAL_FALLBACK (only when `fallback` is on). In GLOBAL_FALLBACK mode, call `on_cell` whenever the
-    vehicle enters a cell and fly `route_from(cell)`; `on_cell` switches back once the cost-to-go is
-    strictly below the episode's value (or the goal is reached). The fallback does not serve local
-    requests (as in the thesis), but its route, like the local step's, enters no request cell other than
-    its goal: it avoids every global and local request cell of the environment. Every switch is returned
-    as a ModeSwitch; `episodes` and `switches` count what happened.
+    detector: LivelockDetector
+    open: Episode | None = None  # the episode whose cost-to-go has not been beaten yet
+    episodes: list[Episode] = field(default_factory=list)  # every episode detected, oldest first
+
+    def resume(self, best: float) -> None:
+        """A fallback episode ended with the cost-to-go `best` (cells): the detector watches afresh from there."""
+        self.open = None
+        self.detector.resume(best)
+
+    def forget(self) -> None:
+        """A visit or a served request: what the detector saw belongs to the previous leg."""
+        self.detector.reset()
+
+
+@dataclass(frozen=True)
+class FallbackExit:
+    """Why the fallback hands back to the receding horizon, and the cost-to-go J there (cells)."""
+
+    reason: str  # "route_done" (the goal reached) or "left_trap"
+    cost_to_go: float
+
+
+@dataclass(frozen=True)
+class LivelockPolicy:
+    """The decisions between the receding horizon and the global fallback (thesis section 5.4), stateless:
+    every answer depends only on the arguments and on the fixed world (the environment, the product and
+    whether the fallback is on). The mode itself is the planner's (modes.py).
+
+    `watch` sees each receding-horizon plan; it may start an episode and give a fallback route (only when
+    `fallback` is on). `leave` says when the fallback ends: once the cost-to-go is strictly below the
+    episode's value (or the goal is reached). The fallback does not serve local requests (as in the
+    thesis), but its route, like the local step's, enters no request cell other than its goal: it avoids
+    every global and local request cell of the environment.
     """
 
-    def __init__(self, env: Environment, product: Product, params: LivelockParams | None = None,
-                 fallback: bool = True) -> None:
-        self._env = env
-        self._product = product
-        self._fallback_on = fallback
-        self.detector = LivelockDetector(params or LivelockParams())
-        self.mode = PlannerMode.RECEDING_HORIZON
-        self.fallback: FallbackRoute | None = None
-        self.episodes: list[Episode] = []
-        self.switches = 0  # mode switches into and out of the fallback
-        self._open: Episode | None = None  # the episode whose cost-to-go has not been beaten yet
-        self._avoid = env.request_cells()
+    env: Environment
+    product: Product
+    fallback: bool = True
+    avoid: frozenset[Cell] = field(init=False, repr=False, compare=False)  # the request cells
 
-    def on_replan(self, cell: Cell, p: ProductState, plan: LocalPlan) -> tuple[Episode | None, ModeSwitch | None]:
-        """Watch a receding-horizon plan. Returns the episode it starts, if any, and the switch to the
-        fallback, if one is taken."""
-        if self.mode is not PlannerMode.RECEDING_HORIZON:
-            raise PlanningError("on_replan is for the receding-horizon mode")
-        open_ = self._open
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "avoid", self.env.request_cells())
+
+    def watch(self, memory: LivelockMemory, cell: Cell, p: ProductState,
+              plan: LocalPlan) -> tuple[Episode | None, FallbackRoute | None]:
+        """Watch a receding-horizon plan, updating `memory`. Returns the episode it starts, if any, and the
+        fallback route to switch to, if one is taken."""
+        open_ = memory.open
         if open_ is not None and (p != open_.product_state or plan.kind is TargetKind.LOCAL_REQUEST
                                   or plan.choice.cost_to_go < open_.cost_to_go):
-            self._open = None
-        reason = self.detector.observe(cell, p, plan)
-        if reason is None or self._open is not None:
+            memory.open = None
+        reason = memory.detector.observe(cell, p, plan)
+        if reason is None or memory.open is not None:
             return None, None
-        episode = Episode(cell, p, reason, min(self.detector.best, plan.choice.cost_to_go))
-        self.episodes.append(episode)
-        self._open = episode
-        if not self._fallback_on:
+        episode = Episode(cell, p, reason, min(memory.detector.best, plan.choice.cost_to_go))
+        memory.episodes.append(episode)
+        memory.open = episode
+        if not self.fallback:
             return episode, None
-        _, heading = cost_to_go(self._product, p, cell)
+        _, heading = cost_to_go(self.product, p, cell)
         if heading is None:
             return episode, None
-        route = global_route(self._env, cell, heading[0], self._avoid - {heading[0]})
+        route = global_route(self.env, cell, heading[0], self.avoid - {heading[0]})
         if route is None:
             return episode, None
-        self.fallback = FallbackRoute(route, heading, episode)
-        self.mode = PlannerMode.GLOBAL_FALLBACK
-        self.switches += 1
-        return episode, ModeSwitch(PlannerMode.RECEDING_HORIZON, PlannerMode.GLOBAL_FALLBACK, reason.value, cell)
+        return episode, FallbackRoute(route, heading, episode)
 
-    def on_cell(self, cell: Cell, p: ProductState) -> ModeSwitch | None:
-        """In the fallback, switch back to the receding horizon once the goal is reached, or once the cost
-        of the rest of the route, steps + V(p'), is strictly below the episode's value: then so is the
-        cost-to-go J(cell, p) <= d(cell, cell(p')) + V(p'), and the receding horizon resumes from a cell
-        that what trapped it (unknown to d) no longer separates from the goal."""
-        fallback = self.fallback
-        if fallback is None:
-            return None
-        j, _ = cost_to_go(self._product, p, cell)
-        ahead = fallback.remaining(cell) + self._product.energy(fallback.target) if cell in fallback.route else math.inf
+    def leave(self, fallback: FallbackRoute, cell: Cell, p: ProductState) -> FallbackExit | None:
+        """Whether the fallback ends with the vehicle in `cell`: once the goal is reached, or once the cost of the
+        rest of the route, steps + V(p'), is strictly below the episode's value: then so is the cost-to-go
+        J(cell, p) <= d(cell, cell(p')) + V(p'), and the receding horizon resumes from a cell that what trapped
+        it (unknown to d) no longer separates from the goal."""
+        j, _ = cost_to_go(self.product, p, cell)
+        ahead = fallback.remaining(cell) + self.product.energy(fallback.target) if cell in fallback.route else math.inf
         if cell != fallback.goal and not (j < fallback.episode.cost_to_go and ahead < fallback.episode.cost_to_go):
             return None
-        reason = "route_done" if cell == self.fallback.goal else "left_trap"
-        self.fallback = None
-        self._open = None
-        self.mode = PlannerMode.RECEDING_HORIZON
-        self.switches += 1
-        self.detector.resume(j)
-        return ModeSwitch(PlannerMode.GLOBAL_FALLBACK, PlannerMode.RECEDING_HORIZON, reason, cell)
+        return FallbackExit("route_done" if cell == fallback.goal else "left_trap", j)
 
-    def route_from(self, cell: Cell) -> tuple[Cell, ...]:
-        """The rest of the fallback route from the vehicle's cell (replanned with A* if it left the route)."""
-        if self.fallback is None:
-            raise PlanningError("route_from is for the global-fallback mode")
-        route = self.fallback.route
+    def follow(self, fallback: FallbackRoute, cell: Cell) -> tuple[FallbackRoute, tuple[Cell, ...]]:
+        """The fallback to follow from the vehicle's cell (replanned with A* if it left the route), and the
+        rest of its route from there."""
+        route = fallback.route
         if cell in route:
-            return route[route.index(cell) :]
-        replanned = global_route(self._env, cell, self.fallback.goal, self._avoid - {self.fallback.goal})
+            return fallback, route[route.index(cell) :]
+        replanned = global_route(self.env, cell, fallback.goal, self.avoid - {fallback.goal})
         if replanned is None:
-            raise PlanningError(f"no free route from {cell} to the fallback goal {self.fallback.goal}")
-        self.fallback = FallbackRoute(replanned, self.fallback.target, self.fallback.episode)
-        return replanned
+            raise PlanningError(f"no free route from {cell} to the fallback goal {fallback.goal}")
+        return FallbackRoute(replanned, fallback.target, fallback.episode), replanned

@@ -15,12 +15,14 @@ Online (`update`, every planner period): the planner works on the coarse cell of
   While z waits there for r, nothing is replanned.
 - Otherwise a replan happens when z entered a new coarse cell, or when the set of sensed local requests
   (active, unserved, inside the sensing cube) changed.
-- Modes: the receding horizon (`receding_horizon.local_step`); when it finds no route, or none that reaches
-  the known cost-to-go, and a fine region is near, a fine route (`fine_resolution.resolve`) flown at the
-  slow speed on cells of size h/R until its coarse target cell is reached; when the live-lock detector
-  fires, a global A* route (`livelock`) followed until the cost-to-go is strictly below its value at the
-  detection. Neither the fine route nor the fallback reacts to local requests (thesis 5.4); both enter no
-  request cell but their own goal.
+- Modes (modes.py: the state machine, its transition table and precedence): the receding horizon
+  (`receding_horizon.local_step`); when it finds no route, or none that reaches the known cost-to-go, and a
+  fine region is near, a fine route (`fine_resolution.fine_route`) flown at the slow speed on cells of size
+  h/R until its coarse target cell is reached; when the live-lock detector fires, a global A* route
+  (`livelock.LivelockPolicy`) followed until the cost-to-go is strictly below its value at the detection.
+  Neither the fine route nor the fallback reacts to local requests (thesis 5.4); both enter no request cell
+  but their own goal. The planner holds the mode (one `modes.Mode` value) and the live-lock detector's
+  history (`LivelockMemory`); the policies keep nothing.
 - Completion, by the kind of what is left of the formula:
   - co-safe: *finished* as soon as the visits decide the formula (a good prefix, e.g. for F(a & F b));
   - recurrence: *finished* after `cycles` returns to an accepting product state (the accepting cycle of
@@ -46,9 +48,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from planner_controller.environment import Environment, LocalRequest
-from planner_controller.fine_resolution import FineResolutionSupervisor, resolve
+from planner_controller.fine_resolution import fine_route
 from planner_controller.grid import Cell, cell_center, cell_of
-from planner_controller.livelock import LivelockParams, LivelockSupervisor
+from planner_controller.livelock import LivelockDetector, LivelockMemory, LivelockParams, LivelockPolicy
 from planner_controller.ltl import (
     Buchi,
     Letter,
@@ -59,9 +61,21 @@ from planner_controller.ltl import (
 )
 from planner_controller.metrics import percentile_ms
 from planner_controller.mission import CompiledMission, MissionSpec, MissionSpecError, compile_mission
+from planner_controller.modes import (
+    RECEDING_HORIZON,
+    FineResolution,
+    GlobalFallback,
+    Mode,
+    PlannerMode,
+    RecedingHorizon,
+    Transition,
+    follow,
+    on_cell,
+    on_replan,
+)
 from planner_controller.plan import PlanUpdate
 from planner_controller.product import Lasso, PlanningError, ProductState
-from planner_controller.receding_horizon import LocalPlan, ModeSwitch, PlannerMode, TargetKind, Window, local_step
+from planner_controller.receding_horizon import TargetKind, Window, local_step
 
 
 @dataclass(frozen=True)
@@ -71,14 +85,6 @@ class _Goal:
     cell: Cell
     kind: TargetKind  # GLOBAL_REQUEST or LOCAL_REQUEST
     request: LocalRequest | None  # for a local request
-
-
-def _short_of_cost_to_go(plan: LocalPlan) -> bool:
-    """Whether the window found no target, or only ones scored above the known cost-to-go J(c, p): something
-    d does not know (a fine region, a sensed local request) lies on the shortest way."""
-    if plan.kind in (TargetKind.LOCAL_REQUEST, TargetKind.HOLD):
-        return False
-    return plan.kind is TargetKind.NONE or plan.choice.cost > plan.choice.cost_to_go
 
 
 def _cells(cells: Iterable[Cell]) -> list[list[int]]:
@@ -133,9 +139,12 @@ class MissionPlanner:
         self._p: ProductState = self.product.initial_state()
         # accepting product states visited since the last completed cycle: one coming back closes a cycle
         self._cycle_seen: set[ProductState] = {self._p} if self._p in self.product.accepting else set()
-        self._livelock = LivelockSupervisor(env, self.product, LivelockParams(mission.patience), mission.fallback)
-        self._fine = FineResolutionSupervisor()
-        self._mode = PlannerMode.RECEDING_HORIZON
+        # the mode (modes.py) is this one value; the live-lock policy decides from what it is passed, and the
+        # detector's history it needs is this planner's `_watch`
+        self._mode: Mode = RECEDING_HORIZON
+        self._livelock = LivelockPolicy(env, self.product, mission.fallback)
+        self._watch = LivelockMemory(LivelockDetector(LivelockParams(mission.patience)))
+        self._fallback_switches = 0  # mode switches into and out of the fallback
         self._goal: _Goal | None = None
         self._last_cell: Cell | None = None
         self._sensed: frozenset[LocalRequest] = frozenset()
@@ -158,7 +167,7 @@ class MissionPlanner:
     @property
     def mode(self) -> PlannerMode:
         """What produces the current route."""
-        return self._mode
+        return self._mode.kind
 
     @property
     def product_state(self) -> ProductState:
@@ -225,24 +234,39 @@ class MissionPlanner:
             return self._replan(t, z, cell)
         entered = cell != self._last_cell
         self._last_cell = cell
-        if self._mode is PlannerMode.FINE_RESOLUTION:
-            if entered:
-                self._switch(t, self._fine.on_cell(cell))
-            if self._mode is PlannerMode.FINE_RESOLUTION:
-                return None  # committed to the fine route until its coarse target cell
-            return self._replan(t, z, cell)
-        if self._mode is PlannerMode.GLOBAL_FALLBACK:
-            if not entered:
-                return None
-            self._switch(t, self._livelock.on_cell(cell, self._p))
-            if self._mode is PlannerMode.GLOBAL_FALLBACK:
-                fallback = self._livelock.fallback
-                if fallback is not None and cell in fallback.route:
-                    return None  # still on the A* route: keep flying it
-                return self._fallback_route(t, cell)
-            return self._replan(t, z, cell)
+        mode = self._mode
+        if isinstance(mode, FineResolution):
+            return self._fine_step(t, z, cell, entered)
+        if isinstance(mode, GlobalFallback):
+            return self._fallback_step(t, z, cell, entered)
+        return self._receding_horizon_step(t, z, cell, entered)
+
+    # ---- one handler per mode (modes.py, the transition table) --------------------------------------------
+
+    def _receding_horizon_step(self, t: float, z: np.ndarray, cell: Cell, entered: bool) -> PlanUpdate | None:
+        """Replan when z entered a new cell or the sensed local requests changed."""
         if not entered and self._sensed_at(t, cell) == self._sensed:
             return None
+        return self._replan(t, z, cell)
+
+    def _fine_step(self, t: float, z: np.ndarray, cell: Cell, entered: bool) -> PlanUpdate | None:
+        """Committed to the fine route until z enters its coarse target cell; then the receding horizon."""
+        if entered:
+            self._take(t, on_cell(self._mode, cell, self._p, self._livelock, self._watch))
+        if isinstance(self._mode, FineResolution):
+            return None
+        return self._replan(t, z, cell)
+
+    def _fallback_step(self, t: float, z: np.ndarray, cell: Cell, entered: bool) -> PlanUpdate | None:
+        """Follow the A* route (replanned when z left it) until the policy hands back to the receding horizon."""
+        if not entered:
+            return None
+        self._take(t, on_cell(self._mode, cell, self._p, self._livelock, self._watch))
+        mode = self._mode
+        if isinstance(mode, GlobalFallback):
+            if cell in mode.fallback.route:
+                return None  # still on the A* route: keep flying it
+            return self._fallback_route(t, cell)
         return self._replan(t, z, cell)
 
     def events(self) -> list[dict[str, Any]]:
@@ -255,7 +279,7 @@ class MissionPlanner:
         checked = verify_visits(self.mission.formula, self._visits)
         if self.holding:  # the run reads ∅ for ever from here: is visits·∅^ω a word of the formula?
             checked["mission_satisfied"] = lasso_satisfies(self.mission.formula, self._visits, (frozenset(),))
-        episodes = self._livelock.episodes
+        episodes = self._watch.episodes
         return {
             **checked,
             "holding": self.holding,
@@ -268,7 +292,7 @@ class MissionPlanner:
             "replans": self._replans,
             "livelocks_detected": len(episodes),
             "livelock_cells": [list(e.cell) for e in episodes],
-            "fallback_switches": self._livelock.switches,
+            "fallback_switches": self._fallback_switches,
             "replan_latency_p50_ms": percentile_ms(self._latencies, 50),
             "replan_latency_p99_ms": percentile_ms(self._latencies, 99),
         }
@@ -278,11 +302,8 @@ class MissionPlanner:
     def _arrive(self, t: float, goal: _Goal) -> None:
         """z and r are both in the goal's cell: leave the fallback or fine mode, then visit or serve."""
         self._goal = None
-        if self._mode is PlannerMode.GLOBAL_FALLBACK:
-            self._switch(t, self._livelock.on_cell(goal.cell, self._p))
-        elif self._mode is PlannerMode.FINE_RESOLUTION:
-            self._switch(t, self._fine.on_cell(goal.cell))
-        self._livelock.detector.reset()
+        self._take(t, on_cell(self._mode, goal.cell, self._p, self._livelock, self._watch))
+        self._watch.forget()
         if goal.kind is TargetKind.GLOBAL_REQUEST:
             self._p = self.product.advance(self._p, goal.cell)
             self._record_visit(t, goal.cell, start=False)
@@ -342,11 +363,11 @@ class MissionPlanner:
         return frozenset(r for r in self._pending(t) if window.contains(r.cell))
 
     def _replan(self, t: float, z: np.ndarray, cell: Cell) -> PlanUpdate:
-        """A receding-horizon replan from `cell`, or a fine route or the fallback when it fails."""
+        """A receding-horizon replan from `cell`, or a fine route or the fallback when it fails (modes.py)."""
         if not self.env.is_free(cell):
             raise PlanningError(f"the receding horizon cannot plan from cell {cell}, which is not free")
-        if self._mode is not PlannerMode.RECEDING_HORIZON:
-            raise PlanningError(f"a receding-horizon replan in mode {self._mode.value}")
+        if not isinstance(self._mode, RecedingHorizon):
+            raise PlanningError(f"a receding-horizon replan in mode {self._mode.kind.value}")
         self._sensed = self._sensed_at(t, cell)
         enabled = self._enabled()
         serviceable = [r for r in self._sensed if r.name in enabled]
@@ -355,20 +376,18 @@ class MissionPlanner:
         pending = self._pending(t)
         rng = self.mission.sensor_range
         plan = local_step(self.env, self.product, self._p, cell, rng, pending, enabled)
-        if self.mission.fine_resolution and _short_of_cost_to_go(plan):
-            fine = resolve(self.env, self.product, self._p, cell, z, rng, pending, enabled)
-            if fine is not None and fine.choice.cost < plan.choice.cost:
-                self._switch(t, self._fine.engage(fine, cell))
-                self._set_goal(fine.choice.kind, fine.target, fine.choice.local_request)
-                update = PlanUpdate(fine.cells, fine.cell_size, self.v_slow, self._mode.value)
-                self._replanned(t, cell, fine.choice.kind, fine.target, update)
-                return update
-        episode, switch = self._livelock.on_replan(cell, self._p, plan)
-        if episode is not None:
-            self._emit(t, "livelock", reason=episode.reason.value, cell=list(cell), product_state=_state(self._p),
-                       cost_to_go=episode.cost_to_go, episode=len(self._livelock.episodes))
-        if switch is not None:
-            self._switch(t, switch)
+        fine = None
+        if self.mission.fine_resolution:
+            fine = fine_route(self.env, self.product, self._p, cell, z, rng, plan, pending, enabled)
+        self._take(t, on_replan(self._mode, cell, self._p, plan, fine, self._livelock, self._watch))
+        mode = self._mode
+        if isinstance(mode, FineResolution):
+            route = mode.route
+            self._set_goal(route.choice.kind, route.target, route.choice.local_request)
+            update = PlanUpdate(route.cells, route.cell_size, self.v_slow, mode.kind.value)
+            self._replanned(t, cell, route.choice.kind, route.target, update)
+            return update
+        if isinstance(mode, GlobalFallback):
             return self._fallback_route(t, cell)
         if plan.kind is TargetKind.HOLD and self._held != self._p:
             self._held = self._p
@@ -379,18 +398,19 @@ class MissionPlanner:
                                           latency_ms=None)
             return self._hover(cell)
         self._set_goal(plan.kind, plan.target, plan.choice.local_request)
-        update = PlanUpdate(plan.route, self.env.cell_size, self.v_max, self._mode.value)
+        update = PlanUpdate(plan.route, self.env.cell_size, self.v_max, mode.kind.value)
         self._replanned(t, cell, plan.kind, plan.target, update)
         return update
 
     def _fallback_route(self, t: float, cell: Cell) -> PlanUpdate:
-        fallback = self._livelock.fallback
-        if fallback is None:
+        mode = self._mode
+        if not isinstance(mode, GlobalFallback):
             raise PlanningError("no fallback route is being followed")
-        route = self._livelock.route_from(cell)
-        self._goal = _Goal(fallback.goal, TargetKind.GLOBAL_REQUEST, None)
-        update = PlanUpdate(route, self.env.cell_size, self.v_max, self._mode.value)
-        self._replanned(t, cell, TargetKind.GLOBAL_REQUEST, fallback.goal, update)
+        self._mode, route = follow(mode, cell, self._livelock)
+        goal = mode.fallback.goal
+        self._goal = _Goal(goal, TargetKind.GLOBAL_REQUEST, None)
+        update = PlanUpdate(route, self.env.cell_size, self.v_max, self._mode.kind.value)
+        self._replanned(t, cell, TargetKind.GLOBAL_REQUEST, goal, update)
         return update
 
     def _set_goal(self, kind: TargetKind, target: Cell, request: LocalRequest | None) -> None:
@@ -400,7 +420,7 @@ class MissionPlanner:
             self._goal = None
 
     def _hover(self, cell: Cell) -> PlanUpdate:
-        return PlanUpdate((cell,), self.env.cell_size, self.v_max, self._mode.value)
+        return PlanUpdate((cell,), self.env.cell_size, self.v_max, self._mode.kind.value)
 
     def _replanned(self, t: float, cell: Cell, kind: TargetKind, target: Cell, update: PlanUpdate) -> None:
         self._replans += 1
@@ -415,10 +435,19 @@ class MissionPlanner:
         if self._call_event is not None:
             self._call_event["latency_ms"] = elapsed * 1000.0
 
-    def _switch(self, t: float, switch: ModeSwitch | None) -> None:
+    def _take(self, t: float, transition: Transition) -> None:
+        """Enter the transition's mode; log its live-lock episode, then its switch (modes.py, "Precedence")."""
+        episode = transition.episode
+        if episode is not None:
+            self._emit(t, "livelock", reason=episode.reason.value, cell=list(episode.cell),
+                       product_state=_state(episode.product_state), cost_to_go=episode.cost_to_go,
+                       episode=len(self._watch.episodes))
+        self._mode = transition.mode
+        switch = transition.switch
         if switch is None:
             return
-        self._mode = switch.mode
+        if PlannerMode.GLOBAL_FALLBACK in (switch.previous, switch.mode):
+            self._fallback_switches += 1
         self._emit(t, "mode_switch", previous=switch.previous.value, mode=switch.mode.value,
                    reason=switch.reason, cell=list(switch.cell))
 

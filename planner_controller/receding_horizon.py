@@ -61,24 +61,6 @@ from planner_controller.grid import FACE_STEPS, Cell, add
 from planner_controller.product import SELF_LOOP, Product, ProductState
 
 
-class PlannerMode(Enum):
-    """What produces the routes the controller flies."""
-
-    RECEDING_HORIZON = "receding_horizon"  # the local step of this module
-    GLOBAL_FALLBACK = "global_fallback"  # an A* route out of a live-lock (livelock.py)
-    FINE_RESOLUTION = "fine_resolution"  # a route of fine cells through a fine region (fine_resolution.py)
-
-
-@dataclass(frozen=True)
-class ModeSwitch:
-    """A change of planner mode, for the caller to log as an event."""
-
-    previous: PlannerMode
-    mode: PlannerMode
-    reason: str  # a short reason code, e.g. "no_progress", "left_trap", "route_done"
-    cell: Cell  # the vehicle's coarse cell when it switched
-
-
 class TargetKind(Enum):
     """What a local plan heads for."""
 

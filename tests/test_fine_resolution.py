@@ -8,13 +8,14 @@ import pytest
 
 from planner_controller.environment import Box, Environment, FineRegion
 from planner_controller.fine_resolution import (
-    FineResolutionSupervisor,
     refinement_near,
     resolve,
 )
 from planner_controller.grid import coarse_of, manhattan
+from planner_controller.livelock import LivelockDetector, LivelockMemory, LivelockPolicy
+from planner_controller.modes import RECEDING_HORIZON, PlannerMode, RecedingHorizon, on_cell, on_replan
 from planner_controller.product import build_product
-from planner_controller.receding_horizon import PlannerMode, TargetKind, Window, local_step
+from planner_controller.receding_horizon import TargetKind, Window, local_step
 
 # A wall at x = 4 from y = 0 to 5; at coarse resolution the only way past is the gap at y = 6, outside the
 # sensing window of the vehicle at (2, 1, 0). The goal (5, 1, 0) is inside the window, behind the wall.
@@ -98,19 +99,27 @@ def test_mixed_refinements_use_their_least_common_multiple() -> None:
     assert refinement_near(env, Window.around(env, (1, 1, 0), 1)) is None
 
 
-def test_supervisor_switches_to_fine_and_back_after_leaving_the_region() -> None:
+def test_the_mode_switches_to_fine_and_back_after_leaving_the_region() -> None:
     env = _world(SLOT2)
     product = build_product(env, START, "F goal")
-    route = resolve(env, product, product.initial_state(), START, POSITION, 3)
-    supervisor = FineResolutionSupervisor()
-    enter = supervisor.engage(route, START)
+    p = product.initial_state()
+    route = resolve(env, product, p, START, POSITION, 3)
+    policy, memory = LivelockPolicy(env, product), LivelockMemory(LivelockDetector())
+    plan = local_step(env, product, p, START, 3, (), frozenset())
+    step = on_replan(RECEDING_HORIZON, START, p, plan, route, policy, memory)
+    enter = step.switch
     assert (enter.previous, enter.mode, enter.reason) == (
         PlannerMode.RECEDING_HORIZON,
         PlannerMode.FINE_RESOLUTION,
         "no_coarse_route",
     )
-    switches = [supervisor.on_cell(c) for c in route.coarse_cells()]
+    switches = []
+    mode = step.mode
+    for c in route.coarse_cells():
+        step = on_cell(mode, c, p, policy, memory)
+        mode = step.mode
+        switches.append(step.switch)
     assert switches[:-1] == [None, None, None]  # still fine (and slow) inside and before the region
     leave = switches[-1]
     assert (leave.previous, leave.mode, leave.cell) == (PlannerMode.FINE_RESOLUTION, PlannerMode.RECEDING_HORIZON, GOAL)
-    assert supervisor.mode is PlannerMode.RECEDING_HORIZON and supervisor.route is None
+    assert mode.kind is PlannerMode.RECEDING_HORIZON and isinstance(mode, RecedingHorizon)  # no fine route held

@@ -11,13 +11,15 @@ from planner_controller.environment import Box, Environment, LocalRequest
 from planner_controller.grid import manhattan
 from planner_controller.livelock import (
     LivelockDetector,
+    LivelockMemory,
     LivelockParams,
+    LivelockPolicy,
     LivelockReason,
-    LivelockSupervisor,
     global_route,
 )
+from planner_controller.modes import RECEDING_HORIZON, GlobalFallback, PlannerMode, follow, on_cell, on_replan
 from planner_controller.product import build_product
-from planner_controller.receding_horizon import Choice, LocalPlan, PlannerMode, TargetKind, local_step
+from planner_controller.receding_horizon import Choice, LocalPlan, TargetKind, local_step
 
 # The trap: a cup opening west, its bottom at x = 10, the goal east of it. With a sensing range of 3 and
 # the Manhattan distance as the cost-to-go, the best boundary cell seen from (6, 7) lay in the cup, and from
@@ -36,27 +38,31 @@ GAPS = [Box((10, 0, 0), (10, 0, 0)), Box((10, 2, 0), (10, 6, 0)), Box((10, 8, 0)
 BLOCKED = Environment((20, 15, 1), obstacle_boxes=GAPS, global_requests={"goal": [GOAL]}, local_requests=[PARKED])
 
 
-def fly(env: Environment, supervisor: LivelockSupervisor | None, steps: int = 80):
-    """Move one cell per replan along the current route, as the planner thread would; returns the cells
-    visited, whether the goal was reached, and the mode switches."""
+def fly(env: Environment, policy: LivelockPolicy | None, steps: int = 80):
+    """Move one cell per replan along the current route, as the planner thread would, with the mode machine
+    (modes.py) and the live-lock policy when given; returns the cells visited, whether the goal was reached,
+    the mode switches and the live-lock memory."""
     product = build_product(env, START, "F goal")
     p = product.initial_state()
     cell = START
     visited = [cell]
     switches = []
+    mode = RECEDING_HORIZON
+    memory = LivelockMemory(LivelockDetector())
     for _ in range(steps):
-        if supervisor is not None and supervisor.mode is PlannerMode.GLOBAL_FALLBACK:
-            switch = supervisor.on_cell(cell, p)
-            if switch:
-                switches.append(switch)
-        if supervisor is not None and supervisor.mode is PlannerMode.GLOBAL_FALLBACK:
-            route = supervisor.route_from(cell)
+        if isinstance(mode, GlobalFallback):
+            step = on_cell(mode, cell, p, policy, memory)
+            mode = step.mode
+            if step.switch:
+                switches.append(step.switch)
+        if isinstance(mode, GlobalFallback):
+            mode, route = follow(mode, cell, policy)
         else:
             plan = local_step(env, product, p, cell, RANGE, env.local_requests, frozenset())
-            _, switch = supervisor.on_replan(cell, p, plan) if supervisor is not None else (None, None)
-            if switch:
-                switches.append(switch)
-                route = supervisor.route_from(cell)
+            step = on_replan(mode, cell, p, plan, None, policy, memory) if policy is not None else None
+            if step is not None and step.switch:
+                switches.append(step.switch)
+                mode, route = follow(step.mode, cell, policy)
             else:
                 route = plan.route
         assert len(route) >= 2, "stuck"
@@ -65,32 +71,32 @@ def fly(env: Environment, supervisor: LivelockSupervisor | None, steps: int = 80
         visited.append(cell)
         if cell == GOAL:
             p = product.advance(p, cell)
-            return visited, True, switches
-    return visited, False, switches
+            return visited, True, switches, memory
+    return visited, False, switches, memory
 
 
 def test_receding_horizon_alone_flies_around_the_trap_on_a_shortest_path() -> None:
-    visited, reached, _ = fly(TRAP, supervisor=None)
+    visited, reached, _, _ = fly(TRAP, policy=None)
     assert reached
     assert len(visited) - 1 == TRAP.shortest_path_length(START, GOAL)
 
 
 def test_receding_horizon_alone_live_locks_in_front_of_an_unforeseen_blocker() -> None:
-    visited, reached, _ = fly(BLOCKED, supervisor=None)
+    visited, reached, _, _ = fly(BLOCKED, policy=None)
     assert not reached
     assert set(visited[-10:]) == {(6, 7, 0), (7, 7, 0)}  # back and forth between two cells
 
 
 def test_fallback_gets_past_the_blocker_in_one_episode_and_resumes_the_receding_horizon() -> None:
-    supervisor = LivelockSupervisor(BLOCKED, build_product(BLOCKED, START, "F goal"))
-    visited, reached, switches = fly(BLOCKED, supervisor)
+    policy = LivelockPolicy(BLOCKED, build_product(BLOCKED, START, "F goal"))
+    visited, reached, switches, memory = fly(BLOCKED, policy)
     assert reached
     assert [(s.previous, s.mode) for s in switches] == [
         (PlannerMode.RECEDING_HORIZON, PlannerMode.GLOBAL_FALLBACK),
         (PlannerMode.GLOBAL_FALLBACK, PlannerMode.RECEDING_HORIZON),
     ]
-    assert supervisor.switches == 2
-    (episode,) = supervisor.episodes
+    assert len(switches) == 2  # the switches into and out of the fallback (the planner counts them)
+    (episode,) = memory.episodes
     enter, leave = switches
     assert enter.reason == LivelockReason.REPEATED_STATE.value and enter.cell == episode.cell == (6, 7, 0)
     # The fallback hands back once the cost-to-go is strictly below its value at the detection, and the rest
