@@ -295,7 +295,8 @@ def trace_table(folder: Path) -> pa.Table:
     path = Path(folder) / TRACE_FILE
     journal = path.with_name(TRACE_JOURNAL)
     try:
-        return pq.read_table(path)
+        with pq.ParquetFile(path) as parquet:  # not pq.read_table, which imports pyarrow.dataset (most of a run's exit)
+            return parquet.read()
     except (OSError, pa.ArrowInvalid) as exc:
         if not journal.is_file():
             found = str(exc).splitlines()[0] if path.exists() else "no such file"
