@@ -6,7 +6,10 @@ never grows (ROW_GROUP_TICKS rows; a tick writes one row, no text, no tuple). Ev
 since the last flush go to the journal `trace.journal.arrows` (an Arrow IPC stream, which is readable up to
 its last complete batch however the process ends), and every ROW_GROUP_TICKS rows the block becomes one
 Parquet row group. A Parquet file is readable only once its footer is written, on close; then the journal
-is removed. A run that died leaves the journal, and `read_trace` reads it instead. The cells are int32
+is removed. A run that died leaves the journal, and `read_trace` reads it instead (an empty journal, a run that
+died before its first flush, as a trace of no rows). pyarrow is not imported at start-up: the Arrow writers are
+opened at the first flush, and a background thread imports pyarrow meanwhile (`eager` opens them at once, for a
+realtime run, whose loop must not wait on an import). The cells are int32
 columns, every other column float64; each field carries its unit (field metadata "unit"), and the schema
 the run's metadata (key "run", a JSON object).
 
@@ -26,17 +29,20 @@ import math
 import os
 import re
 import struct
+import sys
+import threading
 from collections.abc import Mapping
 from datetime import UTC, datetime
 from pathlib import Path
+from types import ModuleType
 from typing import IO, TYPE_CHECKING, Any
 
 import msgpack
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 if TYPE_CHECKING:
+    import pyarrow as pa
+
     from planner_controller.controller import Tick
 
 TRACE_COLUMNS = (
@@ -70,6 +76,25 @@ DIR_MODE = 0o700  # a run folder: its owner only
 FILE_MODE = 0o600  # a file of a run folder: its owner only
 # The recording block's float columns: the error last, computed at the flush from z and r
 _BLOCK_FLOATS = (*(name for name in TRACE_COLUMNS if name not in (*CELL_COLUMNS, "error")), "error")
+
+
+def arrow() -> tuple[ModuleType, ModuleType]:
+    """pyarrow and pyarrow.parquet, imported on first use: a run's start-up does without them (they are most of
+    this module's import time), and its log needs them first at its first flush (see RunLog)."""
+    import pyarrow
+    import pyarrow.parquet
+
+    return pyarrow, pyarrow.parquet
+
+
+def preload_arrow() -> threading.Thread | None:
+    """Import pyarrow in a background thread, so that the first flush finds it loaded (an import that another
+    thread asks for meanwhile waits for this one: Python's per-module import lock). None if it is loaded."""
+    if "pyarrow.parquet" in sys.modules:
+        return None
+    thread = threading.Thread(target=arrow, name="preload-pyarrow", daemon=True)
+    thread.start()
+    return thread
 
 
 class RunLogError(ValueError):
@@ -127,12 +152,14 @@ def new_run_dir(out: Path, name: str) -> Path:
 def table_schema(types: Mapping[str, pa.DataType], units: Mapping[str, str],
                  metadata: Mapping[str, Any] | None = None) -> pa.Schema:
     """An Arrow schema: each column's type, its unit as field metadata "unit", `metadata` as JSON under "run"."""
+    pa, _ = arrow()
     fields = [pa.field(name, kind, nullable=False, metadata={"unit": units[name]}) for name, kind in types.items()]
     return pa.schema(fields, metadata={"run": json.dumps(_json_value(dict(metadata or {})), sort_keys=True)})
 
 
 def trace_schema(metadata: Mapping[str, Any] | None = None) -> pa.Schema:
     """The schema of a run's trace: TRACE_COLUMNS, cells int32, the rest float64, with units and `metadata`."""
+    pa, _ = arrow()
     types = {name: pa.int32() if name in CELL_COLUMNS else pa.float64() for name in TRACE_COLUMNS}
     return table_schema(types, TRACE_UNITS, metadata)
 
@@ -140,6 +167,7 @@ def trace_schema(metadata: Mapping[str, Any] | None = None) -> pa.Schema:
 def parquet_options(schema: pa.Schema) -> dict[str, Any]:
     """How a table is written: zstd; float columns byte-stream split (the k-th bytes of all values side by
     side compress far better than whole doubles), integer columns dictionary and run-length encoded."""
+    pa, _ = arrow()
     floats = [f.name for f in schema if pa.types.is_floating(f.type)]
     return {"compression": "zstd", "compression_level": ZSTD_LEVEL, "write_statistics": False,
             "use_byte_stream_split": floats, "use_dictionary": [n for n in schema.names if n not in floats]}
@@ -147,6 +175,7 @@ def parquet_options(schema: pa.Schema) -> dict[str, Any]:
 
 def write_table(path: Path, columns: Mapping[str, np.ndarray], schema: pa.Schema) -> None:
     """A whole table as a Parquet file at once (e.g. a replay's states), created FILE_MODE."""
+    pa, pq = arrow()
     table = pa.table({name: columns[name] for name in schema.names}, schema=schema)
     with private_open(path, "wb") as f:
         pq.write_table(table, f, **parquet_options(schema))
@@ -156,12 +185,14 @@ class RunLog:
     """Writes one run's files as the run goes: the trace block by block, events line by line, the message log
     block by block (see the module docstring). `metadata` goes into the trace's schema."""
 
-    def __init__(self, folder: Path, scenario_text: str | None = None, metadata: Mapping[str, Any] | None = None):
+    def __init__(self, folder: Path, scenario_text: str | None = None, metadata: Mapping[str, Any] | None = None,
+                 *, eager: bool = False):
         self.folder = folder
         if scenario_text is not None:
             with private_open(folder / "scenario.toml") as f:
                 f.write(scenario_text)
-        self.schema = trace_schema(metadata)
+        self.metadata = dict(metadata or {})
+        self.schema: pa.Schema | None = None  # the trace's, made with the Arrow writers (_open)
         # Row-major, so a tick writes six contiguous slices. The cell and the attitude come as tuples, which
         # are immutable: a tick keeps a reference, and a block turns them into arrays at once (a tuple into a
         # numpy row costs more than the rest of the row).
@@ -172,16 +203,33 @@ class RunLog:
         self._journaled = 0  # rows of the block already in the journal
         self.rows = 0  # rows recorded in all
         self.flushes = 0  # flushes so far
+        # The files exist from the start; the journal is empty until the first flush writes its schema and
+        # first rows (read_trace reads an empty journal as a trace of no rows).
         self._journal_file: IO[bytes] = private_open(folder / TRACE_JOURNAL, "wb")
-        self._journal = pa.ipc.new_stream(self._journal_file, self.schema)
-        self._journal_file.flush()
         self._trace_file: IO[bytes] = private_open(folder / TRACE_FILE, "wb")
-        self._parquet = pq.ParquetWriter(self._trace_file, self.schema, **parquet_options(self.schema))
+        self._journal: Any = None  # pyarrow's IPC stream writer, once _open has run
+        self._parquet: Any = None  # pyarrow's Parquet writer, likewise
+        self._codec: Any = None  # the message log's zstd codec, likewise
         self._events: IO[str] = private_open(folder / "events.jsonl")
         self._messages: IO[bytes] = private_open(folder / MESSAGE_LOG, "wb")
         self._pending = bytearray()  # message bodies since the last flush
-        self._codec = pa.Codec("zstd", ZSTD_LEVEL)
         self._closed = False
+        # pyarrow is imported by the first flush (FLUSH_EVERY rows in), in a background thread meanwhile;
+        # `eager`: now, for a run that must not pause in its loop (realtime)
+        if eager:
+            self._open()
+        else:
+            preload_arrow()
+
+    def _open(self) -> None:
+        """The Arrow writers: the journal's stream (which writes its schema with its first batch) and the Parquet
+        file's, and the message log's codec."""
+        pa, pq = arrow()
+        self.schema = trace_schema(self.metadata)
+        self._journal = pa.ipc.new_stream(self._journal_file, self.schema)
+        self._journal_file.flush()
+        self._parquet = pq.ParquetWriter(self._trace_file, self.schema, **parquet_options(self.schema))
+        self._codec = pa.Codec("zstd", ZSTD_LEVEL)
 
     def trace(self, tick: Tick, att: tuple[float, float, float], bound: float) -> None:
         """One tick's row: t, z, r, r', v, u_a (from `tick`), the attitude (rad), cell, the bound (m)."""
@@ -224,12 +272,15 @@ class RunLog:
         columns = dict(zip(_BLOCK_FLOATS, self._floats[start:end].T, strict=True))
         cells = np.array(self._cells[start:end], dtype=np.int32).reshape(-1, 3)
         columns.update(zip(CELL_COLUMNS, cells.T, strict=True))
+        pa, _ = arrow()
         return pa.record_batch([pa.array(np.ascontiguousarray(columns[name])) for name in TRACE_COLUMNS],
                                schema=self.schema)
 
     def _write_messages(self) -> None:
         if not self._pending:
             return
+        if self._codec is None:
+            self._open()
         raw = bytes(self._pending)
         packed = self._codec.compress(raw, asbytes=True)
         self._messages.write(BLOCK_HEADER.pack(SKIPPABLE_MAGIC, 8, len(raw), len(packed)) + packed)
@@ -239,6 +290,8 @@ class RunLog:
     def flush(self) -> None:
         """The rows since the last flush into the journal, the block into a row group once it is full, and
         the message bodies into the message log; all flushed to the OS."""
+        if self._journal is None:
+            self._open()
         if self._n > self._journaled:
             self._complete(self._journaled, self._n)
             self._journal.write_batch(self._batch(self._journaled, self._n))
@@ -272,6 +325,7 @@ class RunLog:
 def journal_batches(data: bytes, schema: pa.Schema | None = None) -> tuple[list[pa.RecordBatch], int, pa.Schema]:
     """The complete record batches of (part of) an Arrow IPC stream; the byte offset after the last complete
     message, and the stream's schema (read from `data` unless given: a tail that starts past it)."""
+    pa, _ = arrow()
     reader = pa.BufferReader(data)
     batches: list[pa.RecordBatch] = []
     end = 0
@@ -292,6 +346,7 @@ def journal_batches(data: bytes, schema: pa.Schema | None = None) -> tuple[list[
 
 def trace_table(folder: Path) -> pa.Table:
     """A run folder's trace: trace.parquet, or for a run that died, the journal's rows up to its last flush."""
+    pa, pq = arrow()
     path = Path(folder) / TRACE_FILE
     journal = path.with_name(TRACE_JOURNAL)
     try:
@@ -303,8 +358,11 @@ def trace_table(folder: Path) -> pa.Table:
             if path.with_suffix(".csv").is_file():
                 found += " (trace.csv: a run folder of an older version; its trace reads with numpy.loadtxt)"
             raise RunLogError(f"{path}: expected a Parquet trace, found {found}") from None
+    data = journal.read_bytes()
+    if not data:  # a run that died before its first flush: no rows
+        return trace_schema().empty_table()
     try:
-        batches, _, schema = journal_batches(journal.read_bytes())
+        batches, _, schema = journal_batches(data)
     except RunLogError:
         raise RunLogError(f"{journal}: expected an Arrow stream, found none") from None
     return pa.Table.from_batches(batches, schema=schema)
@@ -319,6 +377,7 @@ def read_trace(folder: Path) -> dict[str, np.ndarray]:
 
 def read_messages(path: Path) -> list[bytes]:
     """The datagram bodies of a message log, in order; a last block cut short (a run that died) is left out."""
+    pa, _ = arrow()
     data = Path(path).read_bytes()
     codec = pa.Codec("zstd")
     bodies: list[bytes] = []

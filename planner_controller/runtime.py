@@ -479,7 +479,9 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
     mode = mode or scenario.run.mode
     compiled = scenario.compile_mission()  # a mission's meaning checked (ScenarioError) before any folder
     folder = new_run_dir(out, scenario.name)
-    log = RunLog(folder, scenario.text, run_metadata(scenario, mode))
+    # Realtime: pyarrow loaded now, not by the first flush in the loop (runlog.RunLog); lockstep loads it in the
+    # background meanwhile, while the plant starts and the first ticks fly
+    log = RunLog(folder, scenario.text, run_metadata(scenario, mode), eager=mode == Mode.REALTIME.value)
     wall_start = time.monotonic()
     run: FlightRun | None = None
     ack: HelloAck | None = None

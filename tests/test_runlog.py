@@ -132,6 +132,22 @@ def test_an_open_log_is_read_from_its_journal_up_to_the_last_flush(tmp_path):
     log.close()
 
 
+@pytest.mark.parametrize("eager", [False, True])
+def test_a_log_that_never_flushed_reads_as_no_rows(tmp_path, eager):
+    """A run killed before its first flush leaves an empty journal (pyarrow writes the stream's schema with its
+    first batch); the trace reads back with its columns and no rows, whether the Arrow writers were open or not."""
+    ticks, _ = random_ticks(8, FLUSH_EVERY - 1)
+    log = RunLog(tmp_path, None, {"scenario": "x"}, eager=eager)
+    for tick, att, bound in ticks:
+        log.trace(tick, att, bound)
+    assert (tmp_path / TRACE_JOURNAL).stat().st_size == 0
+    found = read_trace(tmp_path)
+    assert list(found) == list(TRACE_COLUMNS) and all(len(column) == 0 for column in found.values())
+    assert found["cell_i"].dtype == np.int32
+    log.close()
+    assert len(read_trace(tmp_path)["t"]) == FLUSH_EVERY - 1
+
+
 def test_a_log_cut_anywhere_reads_back_whole_blocks(tmp_path):
     """However a dying process cut the journal and the message log, what reads back is a prefix of what was
     written, in whole flushed blocks."""
