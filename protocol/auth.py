@@ -106,6 +106,9 @@ class LinkAuth:
 
     def __init__(self, key: bytes, *, link: int | None = None, clock: Callable[[], float] = time.time) -> None:
         self._key = check_key(key)
+        # HMAC's keyed state (the key's inner and outer pads hashed), made once: each tag starts from a copy of
+        # it, which skips the two compression rounds of the key that a one-shot hmac.digest does every time
+        self._keyed = hmac.new(self._key, digestmod="sha256")
         self.link = secrets.randbits(32) if link is None else link  # this endpoint's link id
         self._prefix = _MARK_BYTE + self.link.to_bytes(4, "big")
         self._clock = clock
@@ -119,7 +122,13 @@ class LinkAuth:
         stamp = max(self._stamp + 1, int(self._clock() * 1e6))
         self._stamp = stamp
         signed = self._prefix + stamp.to_bytes(8, "big") + body
-        return signed + hmac.digest(self._key, signed, "sha256")[:TAG_SIZE]
+        return signed + self._tag(signed)
+
+    def _tag(self, data: bytes | memoryview) -> bytes:
+        """HMAC-SHA256 of `data` under the key, truncated to TAG_SIZE bytes."""
+        mac = self._keyed.copy()
+        mac.update(data)
+        return mac.digest()[:TAG_SIZE]
 
     def open(self, data: bytes | memoryview) -> bytes | memoryview:
         """The body of a signed datagram whose tag and stamp check out. Raises DecodeError: UNSIGNED,
@@ -129,7 +138,7 @@ class LinkAuth:
         if len(data) < OVERHEAD:
             raise DecodeError(DropReason.BAD_TAG, f"{len(data)} bytes, shorter than a signature")
         end = len(data) - TAG_SIZE
-        if not hmac.compare_digest(hmac.digest(self._key, data[:end], "sha256")[:TAG_SIZE], data[end:]):
+        if not hmac.compare_digest(self._tag(data[:end]), data[end:]):
             raise DecodeError(DropReason.BAD_TAG)
         link = int.from_bytes(data[1:5], "big")
         stamp = int.from_bytes(data[5:HEADER_SIZE], "big")
