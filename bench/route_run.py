@@ -22,6 +22,9 @@ UDP tick; the controller's and the plant's busy shares of the loop (CPU time ove
 ends counts as busy); and the mean tick in parts, from one more run per link with its run log behind a timer
 (`Timed`): control math and recording timed in the loop, the FMU step (in process) or the controller's codec
 with the link's signatures (over UDP, timed isolated on the run's own numbers), and the rest, loop overhead.
+Last, what the limit leaves out: the codec and signatures of both ends, isolated, which a signed lockstep tick
+pays in series with the floors, and the share of the limit that leaves at most; and a note when the load average
+exceeds the cores (the floors are then the scheduler's).
 Medians of ROUNDS interleaved rounds (min .. max).
 """
 
@@ -184,9 +187,10 @@ def isolated_math_s(scenario: Scenario, folder: Path) -> tuple[float, float]:
     return statistics.median(costs[0]), statistics.median(costs[1])
 
 
-def codec_s(folder: Path, n: int = CODEC_TICKS) -> float:
-    """Mean time (s) per tick of the controller's codec with signatures, on the numbers of the run in `folder`:
-    a COMMAND built, encoded and signed, and a STATE (signed by the plant's end) checked and decoded."""
+def codec_s(folder: Path, n: int = CODEC_TICKS) -> tuple[float, float]:
+    """Mean time (s) per tick of the codec with signatures on each end of the link, on the numbers of the run in
+    `folder`: (the controller's, a COMMAND built, encoded and signed and a STATE checked and decoded; the plant's,
+    a COMMAND checked and decoded and a STATE built, encoded and signed)."""
     trace = Run.open(folder).trace
     key = new_key()
     controller, plant = LinkAuth(key), LinkAuth(key)
@@ -194,16 +198,24 @@ def codec_s(folder: Path, n: int = CODEC_TICKS) -> float:
     columns = [trace[name][:n].tolist() for name in ("t", "ua_x", "ua_y", "ua_z", "r_x", "r_y", "r_z",
                                                      "rdot_x", "rdot_y", "rdot_z", "phi", "theta", "psi")]
     rows = list(zip(*columns, strict=True))
-    states = [plant.sign(encode(State(session, k, t + TICK_S, (x, y, z), (vx, vy, vz), (phi, theta, psi),
-                                      (0.0, 0.0, 0.0), 9.81)))
-              for k, (t, _, _, _, x, y, z, vx, vy, vz, phi, theta, psi) in enumerate(rows)]
+
+    def state(k: int, row: tuple[float, ...]) -> State:
+        t, _, _, _, x, y, z, vx, vy, vz, phi, theta, psi = row
+        return State(session, k, t + TICK_S, (x, y, z), (vx, vy, vz), (phi, theta, psi), (0.0, 0.0, 0.0), 9.81)
+
+    states = [plant.sign(encode(state(k, row))) for k, row in enumerate(rows)]
     clock = time.perf_counter
     started = clock()
-    for k, (t, ax, ay, az, *_) in enumerate(rows):
-        controller.sign(encode(Command(session, k, t, (ax, ay, az), 0.0)))
+    commands = [controller.sign(encode(Command(session, k, t, (ax, ay, az), 0.0)))
+                for k, (t, ax, ay, az, *_) in enumerate(rows)]
     for data in states:
         decode(controller.open(data), session)
-    return (clock() - started) / len(rows)
+    controller_s = (clock() - started) / len(rows)
+    started = clock()
+    for k, (data, row) in enumerate(zip(commands, rows, strict=True)):
+        decode(plant.open(data), session)
+        plant.sign(encode(state(k, row)))
+    return controller_s, (clock() - started) / len(rows)
 
 
 def rtt_s(address: tuple[str, int]) -> float:
@@ -232,13 +244,15 @@ def inproc_round(scenario: Scenario, out: Path, fmu: Path) -> dict[str, float]:
     return {"inproc_tick": clock.wall / clock.ticks}
 
 
-def breakdown(scenario: Scenario, out: Path, process: runtime.PlantProcess, fmu: Path, fmu_step: float) -> None:
+def breakdown(scenario: Scenario, out: Path, process: runtime.PlantProcess, fmu: Path,
+              floors: dict[str, float]) -> None:
     """The mean tick in parts, from one run per link with its run log behind a timer: in process, the tick's
     wall time; over UDP, the controller's CPU time per tick (its wait for the STATE is the rest of the tick)."""
     inproc, udp = LoopClock(time_log=True), LoopClock(process.proc.pid, time_log=True)
     fly(scenario, out, inproc, fmu=fmu, link="inproc")
     result = fly(scenario, out, udp, plant=process.address, key=process.key)
-    codec = codec_s(result.folder)
+    codec, plant_codec = codec_s(result.folder)
+    fmu_step = floors["fmu"]
     columns = []
     for clock, total, link_part in ((inproc, inproc.wall, ("FMU step (isolated)", fmu_step)),
                                     (udp, udp.cpu, ("codec and signatures (isolated)", codec))):
@@ -255,6 +269,18 @@ def breakdown(scenario: Scenario, out: Path, process: runtime.PlantProcess, fmu:
     wait = udp.wall / udp.ticks - udp.cpu / udp.ticks
     print(f"    over UDP, wall {udp.wall / udp.ticks * 1e6:.1f}: the controller waits {wait * 1e6:.1f} of it "
           f"off the CPU")
+    # What the limit leaves out although a signed lockstep tick cannot: each end's codec and signatures, in series
+    floor = floors["rtt"] + floors["fmu"] + floors["math"]
+    signed = floor + codec + plant_codec
+    print(f"  the limit's floors {floor * 1e6:.1f} us leave out the codec and signatures (isolated): controller "
+          f"{codec * 1e6:.1f} + plant {plant_codec * 1e6:.1f} us; with them a tick takes at least "
+          f"{signed * 1e6:.1f} us, a share of at most {floor / signed:.2f} of the limit (target {TARGET_SHARE})")
+    cores = os.cpu_count() or 1
+    load = os.getloadavg()[0]
+    if load > cores:
+        print(f"  load average {load:.1f} on {cores} cores: both processes wait for a core at each hand-over "
+              f"(spinning round trip {floors['rtt'] * 1e6:.0f} us here), so the share above measures the machine's "
+              "scheduling more than this code; compare it on a machine with a core free per process")
 
 
 def main() -> dict[str, float]:
@@ -282,7 +308,7 @@ def main() -> dict[str, float]:
                 rounds.append(found)
             figures = {k: [r[k] for r in rounds] for k in rounds[0]}
             report(figures)
-            breakdown(scenario, Path(out), process, fmu, statistics.median(figures["fmu"]))
+            breakdown(scenario, Path(out), process, fmu, {k: statistics.median(v) for k, v in figures.items()})
     finally:
         process.stop()
     return {k: statistics.median(v) for k, v in figures.items()}
