@@ -193,12 +193,11 @@ class RunLog:
                 f.write(scenario_text)
         self.metadata = dict(metadata or {})
         self.schema: pa.Schema | None = None  # the trace's, made with the Arrow writers (_open)
-        # Row-major, so a tick writes six contiguous slices. The cell and the attitude come as tuples, which
-        # are immutable: a tick keeps a reference, and a block turns them into arrays at once (a tuple into a
-        # numpy row costs more than the rest of the row).
+        # Row-major, so a tick writes its floats as one contiguous slice, from one flat tuple (one conversion:
+        # six slices cost twice as much). The cell comes as a tuple of ints, which is immutable: a tick keeps a
+        # reference, and a block turns them into an int32 array at once.
         self._floats = np.zeros((ROW_GROUP_TICKS, len(_BLOCK_FLOATS)))
         self._cells: list[tuple[int, int, int]] = [(0, 0, 0)] * ROW_GROUP_TICKS
-        self._att: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0)] * ROW_GROUP_TICKS
         self._n = 0  # rows in the block
         self._journaled = 0  # rows of the block already in the journal
         self.rows = 0  # rows recorded in all
@@ -234,15 +233,7 @@ class RunLog:
     def trace(self, tick: Tick, att: tuple[float, float, float], bound: float) -> None:
         """One tick's row: t, z, r, r', v, u_a (from `tick`), the attitude (rad), cell, the bound (m)."""
         i = self._n
-        row = self._floats[i]
-        row[0] = tick.t
-        row[1:4] = tick.z
-        row[4:7] = tick.r
-        row[7:10] = tick.r_dot
-        row[10:13] = tick.v
-        row[13:16] = tick.u_a
-        row[19] = bound
-        self._att[i] = att
+        self._floats[i, :20] = (tick.t, *tick.z, *tick.r, *tick.r_dot, *tick.v, *tick.u_a, *att, bound)
         self._cells[i] = tick.cell
         self._n = i + 1
         self.rows += 1
@@ -261,10 +252,9 @@ class RunLog:
         self._events.flush()
 
     def _complete(self, start: int, end: int) -> None:
-        """Rows [start, end) of the block get their attitude and their error |r - z| (m; as Tick.error computes
+        """Rows [start, end) of the block get their error |r - z| (m; as Tick.error computes
         it, a dot product per row, so the numbers are those of a tick, bit for bit)."""
         floats = self._floats[start:end]
-        floats[:, 16:19] = np.array(self._att[start:end], dtype=float).reshape(-1, 3)
         floats[:, 20] = [math.sqrt(d.dot(d)) for d in floats[:, 4:7] - floats[:, 1:4]]
 
     def _batch(self, start: int, end: int) -> pa.RecordBatch:
