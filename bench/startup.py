@@ -13,6 +13,7 @@ process's start-up. Medians over the rounds, with their range.
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -68,7 +69,8 @@ def main() -> dict[str, float]:
                 before, after = run(Path(out), *flags)
             figures[f"{kind} before"].append(before)
             figures[f"{kind} after"].append(after)
-    print(f"run start-up and shut-down ({SCENARIO.name}, lockstep over UDP, medians of {ROUNDS} rounds):")
+    print(f"run start-up and shut-down ({SCENARIO.name}, lockstep over UDP, medians of {ROUNDS} rounds, load average "
+          f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} cores):")
     print(row("floor: python -c pass", figures["python -c pass"]))
     print(row("floor: python -c 'import numpy, fmpy'", figures["python -c 'import numpy, fmpy'"]))
     print(row("start to first tick, --no-figures --no-recording", figures["lean before"], TARGET_BEFORE_S))
