@@ -12,10 +12,11 @@ starts and stops them when it stops; a task borrows a set with `borrowed_plants(
 several tasks at once, `dask worker --nthreads N`, lends each its own set). `fly` is one lockstep run, shared
 by the `experiments` jobs (batch.py) and the `sweep` points, over one of two links (`LINKS`): "udp", against
 the borrowed plant process of its FMU, or "inproc" (`BATCH_LINK`, the batch default), the FMU stepped in the
-worker's own process (planner_controller/inproc.py), where no plant process is started at all. Both links fly
-the same run and write the same trace (tests/test_batch_links.py); in process a tick skips the socket round
-trip and the codec (`python -m bench.experiments`). A worker's plants are started on a run's first request,
-so a batch flown in process never starts one.
+worker's own process (planner_controller/inproc.py), where no plant process is started at all: the worker
+loads each FMU once and its later runs reuse it, reset by each session's HELLO as a plant process resets its
+FMU between sessions. Both links fly the same run and write the same trace (tests/test_batch_links.py); in
+process a tick skips the socket round trip and the codec (`python -m bench.experiments`). A worker's plants are
+started on a run's first request, so a batch flown in process never starts one.
 """
 
 from __future__ import annotations
@@ -25,10 +26,10 @@ import multiprocessing
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import dask
 from distributed import Client, Future, LocalCluster, WorkerPlugin, get_worker
@@ -37,6 +38,9 @@ from planner_controller import runtime
 from planner_controller.controller import ExitStatus
 from planner_controller.scenario import Scenario
 from protocol.auth import new_key
+
+if TYPE_CHECKING:
+    from planner_controller.inproc import InprocClient
 
 LOCKSTEP = "lockstep"
 PLUGIN_NAME = "planner_controller-plants"
@@ -56,7 +60,8 @@ class EngineInputError(EngineError, ValueError):
 
 
 class WorkerPlants:
-    """A worker's plant processes, one per FMU, each reused across the worker's runs.
+    """A worker's plant processes, one per FMU, each reused across the worker's runs; and for the in-process
+    link, its loaded FMUs, one per FMU and name map, reused in the same way (`inproc`).
 
     A plant exits by itself after `IDLE_TIMEOUT_S` without a message (so none outlives a worker that died);
     one that has been idle for half of that, or has exited, is replaced before its next run, so a run never
@@ -68,6 +73,7 @@ class WorkerPlants:
     def __init__(self) -> None:
         self._plants: dict[Path, tuple[runtime.PlantProcess, tuple[str, int]]] = {}
         self._used: dict[Path, float] = {}  # s, monotonic time each plant last finished a run
+        self._inproc: dict[tuple, InprocClient] = {}  # (FMU, name map) -> the FMU loaded in this process
 
     def address(self, fmu: Path) -> tuple[str, int]:
         """The address of a live plant for `fmu`, started (or replaced) if needed."""
@@ -95,19 +101,50 @@ class WorkerPlants:
         if entry is not None:
             entry[0].stop()
 
+    def inproc(self, fmu: Path, variables: Mapping[str, str]) -> InprocClient | None:
+        """The FMU `fmu` with name map `variables` loaded in this process, loaded on its first run and reused
+        by the next ones (a session's HELLO resets it: the runs fly as on a fresh instance, bit for bit);
+        None when it cannot be loaded (the run loads it itself, and its folder says why)."""
+        key = (fmu, tuple(sorted(variables.items())))
+        if key not in self._inproc:
+            from planner_controller.inproc import InprocClient
+            from plant_fmu.plant import PlantError
+
+            try:
+                self._inproc[key] = InprocClient(fmu, variables)
+            except PlantError:
+                return None
+        return self._inproc[key]
+
+    def discard_inproc(self, fmu: Path, variables: Mapping[str, str]) -> None:
+        """Free the loaded FMU of `fmu` (after a fault: the next run loads a fresh one)."""
+        client = self._inproc.pop((fmu, tuple(sorted(variables.items()))), None)
+        if client is not None:
+            client.close()
+
     def close(self) -> None:
         for fmu in list(self._plants):
             self.discard(fmu)
+        for client in self._inproc.values():
+            client.close()
+        self._inproc.clear()
 
 
 def fly(scenario: Scenario, out: Path, fmu: Path, figures: bool, link: str = BATCH_LINK) -> runtime.RunResult:
     """One lockstep run of `scenario` into `out` on `fmu`, in a task on a worker: in this process (link
-    "inproc"), or against this worker's plant process of `fmu` (link "udp"; replaced after a fault)."""
+    "inproc", on this worker's loaded `fmu`), or against this worker's plant process of `fmu` (link "udp");
+    either is replaced after a fault."""
     if link not in LINKS:
         raise EngineInputError(f"--link: expected one of {', '.join(LINKS)}, found {link!r}")
-    if link == "inproc":
-        return runtime.run_route(scenario, out, mode=LOCKSTEP, fmu=fmu, figures=figures, link=link)
     with borrowed_plants() as plants:
+        if link == "inproc":
+            variables = scenario.plant.variables
+            client = plants.inproc(fmu, variables) if fmu.is_file() else None
+            result = runtime.run_route(scenario, out, mode=LOCKSTEP, fmu=fmu, figures=figures, link=link,
+                                       inproc=client)
+            if result.status in FAULTS:
+                plants.discard_inproc(fmu, variables)
+            return result
         address = plants.address(fmu)
         result = runtime.run_route(scenario, out, mode=LOCKSTEP, plant=address, figures=figures,
                                    key=plants.key(fmu))

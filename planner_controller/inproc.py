@@ -28,7 +28,9 @@ from protocol.messages import Command, Hello, HelloAck, Mode, State
 
 
 class InprocClient:
-    """One FMU instance (loaded here) behind the lockstep interface of PlantClient; close() frees it.
+    """One FMU instance (loaded here) behind the lockstep interface of PlantClient; close() frees it. It serves
+    one session at a time, and any number one after another (each HELLO resets the FMU: fmi2Reset, then the
+    session's parameters and initial state), as a plant process does.
 
     Raises PlantError (a plant_fmu error: no such file, not an FMU, missing variables) when the FMU cannot be
     loaded.
@@ -58,7 +60,7 @@ class InprocClient:
                            dt=hello.dt, pos0=start.pos)
         except InvalidMessage as exc:  # e.g. an FMU that starts at a non-finite position
             raise PlantClosed(f"the FMU's initial state cannot be sent: {exc}") from None
-        self.session, self._dt, self._steps = hello.session, hello.dt, 0
+        self.session, self._dt, self._steps, self._last = hello.session, hello.dt, 0, None
         return ack
 
     def step(self, command: Command) -> State:

@@ -148,22 +148,26 @@ class PlantProcess:
 
 @contextmanager
 def plant_session(scenario: Scenario, mode: str, fmu: Path | None = None, plant: Address | None = None,
-                  key: bytes | None = None,
-                  link: str = "udp") -> Iterator[tuple[PlantClient | InprocClient, HelloAck, Hello]]:
+                  key: bytes | None = None, link: str = "udp",
+                  inproc: InprocClient | None = None) -> Iterator[tuple[PlantClient | InprocClient, HelloAck, Hello]]:
     """A plant (started here unless `plant` is given), a client and an open session; closed on exit.
 
     key: the link key. A plant started here always gets one (a fresh one unless `key` is given), handed over
     its stdin. A running plant without `key` is an unauthenticated link: a warning on stderr says so.
     link: "udp", the plant process over the wire protocol, or "inproc", the FMU stepped in this process
     (planner_controller/inproc.py; lockstep only, no `plant`, no key: nothing goes over a wire).
+    inproc: with link "inproc", an FMU already loaded by the caller, reused (its HELLO resets it, as a plant
+    process resets its FMU between sessions) and left open; otherwise one is loaded here and freed on exit.
     """
     if link not in LINKS:
         raise BadInput(f"link: expected one of {', '.join(LINKS)}, found {link!r}")
     if link == "inproc" and plant is not None:
         raise BadInput(f"link inproc steps the FMU in this process: expected no plant address, found {plant}")
+    if inproc is not None and link != "inproc":
+        raise BadInput(f"a loaded in-process FMU is for link inproc: found link {link!r}")
     process = None
-    inproc: InprocClient | None = None
-    if plant is None:
+    owned: InprocClient | None = None  # loaded here, freed on exit
+    if plant is None and inproc is None:
         fmu_path = fmu or scenario.plant.fmu
         if not fmu_path.is_file():
             raise BadInput(f"{fmu_path}: FMU file not found (run `make fmu` to build this repo's FMUs)")
@@ -172,7 +176,7 @@ def plant_session(scenario: Scenario, mode: str, fmu: Path | None = None, plant:
             from plant_fmu.plant import PlantError
 
             try:
-                inproc = InprocClient(fmu_path, scenario.plant.variables)
+                inproc = owned = InprocClient(fmu_path, scenario.plant.variables)
             except PlantError as exc:
                 raise BadInput(str(exc)) from None
         else:
@@ -215,8 +219,8 @@ def plant_session(scenario: Scenario, mode: str, fmu: Path | None = None, plant:
     finally:
         if transport is not None:
             transport.close()
-        if inproc is not None:
-            inproc.close()
+        if owned is not None:
+            owned.close()
         if process is not None:
             process.stop()
 
@@ -468,13 +472,15 @@ class RunObserver(Protocol):
 def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path | None = None,
               plant: Address | None = None, figures: bool = True, key: bytes | None = None,
               observer: RunObserver | None = None, style: FigureStyle | None = None,
-              link: str = "udp", planner: Planner | None = None) -> RunResult:
+              link: str = "udp", planner: Planner | None = None,
+              inproc: InprocClient | None = None) -> RunResult:
     """Fly the scenario's route; returns how it ended. The run folder is written whatever happens.
 
     plant: a running plant to use (otherwise one is started and stopped here); figures: write the figures
     (sweeps skip them), in `style` (default: PNG); key: the link key (see plant_session); observer: told
     when the flight starts and stops; link: "udp" or "inproc" (see plant_session); planner: the route source
-    to fly (anything with `start` besides vehicle.Planner), by default `make_planner(scenario)`.
+    to fly (anything with `start` besides vehicle.Planner), by default `make_planner(scenario)`; inproc: an FMU
+    loaded already, reused over link "inproc" (see plant_session).
     """
     mode = mode or scenario.run.mode
     compiled = scenario.compile_mission()  # a mission's meaning checked (ScenarioError) before any folder
@@ -489,7 +495,7 @@ def run_route(scenario: Scenario, out: Path, mode: str | None = None, fmu: Path 
               v_max=scenario.vehicle.v_max, route=list(scenario.route) if scenario.route else None,
               mission=scenario.mission.formula if scenario.mission else None)
     try:
-        with plant_session(scenario, mode, fmu, plant, key, link) as (client, ack, hello):
+        with plant_session(scenario, mode, fmu, plant, key, link, inproc) as (client, ack, hello):
             wire = client if isinstance(client, PlantClient) else None
             offset = frame_offset(ack.variables, hello.pos0, ack.pos0)
             dump_json(folder / SESSION_FILE, {
