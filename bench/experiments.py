@@ -1,18 +1,30 @@
-"""`experiments --quick` (and, with --full, the full `experiments`) over each batch link, side by side.
+"""`experiments --quick` (and, with --full, the full `experiments`): wall and CPU time beside the issue's baselines
+and beside the old scheduling, measured in the same rounds.
 
-Each figure is a whole command, `python -m planner_controller experiments [--quick] --link LINK`, from process start
-to exit, into a fresh folder: the udp link (a plant process per FMU and worker, what every run flew over before the
-in-process default) is the baseline, measured in the same rounds, the links taking turns. Printed: the median wall
-time of each link, its CPU time (the command's processes, workers and plant processes included: on a loaded machine
-the steadier figure), the E1-E6 and E7 parts of the wall time (results.json), and the ratios udp / inproc; the
-target is half the udp wall time. The full run takes minutes per link (it tunes the gains and flies hundreds of
-runs), so `make bench` runs the quick one only: `python -m bench.experiments --full` adds the full one.
+Each figure is a whole command, `python -m planner_controller experiments [--quick] ...`, from process start to
+exit, into a fresh folder. The variants take turns within each round:
+
+- "default": the command as shipped (every experiment's runs in one pool, the figures drawn by the workers, no
+  PNGs of the runs' own);
+- "old scheduling": `--schedule phased --run-figures`, the scheduling before issue 15 (E7 on its own after
+  E1-E6, the report's figures drawn by the main process at the end, the runs behind the thesis's figures
+  writing their own PNGs), the same-run baseline;
+- with --udp, "udp link": the default over `--link udp` (a plant process per FMU and worker).
+
+Printed: the median wall time of each variant, its CPU time (the command's processes, workers, tuning and plant
+processes included: on a loaded machine the steadier figure), the E1-E6 and E7 parts (results.json: each from
+the command's start, or its phase's, to its last run), the load average before and after, and the ratios. The
+target is half the issue's baseline wall time: 15 s for --quick, 220 s for the full run (whose baseline had no
+E7: 381 runs then, about 1,100 now, so the E1-E6 part is set beside it as well). A full run takes many minutes
+per variant on a loaded 2-core machine, so `make bench` runs the quick one only; `--full` adds the full one,
+`--full-variants default` flies the full run with the default only.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -21,10 +33,15 @@ import tempfile
 import time
 from pathlib import Path
 
-from planner_controller.engine import LINKS
 from planner_controller.scenario import REPO_ROOT
 
-TARGET_RATIO = 2.0  # udp / inproc wall time: half the time
+BASELINE_S = {"quick": 15.0, "full": 220.0}  # s, the issue's wall times (issue 15, "Benchmark")
+TARGET_RATIO = 2.0  # baseline / ours: half the time
+VARIANTS = {
+    "default": [],
+    "old scheduling": ["--schedule", "phased", "--run-figures"],
+    "udp link": ["--link", "udp"],
+}
 
 
 def cpu_of_children() -> float:
@@ -33,10 +50,10 @@ def cpu_of_children() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def experiments_wall(link: str, quick: bool, out: Path) -> dict[str, float]:
-    """Wall time and CPU time (s, the command's processes: workers and plants included) of one experiments
-    command over `link`, and the wall time of its E1-E6 and E7 parts."""
-    command = [sys.executable, "-m", "planner_controller", "experiments", "--link", link, "--out", str(out),
+def experiments_time(variant: str, quick: bool, out: Path) -> dict[str, float]:
+    """Wall time and CPU time (s, the command's processes) of one experiments command, and the wall time of its
+    E1-E6 and E7 parts."""
+    command = [sys.executable, "-m", "planner_controller", "experiments", *VARIANTS[variant], "--out", str(out),
                *(["--quick"] if quick else [])]
     cpu = cpu_of_children()
     started = time.monotonic()
@@ -44,44 +61,68 @@ def experiments_wall(link: str, quick: bool, out: Path) -> dict[str, float]:
     wall = time.monotonic() - started
     cpu = cpu_of_children() - cpu
     if done.returncode not in (0, 1):  # 1: some run did not complete, which is a result, not a failure
-        raise RuntimeError(f"experiments --link {link} exited {done.returncode}: {done.stderr.strip()[-300:]}")
+        raise RuntimeError(f"experiments ({variant}) exited {done.returncode}: {done.stderr.strip()[-300:]}")
     results = json.loads((out / "results.json").read_text())
     return {"wall_s": wall, "cpu_s": cpu, "e1_e6_s": results["wall_time_s"], "e7_s": results["E7"]["wall_time_s"],
             "runs": results["run_count"] + results["E7"]["run_count"]}
 
 
-def compare(quick: bool, rounds: int) -> dict[str, dict[str, float]]:
-    """Median figures per link over `rounds` rounds, the links taking turns within each round."""
-    found: dict[str, list[dict[str, float]]] = {link: [] for link in LINKS}
+def compare(quick: bool, rounds: int, variants: list[str]) -> dict[str, dict[str, float]]:
+    """Median figures per variant over `rounds` rounds, the variants taking turns within each round."""
+    found: dict[str, list[dict[str, float]]] = {v: [] for v in variants}
     with tempfile.TemporaryDirectory() as tmp:
         for n in range(rounds):
-            for link in (LINKS if n % 2 == 0 else LINKS[::-1]):
-                found[link].append(experiments_wall(link, quick, Path(tmp) / f"{link}-{n}"))
-    return {link: {key: statistics.median(r[key] for r in runs) for key in runs[0]} for link, runs in found.items()}
+            for variant in (variants if n % 2 == 0 else variants[::-1]):
+                found[variant].append(experiments_time(variant, quick, Path(tmp) / f"{variant[:3]}-{n}"))
+    return {v: {key: statistics.median(r[key] for r in runs) for key in runs[0]} for v, runs in found.items()}
 
 
-def show(name: str, figures: dict[str, dict[str, float]], rounds: int) -> None:
-    udp, inproc = figures["udp"], figures["inproc"]
-    ratio = udp["wall_s"] / inproc["wall_s"]
+def load() -> str:
+    return "load average " + ", ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+def verdict(baseline: float, ours: float) -> str:
+    ratio = baseline / ours
+    return f"{ratio:.2f}x, target >= {TARGET_RATIO:.1f}x: {'met' if ratio >= TARGET_RATIO else 'missed'}"
+
+
+def show(name: str, figures: dict[str, dict[str, float]], rounds: int, loads: tuple[str, str]) -> None:
+    ours = figures["default"]
+    baseline = BASELINE_S[name]
     print(f"experiments{' --quick' if name == 'quick' else ''}, 2 workers, whole command, median of {rounds} "
-          f"round(s) (a shared machine: noisy):")
-    for link, f in (("udp (baseline: a plant process per FMU and worker)", udp), ("inproc (the default)", inproc)):
-        print(f"  {link:<52} {f['wall_s']:7.1f} s wall, {f['cpu_s']:7.1f} s CPU   (E1-E6 {f['e1_e6_s']:.1f} s, "
+          f"round(s) ({loads[0]} before, {loads[1]} after, on 2 cores: a shared machine, noisy):")
+    for variant, f in figures.items():
+        print(f"  {variant:<16} {f['wall_s']:7.1f} s wall, {f['cpu_s']:7.1f} s CPU   (E1-E6 {f['e1_e6_s']:.1f} s, "
               f"E7 {f['e7_s']:.1f} s, {f['runs']:.0f} runs)")
-    print(f"  udp / inproc: wall {ratio:.2f}x, CPU {udp['cpu_s'] / inproc['cpu_s']:.2f}x   target >= "
-          f"{TARGET_RATIO:.1f}x on wall time (half the time): {'met' if ratio >= TARGET_RATIO else 'not met'}")
+    print(f"  the issue's baseline {baseline:.0f} s / default {ours['wall_s']:.1f} s wall: "
+          f"{verdict(baseline, ours['wall_s'])}")
+    if name == "full":
+        print(f"    (that baseline had no E7; E1-E6's part, {ours['e1_e6_s']:.1f} s from the start to its last run: "
+              f"{verdict(baseline, ours['e1_e6_s'])})")
+    for variant, f in figures.items():
+        if variant != "default":
+            print(f"  {variant} / default (same rounds): wall {f['wall_s'] / ours['wall_s']:.2f}x, "
+                  f"CPU {f['cpu_s'] / ours['cpu_s']:.2f}x")
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
     p = argparse.ArgumentParser(prog="python -m bench.experiments", description=__doc__.splitlines()[0])
-    p.add_argument("--full", action="store_true", help="also the full experiments (minutes per link)")
-    p.add_argument("--rounds", type=int, default=1, help="rounds per link (1)")
+    p.add_argument("--full", action="store_true", help="also the full experiments (many minutes per variant)")
+    p.add_argument("--full-variants", default="default,old scheduling",
+                   help="the variants of the full run, comma-separated (default,old scheduling)")
+    p.add_argument("--udp", action="store_true", help="the udp link as a variant too")
+    p.add_argument("--rounds", type=int, default=1, help="rounds per variant (1)")
     args = p.parse_args(argv)
+    quick_variants = ["default", "old scheduling", *(["udp link"] if args.udp else [])]
+    full_variants = [v.strip() for v in args.full_variants.split(",") if v.strip()]
+    if "default" not in full_variants or any(v not in VARIANTS for v in full_variants):
+        p.error(f"--full-variants: expected 'default' and any of {', '.join(VARIANTS)}, found {args.full_variants!r}")
     out: dict[str, float] = {}
     for name in ("quick", "full") if args.full else ("quick",):
-        figures = compare(name == "quick", args.rounds)
-        show(name, figures, args.rounds)
-        out.update({f"{name}_{link}_s": f["wall_s"] for link, f in figures.items()})
+        before = load()
+        figures = compare(name == "quick", args.rounds, quick_variants if name == "quick" else full_variants)
+        show(name, figures, args.rounds, (before, load()))
+        out.update({f"{name}_{v.replace(' ', '_')}_s": f["wall_s"] for v, f in figures.items()})
     return out
 
 

@@ -84,6 +84,13 @@ def parser() -> argparse.ArgumentParser:
     experiments.add_argument("--link", choices=["inproc", "udp"], default="inproc",
                              help="inproc: each worker steps the FMU in its own process (default); udp: a plant "
                                   "process per FMU and worker")
+    experiments.add_argument("--schedule", choices=["pooled", "phased"], default="pooled",
+                             help="pooled: every experiment's runs in one pool, the figures drawn by the workers "
+                                  "(default); phased: E7 after E1-E6, the figures drawn at the end (the scheduling "
+                                  "before, to measure against)")
+    experiments.add_argument("--run-figures", action="store_true",
+                             help="the runs behind the thesis's figures (E1's figure speeds, E3-E5) write their own "
+                                  "PNGs too (the report draws its figures either way)")
     sub.add_parser("limits", help="the ranges of the scenario's numbers and the caps on a mission's automata")
     export = sub.add_parser("export", help="a run folder's trace and message log as CSV files, beside them")
     export.add_argument("run_dir", type=Path, help="the run folder (runs/<scenario>-<stamp>)")

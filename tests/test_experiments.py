@@ -46,11 +46,6 @@ def quick(tmp_path_factory, fmu_paths):
     return result, stream.getvalue()
 
 
-def flown_e1_e6(progress: str) -> int:
-    """The runs E1-E6's bar says it flew."""
-    return int(re.findall(r"experiments:[^\r\n]*?(\d+) flown, \d+ not needed", progress)[-1])
-
-
 def numbers(node, path: str = ""):
     """Every number (and boolean, and null) of results.json with its path, but those of the wall clock."""
     if isinstance(node, dict):
@@ -116,15 +111,18 @@ def test_report_exists_with_every_section_and_figure(quick):
     for name in figures:
         assert (result.folder / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
         assert f"]({name})" in text, name
-    for desc, count in (("experiments", result.results["run_count"]), ("E7", result.results["E7"]["run_count"])):
-        bars = re.findall(rf"{desc}: +\d+%\|[^|\r\n]*\| *(\d+)/(\d+) \[", progress)
-        counts = [(int(n), int(total)) for n, total in bars]
-        assert counts and len({total for _, total in counts}) == 1, desc  # the total never moved
-        assert counts[-1][0] == counts[-1][1], desc
-        flown, skipped = (int(x) for x in re.findall(rf"{desc}:[^\r\n]*?(\d+) flown, (\d+) not needed", progress)[-1])
-        assert flown + skipped == counts[-1][1], desc
-        assert flown >= count > 0, desc  # E7 flies a run again when its plant faulted: once more, one run
-    assert flown_e1_e6(progress) == result.results["run_count"]  # sweeps stopped early: higher speeds not needed
+    bars = re.findall(r"experiments: +\d+%\|[^|\r\n]*\| *(\d+)/(\d+) \[", progress)  # one pool, one bar
+    counts = [(int(n), int(total)) for n, total in bars]
+    assert counts and len({total for _, total in counts}) == 1  # the total never moved
+    assert counts[-1][0] == counts[-1][1]
+    flown, skipped = (int(x) for x in re.findall(r"experiments:[^\r\n]*?(\d+) flown, (\d+) not needed", progress)[-1])
+    assert flown + skipped == counts[-1][1]
+    assert skipped > 0  # sweeps stopped early: higher speeds not needed
+    e7 = result.results["E7"]
+    shared = e7["e4"]["folder"].startswith("e4/")  # E7's E4 at alpha 0.185 is E4's own run: flown once
+    assert shared
+    # E7 flies a run again when its plant faulted: once more, one run
+    assert flown >= result.results["run_count"] + e7["run_count"] - shared > 0
 
 
 def test_the_runs_and_the_report_s_numbers_are_those_of_the_reference(quick):

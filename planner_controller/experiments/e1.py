@@ -32,6 +32,7 @@ if TYPE_CHECKING:
 
 NAME = "E1"
 PHASE = 1
+DRAW_COST_S = 3.0  # s of CPU its figures take (measured), so that the costlier are drawn first
 KINDS = THESIS_LAWS  # the laws E1 compares
 THESIS_MAX_SAFE = {ASR: 1.4, PD: 0.9}  # m/s, thesis section 6.2
 THESIS_E1_SPEEDS = {ASR: (0.4, 0.8, 1.2, 1.4), PD: (0.4, 0.6, 0.8, 0.9)}  # m/s, figures 16-19 and 25-28

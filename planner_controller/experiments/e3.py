@@ -20,6 +20,7 @@ if TYPE_CHECKING:
 
 NAME = "E3"
 PHASE = 1
+DRAW_COST_S = 3.0  # s of CPU its figures take (measured), so that the costlier are drawn first
 E3_SPEED = 0.8  # m/s, figures 35 and 36
 
 

@@ -30,6 +30,7 @@ if TYPE_CHECKING:
 
 NAME = "E4"
 PHASE = 1
+DRAW_COST_S = 6.0  # s of CPU its figures take (measured), so that the costlier are drawn first
 THESIS_STEADY_ERROR = 0.15  # m, section 6.3 ("the error tends to be stabilized at about 0.15")
 
 

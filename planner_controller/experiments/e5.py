@@ -16,6 +16,7 @@ if TYPE_CHECKING:
 
 NAME = "E5"
 PHASE = 1
+DRAW_COST_S = 2.5  # s of CPU its figures take (measured), so that the costlier are drawn first
 
 
 @dataclass(frozen=True)

@@ -19,8 +19,9 @@ one (never more than 5 cm outside: the thesis judged by eye from its plots, wher
 line's width). The verdicts at the top of the report come from these results (`verdicts`).
 
 The runs are `batch.Job`s (one scenario file per plant condition, written into the experiments folder) fed to
-the engine (batch.Runner), after E1-E6, so their wall time is measured on its own. E7 also flies E4's mission
-again at the thesis-implied alpha.
+the engine (batch.Runner) in the same pool as E1-E6's (or after them with `--schedule phased`); E7 is
+collected after E1-E6. E7 also takes E4's mission at the thesis-implied alpha: the same run as E4's when E4
+flies that alpha, which is then flown once for both.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ if TYPE_CHECKING:
     from planner_controller.report_figures import Figures
 
 NAME = "E7"
-PHASE = 2  # flown after E1-E6, so that its wall time is its own
+PHASE = 2  # collected after E1-E6 (flown after them with --schedule phased)
 E4_STUDY = "E7 E4"
 
 TOLERANCE_M = report.TOLERANCE_M  # m outside the assigned cells that the tolerant criterion allows
@@ -190,7 +191,8 @@ def sweeps(config: ConditionsConfig) -> list[Sweep]:
 
 
 def e4_job(plan: Plan, alpha: float) -> Job:
-    """E4's mission flown again with the ASR's alpha replaced."""
+    """E4's mission with the ASR's alpha replaced (the same run as E4's when E4 flies that alpha already: the
+    runner flies it once for both)."""
     job = plan.mission_job(SURVEILLANCE, "e7")
     return dataclasses.replace(job, name=f"{job.name}-a{alpha:g}",
                                controller=job.controller.changed(ASR, alpha=alpha))
@@ -327,7 +329,7 @@ class E7:
     pairs: tuple[Pair, ...]
     closest: Mapping[str, Closest | None]  # criterion -> the closest pair
     e4: E4Again | None
-    wall_time_s: float  # s
+    wall_time_s: float  # s, from the start of its pool (the command's, unless --schedule phased) to its last run
     run_count: int
 
 
@@ -616,7 +618,7 @@ def render(md: report.Markdown, r: Any) -> None:
     e4 = e7.e4
     if e4 and e4.steady:
         s = e4.steady
-        md.add(f"**E4 at α = {e4.alpha:g}.** The surveillance mission flown again with α = {e4.alpha:g}: "
+        md.add(f"**E4 at α = {e4.alpha:g}.** The surveillance mission with α = {e4.alpha:g}: "
                f"steady error after turns {report.fmt(s.median_m)} m at |v| = "
                f"{report.fmt(s.median_speed)} m/s (the interface's own lag there: "
                f"{report.fmt(s.predicted_lag_m)} m), against the thesis's about "

@@ -68,11 +68,13 @@ QUICK = ExperimentConfig(quick=True, grid=(0.9, 1.5), routes=ALL_ROUTES[:2], e2_
 class Plan:
     """Builds the jobs of every experiment, and knows their scenarios."""
 
-    def __init__(self, folder: Path, config: ExperimentConfig, fmus: Mapping[str, Path], link: str = BATCH_LINK):
+    def __init__(self, folder: Path, config: ExperimentConfig, fmus: Mapping[str, Path], link: str = BATCH_LINK,
+                 run_figures: bool = False):
         self.folder = folder
         self.config = config
         self.fmus = fmus
         self.link = link  # engine.LINKS: how every job reaches its plant
+        self.run_figures = run_figures  # the runs that show a figure of the thesis write their own PNGs too
         self._loaded: dict[Path, Scenario] = {}
 
     def scenario(self, path: Path) -> Scenario:
@@ -84,22 +86,24 @@ class Plan:
     def route_job(self, path: Path, v_max: float, controller: ControllerSpec, out: str, tag: str = "",
                   fmu: str = "quadrotor", figures: bool = False) -> Job:
         """A fixed route at v_max, with a time limit of its expected flight time plus MARGIN_S. Its name gives
-        the interface's time scale k, which the E6 sweeps vary (the section's k, whatever the kind)."""
+        the interface's time scale k, which the E6 sweeps vary (the section's k, whatever the kind); `figures`:
+        the run writes its own PNGs, if the plan's `run_figures` says so."""
         s = self.scenario(path)
         flight = len(s.route) * s.environment.cell_size / (DEFAULT_GAINS.exit_ratio * v_max)
         name = f"{s.name}-{controller.kind}{tag}-v{v_max:g}-k{controller.params['k']:g}"
         return Job(path, name, self.folder / out, self.fmus[fmu], v_max, controller,
-                   round(flight + MARGIN_S, 3), figures, flight, self.link)
+                   round(flight + MARGIN_S, 3), figures and self.run_figures, flight, self.link)
 
     def mission_job(self, path: Path, out: str, kind: str | None = None, v_max: float | None = None) -> Job:
-        """A scenario flown as its file says, except for the controller kind, v_max and the quick cap."""
+        """A scenario flown as its file says, except for the controller kind, v_max and the quick cap; it writes
+        its own PNGs if the plan's `run_figures` says so."""
         s = self.scenario(path)
         controller = s.controller.changed(kind)
         speed = v_max or s.vehicle.v_max
         cap = self.config.mission_duration
         duration = s.run.duration if cap is None else min(cap, s.run.duration)
         return Job(path, f"{s.name}-{controller.kind}-v{speed:g}", self.folder / out, self.fmus["quadrotor"],
-                   speed, controller, duration, True, duration, self.link)
+                   speed, controller, duration, self.run_figures, duration, self.link)
 
     def asr(self, path: Path, **changes: Any) -> ControllerSpec:
         """The scenario's controller section as the ASR interface, with `changes` (e.g. k)."""
@@ -107,7 +111,8 @@ class Plan:
 
     def sweep(self, controller: ControllerSpec, out: str, tag: str = "",
               figures: Iterable[float] = ()) -> list[Job]:
-        """The comparison route at every grid speed; the runs at `figures` speeds write their own PNGs."""
+        """The comparison route at every grid speed; the runs at `figures` speeds write their own PNGs (with the
+        plan's `run_figures`)."""
         shown = set(figures)
         return [self.route_job(COMPARISON, v, controller, out, tag, figures=v in shown)
                 for v in self.config.grid]

@@ -1,10 +1,11 @@
 """The experiments' results: the registry of experiment modules, `Results` (what results.json holds, typed),
 and report.md rendered from them.
 
-An experiment is one module of this package with NAME ("E8"), PHASE (1: flown with E1-E6; 2: after them, on
-its own), a frozen record class named NAME, and the functions studies(plan), collect(collected),
-summary(results), render(md, results), findings(results) and draw(figures, results). Adding one: its module,
-and its line in EXPERIMENTS.
+An experiment is one module of this package with NAME ("E8"), PHASE (1: collected with E1-E6; 2: after them;
+flown in one pool either way unless `--schedule phased`), optionally DRAW_COST_S (the CPU seconds its figures
+take, so the costlier are drawn first), a frozen record class named NAME, and the functions studies(plan),
+collect(collected), summary(results), render(md, results), findings(results) and draw(figures, results).
+Adding one: its module, and its line in EXPERIMENTS.
 """
 
 from __future__ import annotations
@@ -49,7 +50,7 @@ class Results:
     quick: bool
     workers: int
     link: str  # engine.LINKS: how the runs reached their plants
-    wall_time_s: float  # s, E1-E6's runs and the tuning they need
+    wall_time_s: float  # s, from the command's start to E1-E6's last run (with the tuning they need)
     config: ExperimentConfig
     fmus: Mapping[str, str]  # model name -> its FMU, relative to the repository
     run_count: int  # E1-E6's runs flown
