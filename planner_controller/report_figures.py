@@ -64,6 +64,7 @@ def world_3d(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
             filled[c], colors[c] = True, GLOBAL_REQUEST + "a0"
     for req, color in _local_colors(env).items():
         filled[req.cell], colors[req.cell] = True, color + "a0"
+    ax.set_autoscale_on(False)  # the limits are set below: voxels would rescale the axes once per voxel
     ax.voxels(*(np.indices(np.array(shape) + 1) * h), filled, facecolors=colors, edgecolor="#40404020",
               linewidth=0.2)
     for region in env.fine_regions:
