@@ -95,3 +95,23 @@ def test_the_batch_functions_refuse_an_unknown_link(tmp_path):
     with pytest.raises(ValueError, match="--link: expected one of udp, inproc, found 'tcp'"):
         sweep.run_sweep(L_TURN, [sweep.parse_setting("vehicle.v_max=1")], tmp_path / "s", link="tcp")
     assert not (tmp_path / "e").exists() and not (tmp_path / "s").exists()
+
+
+def test_a_worker_s_reused_fmu_flies_each_run_as_a_fresh_one(one_worker, fmu_paths, tmp_path):
+    """In process a worker loads an FMU once and its later runs reuse it (each HELLO resets it): a run after one
+    in wind with a command delay flies the trace of the same run on an FMU loaded for it alone."""
+    from planner_controller import runtime
+    from plant_fmu.configurations import MODERATE_WIND
+
+    fmu = fmu_paths["quadrotor"]
+    plain = load(L_TURN)
+    plain = dataclasses.replace(plain, run=dataclasses.replace(plain.run, duration=DURATION_S))
+    windy = dataclasses.replace(plain, plant=dataclasses.replace(
+        plain.plant, parameters={**MODERATE_WIND, "command_delay": 0.2}))
+    before = one_worker.submit(engine.fly, windy, tmp_path / "windy", fmu, False, "inproc", key="reuse-windy").result()
+    after = one_worker.submit(engine.fly, plain, tmp_path / "after", fmu, False, "inproc", key="reuse-plain").result()
+    fresh = runtime.run_route(plain, tmp_path / "fresh", mode="lockstep", fmu=fmu, figures=False, link="inproc")
+    assert before.fault is None and after.fault is None and fresh.fault is None
+    assert read_trace(before.folder)["r_x"].tobytes() != read_trace(fresh.folder)["r_x"].tobytes()  # the wind shows
+    for column, values in read_trace(fresh.folder).items():
+        assert values.tobytes() == read_trace(after.folder)[column].tobytes(), column

@@ -454,6 +454,12 @@ def test_a_non_empty_out_folder_is_refused_with_exit_code_2(tmp_path, capsys):
     assert len(err) == 1 and "--out" in err[0] and str(tmp_path) in err[0]
 
 
+def test_an_unknown_schedule_is_refused_before_any_folder(tmp_path):
+    with pytest.raises(ValueError, match="--schedule: expected one of pooled, phased, found 'serial'"):
+        experiments.run_experiments(tmp_path / "e", experiments.QUICK, schedule="serial")
+    assert not (tmp_path / "e").exists()
+
+
 def test_a_gains_file_loads_through_the_scenario_loader_and_a_scenario_is_not_one(tmp_path):
     gains = tmp_path / "gains.toml"
     gains.write_text("[controller]\nalpha = 0.5\nk = 2.5\n")
