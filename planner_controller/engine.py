@@ -47,6 +47,12 @@ PLUGIN_NAME = "planner_controller-plants"
 MAX_LOCAL_WORKERS = 256  # processes of a local cluster, each with its plants: more would exhaust the machine
 CONNECT_TIMEOUT_S = 10.0  # s to reach a scheduler given with --scheduler
 FAULTS = (ExitStatus.PLANT_LOST, ExitStatus.PLANT_ERROR)  # the plant of such a run is replaced
+# A local cluster's housekeeping, which costs CPU for every second it runs, idle or not: each worker's
+# statistical profiler (a stack sample every 10 ms, for a dashboard we do not start), the event loops' 20 ms
+# tick watch and the 0.5 s resource monitor. Off or slowed: an idle 2-worker cluster's processes went from
+# about 0.11 to 0.03 CPU seconds per second on this 2-core machine, on a run's whole wall time.
+QUIET = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
+         "distributed.admin.system-monitor.interval": "5s"}
 LINKS = runtime.LINKS  # how a batch run reaches its plant: a worker's plant process, or in the worker's process
 BATCH_LINK = "inproc"  # the link of `experiments` and `sweep` unless told otherwise (`run` keeps UDP)
 
@@ -233,12 +239,12 @@ class Engine:
             # `python -m bench.sweep`). No dashboard; the scheduler's other HTTP routes (health, metrics)
             # on a free port of 127.0.0.1.
             method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-            with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+            with dask.config.set({"distributed.worker.multiprocessing-method": method, **QUIET}):
                 self.cluster = LocalCluster(
                     n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                     dashboard_address=None, silence_logs=logging.ERROR,
                     scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
-            self.client = Client(self.cluster)
+                self.client = Client(self.cluster)
         self.client.register_plugin(Plants(ignore_sigint=self.cluster is not None), name=PLUGIN_NAME)
 
     @property
