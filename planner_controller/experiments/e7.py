@@ -618,7 +618,7 @@ def render(md: report.Markdown, r: Any) -> None:
     e4 = e7.e4
     if e4 and e4.steady:
         s = e4.steady
-        md.add(f"**E4 at α = {e4.alpha:g}.** The surveillance mission with α = {e4.alpha:g}: "
+        md.add(f"**E4 at α = {e4.alpha:g}.** The surveillance mission flown again with α = {e4.alpha:g}: "
                f"steady error after turns {report.fmt(s.median_m)} m at |v| = "
                f"{report.fmt(s.median_speed)} m/s (the interface's own lag there: "
                f"{report.fmt(s.predicted_lag_m)} m), against the thesis's about "
