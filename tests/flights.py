@@ -235,6 +235,31 @@ def _word_problem(outcome: Outcome, word: list[str]) -> str | None:
     return None
 
 
+def trace_fingerprint(folder: Path) -> dict[str, list[float]]:
+    """Per trace column: its length, sum, sum of |x|, first and last value. Two runs whose traces agree to the
+    last bits have fingerprints within `FINGERPRINT_RTOL` of each other: a platform's libm or numpy SIMD
+    kernels may round a transcendental function's last bit differently (a sha256 of the numbers then differs
+    between CPUs), while any change of behaviour moves these sums far more."""
+    trace = read_trace(folder)
+    out = {}
+    for name, column in trace.items():
+        x = np.asarray(column, dtype=np.float64)
+        out[name] = [float(len(x)), math.fsum(x), math.fsum(np.abs(x)), float(x[0]), float(x[-1])] if len(x) else []
+    return out
+
+
+FINGERPRINT_RTOL = 1e-9  # relative; with an absolute floor of the same size for sums near zero
+
+
+def same_fingerprint(found: dict[str, list[float]], expected: dict[str, list[float]]) -> bool:
+    """Whether two trace fingerprints agree (same columns, every figure within FINGERPRINT_RTOL)."""
+    def close(a: list[float], b: list[float]) -> bool:
+        return len(a) == len(b) and all(math.isclose(x, y, rel_tol=FINGERPRINT_RTOL, abs_tol=FINGERPRINT_RTOL)
+                                        for x, y in zip(a, b, strict=True))
+
+    return found.keys() == expected.keys() and all(close(found[k], expected[k]) for k in expected)
+
+
 def trace_sha256(folder: Path) -> str:
     """The sha256 of a run's trace as the text trace.csv was before the trace became Parquet (csv.writer's rows
     of repr(float) of every column): the numbers only, not the file's metadata (a run's name), and the digest

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import re
 from pathlib import Path
 
@@ -21,7 +22,7 @@ from planner_controller.experiments.e4 import E4
 from planner_controller.experiments.e5 import E5
 from planner_controller.laws import AsrLaw
 from planner_controller.scenario import ControllerSpec, ScenarioError, load, load_gains
-from tests.flights import trace_sha256
+from tests.flights import same_fingerprint, trace_fingerprint
 
 REFERENCE = Path(__file__).parent / "data" / "experiments_quick_reference.json"
 STAMP = re.compile(r"-\d{8}T\d{6}Z(-\d+)?$")  # a run folder's UTC stamp
@@ -68,7 +69,7 @@ def digest(folder: Path) -> dict:
         if metrics["status"] in FAULTS:  # a plant starved on a loaded machine: E7 flies the run again
             continue
         entry = {k: v for k, v in metrics.items() if not any(c in k for c in CLOCK)}
-        entry["trace_sha256"] = trace_sha256(path.parent)
+        entry["trace"] = trace_fingerprint(path.parent)
         runs[f"{path.parent.parent.name}/{STAMP.sub('', path.parent.name)}"] = entry
     return {"runs": runs, "results": dict(numbers(json.loads((folder / "results.json").read_text())))}
 
@@ -138,7 +139,9 @@ def test_the_runs_and_the_report_s_numbers_are_those_of_the_reference(quick):
                             if not k.startswith(("E3", "E4", "E5", "E7.e4", "E7.E4", "run_count"))}
     assert reference["runs"].keys() <= found["runs"].keys()
     for name, expected in reference["runs"].items():  # metrics added to metrics.json since are not checked
+        trace = expected.pop("trace")
         assert {key: found["runs"][name].get(key) for key in expected} == expected, name
+        assert same_fingerprint(found["runs"][name]["trace"], trace), name
     for path, expected in reference["results"].items():
         assert found["results"].get(path) == expected, path
 
@@ -680,3 +683,13 @@ def test_the_committed_report_is_what_the_code_renders_from_the_committed_result
     assert results.render(loaded, links=False) == text
     shown = set(re.findall(r"\]\((figures/[^)]+)\)", text))
     assert shown and all((docs / f).is_file() for f in shown)
+
+
+def test_a_trace_fingerprint_tells_a_change_of_behaviour_from_a_last_bit():
+    base = {"t": [3.0, 0.015, 0.015, 0.0, 0.01], "r_x": [3.0, 1.25, 1.25, 0.5, 0.25]}
+    last_bit = {**base, "r_x": [3.0, math.nextafter(1.25, 2.0), 1.25, 0.5, 0.25]}
+    moved = {**base, "r_x": [3.0, 1.25 + 1e-6, 1.25, 0.5, 0.25]}
+    shorter = {**base, "t": [2.0, 0.005, 0.005, 0.0, 0.005]}
+    assert same_fingerprint(last_bit, base)
+    assert not same_fingerprint(moved, base) and not same_fingerprint(shorter, base)
+    assert not same_fingerprint({"t": base["t"]}, base)
