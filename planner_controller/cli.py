@@ -1,6 +1,6 @@
 """Command line: `python -m planner_controller run|replay|tune ...`.
 
-Exit codes: 0 the run completed; 1 it ended without completing (time limit, collision); 2 bad input (a
+Exit codes (exits.py): 0 the run completed; 1 it ended without completing (time limit, collision); 2 bad input (a
 scenario, an FMU, an argument); 3 a fault (the plant was lost or failed); 130 interrupted (Ctrl-C, SIGINT;
 the run folder is kept, its metrics.json says "interrupted"). Every error a user can cause is one line on
 stderr.
@@ -18,14 +18,13 @@ from typing import TYPE_CHECKING
 import planner_controller
 from planner_controller import plant_spawn
 from planner_controller.bounded import CapExceeded
+from planner_controller.exits import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK, exit_code
 from planner_controller.figure_style import DEFAULT_DPI, FORMATS, FigureStyle
 from plant_fmu.contract import CONTRACT_NAMES, describe_names, parse_map
 
 if TYPE_CHECKING:
     from planner_controller.scenario import Scenario
 
-EXIT_OK, EXIT_INCOMPLETE, EXIT_BAD_INPUT, EXIT_FAULT = 0, 1, 2, 3
-EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a command Ctrl-C stopped
 MAP_HELP = (f"bind a contract name to an FMU variable of another name, over the scenario's [plant.variables] "
             f"(repeatable). Mappable: the {len(CONTRACT_NAMES)} contract names, {describe_names()}; every other FMU "
             "parameter is set by its own name. `python -m plant_fmu inspect FMU` proposes a map")
@@ -169,7 +168,7 @@ def duration_source(scenario: Scenario) -> str:
 
 def explanation(scenario: Scenario, result, metrics: dict) -> list[str]:
     """The summary lines that say why a run ended as it did, each problem with a one-line hint."""
-    from planner_controller.controller import ExitStatus
+    from planner_controller.exits import ExitStatus
 
     lines = []
     duration = f"{scenario.run.duration:g} s ({duration_source(scenario)})"
@@ -206,7 +205,7 @@ def command(args: argparse.Namespace) -> int:
     """The parsed command, run; its exit code."""
     # imported after the spare plant is on its way: numpy and the rest are most of this process's start-up
     from planner_controller import api
-    from planner_controller.controller import ExitStatus
+    from planner_controller.exits import ExitStatus
     from planner_controller.scenario import ScenarioError, load
     from protocol.auth import KeyFileError, load_key
 
@@ -243,16 +242,9 @@ def command(args: argparse.Namespace) -> int:
                 print(f"planner_controller: {exc}", file=sys.stderr)
                 return EXIT_BAD_INPUT
             print("\n".join([summary(result, result.metrics), *explanation(scenario, result, result.metrics)]))
-            if result.status is ExitStatus.BAD_INPUT:
+            if result.fault or result.status in (ExitStatus.BAD_INPUT, ExitStatus.INTERRUPTED):
                 print(f"planner_controller: {result.fault}", file=sys.stderr)
-                return EXIT_BAD_INPUT
-            if result.status is ExitStatus.INTERRUPTED:
-                print(f"planner_controller: {result.fault}", file=sys.stderr)
-                return EXIT_INTERRUPTED
-            if result.fault:
-                print(f"planner_controller: {result.fault}", file=sys.stderr)
-                return EXIT_FAULT
-            return EXIT_OK if result.status.completed else EXIT_INCOMPLETE
+            return exit_code(result.status, result.fault)
         if args.command == "tune":
             from planner_controller import tune_report
 

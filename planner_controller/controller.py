@@ -38,12 +38,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from enum import Enum
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+# ExitStatus lives in exits.py; re-exported here until the tree move rewrites the importers and drops it
+from planner_controller.exits import ExitStatus as ExitStatus  # noqa: F401
 from planner_controller.interface import AccelerationLaw
 from planner_controller.kinematic import KinematicModel
 from planner_controller.vector_field import Cell, CellField, Route, Vec3, cell_center, cell_of
@@ -51,27 +52,6 @@ from planner_controller.vector_field import Cell, CellField, Route, Vec3, cell_c
 WAIT_LIMIT_S = 5.0  # s, longest z holds a route cell for the vehicle (module docstring)
 
 FloatArray = NDArray[np.float64]
-
-
-class ExitStatus(Enum):
-    """Why a run stopped; checked first in every iteration of the loop."""
-
-    RUNNING = "running"
-    GOAL = "goal"  # the route's last cell reached and held
-    HELD_SAFE = "held_safe"  # a mission with only a safety obligation left held until the duration ended
-    TIMEOUT = "timeout"  # the scenario's duration elapsed first
-    COLLISION = "collision"  # the vehicle entered an obstacle cell or left the grid
-    NAN_VALUE = "nan_value"  # the plant returned a non-finite state
-    PLANT_LOST = "plant_lost"  # the plant stopped answering
-    PLANT_ERROR = "plant_error"  # the plant ended the session or failed
-    PLANNER_ERROR = "planner_error"  # the planner raised: the run stopped on the next tick
-    INTERRUPTED = "interrupted"  # the user stopped the run
-    BAD_INPUT = "bad_input"  # the plant, its FMU or the run's parameters were refused at start
-    INTERNAL_ERROR = "internal_error"  # an exception of ours (a bug) ended the run
-
-    @property
-    def completed(self) -> bool:
-        return self in (ExitStatus.GOAL, ExitStatus.HELD_SAFE)
 
 
 @dataclass(frozen=True)

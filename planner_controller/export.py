@@ -15,6 +15,7 @@ import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+from planner_controller.exits import EXIT_BAD_INPUT, EXIT_OK
 from planner_controller.runlog import MESSAGE_LOG, RunLogError, private_open, read_messages, trace_table
 from protocol.codec import decode
 from protocol.errors import DecodeError
@@ -75,12 +76,12 @@ def export_csv(folder: Path) -> list[Path]:
 def main(folder: Path, csv_format: bool) -> int:
     if not csv_format:
         print("planner_controller export: expected a format (--csv), found none", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     try:
         written = export_csv(folder)
     except (RunLogError, OSError) as exc:
         print(f"planner_controller export: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     for path in written:
         print(path)
-    return 0
+    return EXIT_OK

@@ -22,6 +22,7 @@ import numpy as np
 import pyarrow as pa
 
 from planner_controller import plots
+from planner_controller.exits import EXIT_BAD_INPUT, EXIT_OK
 from planner_controller.runlog import (
     MESSAGE_LOG,
     SESSION_FILE,
@@ -168,12 +169,12 @@ def main(run_dir: Path, fmu: Path | None, maps: list[str] | None = None) -> int:
         names = parse_map(maps or [])
     except ValueError as exc:
         print(f"planner_controller replay: --map: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     try:
         folder, comparison = replay(run_dir, fmu, names)
     except (ReplayError, RunError) as exc:
         print(f"planner_controller replay: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     print(f"replay folder: {folder}")
     print(f"  plant {comparison['model_name']}   commands {comparison['commands']}   "
           f"identical {comparison['identical']}")
@@ -186,4 +187,4 @@ def main(run_dir: Path, fmu: Path | None, maps: list[str] | None = None) -> int:
               f"rms {comparison['rms_position_difference_m']:.6g} m")
     else:
         print("  position difference: n/a (the run recorded no STATE to compare with)")
-    return 0
+    return EXIT_OK

@@ -48,9 +48,8 @@ from typing import Any, TextIO
 from distributed import Future, wait
 
 from planner_controller import bars
-from planner_controller.cli import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK
-from planner_controller.controller import ExitStatus
 from planner_controller.engine import BATCH_LINK, LINKS, LOCKSTEP, Engine, EngineError, EngineInputError, fly
+from planner_controller.exits import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK, ExitStatus
 from planner_controller.figure_style import file_figure
 from planner_controller.runlog import dump_json
 from planner_controller.scenario import REPO_ROOT, Scenario, ScenarioError, _parse, from_data

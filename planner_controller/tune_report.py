@@ -20,7 +20,7 @@ from typing import TextIO
 import numpy as np
 
 from planner_controller import bars
-from planner_controller.cli import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK
+from planner_controller.exits import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK
 from planner_controller.figure_style import file_figure
 from planner_controller.laws import PD_TABLE_1, PdLaw
 from planner_controller.runlog import dump_json, new_run_dir

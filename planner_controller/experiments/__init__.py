@@ -49,6 +49,7 @@ from planner_controller.batch import (
     until_unsafe,
 )
 from planner_controller.engine import BATCH_LINK, LINKS, Engine, EngineInputError
+from planner_controller.exits import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INCOMPLETE, EXIT_INTERRUPTED, EXIT_OK
 from planner_controller.experiments import e1, e4, e6, e7, records
 from planner_controller.experiments.plan import COMPARISON, FULL, QUICK, Collected, ExperimentConfig, Plan
 from planner_controller.experiments.results import EXPERIMENTS, Results, record_type, write
@@ -247,18 +248,18 @@ def summary(result: ExperimentResult) -> str:
 
 def main(args: Any) -> int:
     """`python -m planner_controller experiments [--quick] [--out DIR] [--workers N] [--link inproc|udp]`
-    (cli.py's exit codes: 0 every run flew, 1 some run failed, 2 a bad argument, 3 a worker died, 130 the user
+    (exits.py's codes: 0 every run flew, 1 some run failed, 2 a bad argument, 3 a worker died, 130 the user
     interrupted)."""
     try:
         result = run_experiments(args.out, QUICK if args.quick else FULL, args.workers, link=args.link)
     except ExperimentInputError as exc:
         print(str(exc), file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     except WorkerDied as exc:
         print(f"experiments: {exc}", file=sys.stderr)
-        return 3
+        return EXIT_FAULT
     except KeyboardInterrupt:
         print("experiments: interrupted by the user", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     print(summary(result))
-    return 1 if result.errors else 0
+    return EXIT_INCOMPLETE if result.errors else EXIT_OK
