@@ -92,8 +92,3 @@ def route_metrics(t: FloatArray, z: FloatArray, r: FloatArray, bound: float, env
         "min_obstacle_distance_m": float(clearance.min()) if np.isfinite(clearance.min()) else None,
     }
 
-
-def percentile_ms(samples_s: Iterable[float], q: float) -> float | None:
-    """The q-th percentile of durations given in seconds, in milliseconds (None without samples)."""
-    values = np.fromiter(samples_s, dtype=float)
-    return float(np.percentile(values, q) * 1000.0) if len(values) else None

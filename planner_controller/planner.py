@@ -57,10 +57,10 @@ from planner_controller.ltl import (
     prefix_consistent,
     translate,
 )
-from planner_controller.metrics import percentile_ms
 from planner_controller.mission import CompiledMission, MissionSpec, MissionSpecError, compile_mission
 from planner_controller.product import Lasso, PlanningError, ProductState
 from planner_controller.receding_horizon import LocalPlan, ModeSwitch, PlannerMode, TargetKind, Window, local_step
+from planner_controller.stats import percentile_ms
 from planner_controller.vector_field import cell_center, cell_of
 
 

@@ -31,6 +31,7 @@ from planner_controller.planner_thread import PlannerThread
 from planner_controller.realtime_timing import LatenessLog, expected_ticks, wait_until
 from planner_controller.runlog import SESSION_FILE, RunLog, dump_json, new_run_dir, read_trace
 from planner_controller.scenario import Scenario
+from planner_controller.stats import percentile_ms
 from planner_controller.vector_field import Cell, cell_center, cell_of
 from planner_controller.vehicle import ClockedPlanner, Planner, RouteSource, Vehicle, planner_ticks
 from plant_fmu.contract import frame_offset
@@ -593,15 +594,15 @@ def write_metrics(scenario: Scenario, folder: Path, status: ExitStatus, mode: st
         "frame_offset_m": [float(v) for v in run.offset] if run else None,
         "ticks": len(trace["t"]),
         **found,
-        "lateness_p50_ms": metrics.percentile_ms(run.timing.samples, 50) if run and run.timing else None,
-        "lateness_p99_ms": metrics.percentile_ms(run.timing.samples, 99) if run and run.timing else None,
+        "lateness_p50_ms": percentile_ms(run.timing.samples, 50) if run and run.timing else None,
+        "lateness_p99_ms": percentile_ms(run.timing.samples, 99) if run and run.timing else None,
         "lateness": run.timing.summary() if run and run.timing else None,
-        "planner_lateness_p99_ms": metrics.percentile_ms(run.planner_lateness, 99) if run else None,
+        "planner_lateness_p99_ms": percentile_ms(run.planner_lateness, 99) if run else None,
         "failsafe_ticks": run.failsafe_ticks if run else 0,
         "waits_for_vehicle": run.follower.waits if run else 0,  # z held its cell for r (controller.py)
         "wait_for_vehicle_s": run.follower.wait_time if run else 0.0,
-        "control_compute_p50_ms": metrics.percentile_ms(run.compute, 50) if run else None,
-        "control_compute_p99_ms": metrics.percentile_ms(run.compute, 99) if run else None,
+        "control_compute_p50_ms": percentile_ms(run.compute, 50) if run else None,
+        "control_compute_p99_ms": percentile_ms(run.compute, 99) if run else None,
         "link": link_metrics(wire) if wire is not None else None,
         "loop_wall_clock_s": run.loop_wall_clock_s if run else None,  # [first tick began, last ended], Unix s
     }
