@@ -2,7 +2,7 @@
 
 `experiments` decides which runs to fly; this module reads what they recorded (metrics.json, the trace,
 events.jsonl), computes the few derived numbers (the highest safe speed of a sweep, the steady error after
-turns), and renders them. The experiment modules (planner_controller/experiments/) render their sections with these
+turns), and renders them. The experiment modules (experiments/) render their sections with these
 helpers; experiments/results.py puts report.md together from results.json's records alone, so `publish` can
 re-render it, without the links into run folders, for the committed copy under docs/results/.
 """
