@@ -59,7 +59,6 @@ from planner_controller.ltl import (
     prefix_consistent,
     translate,
 )
-from planner_controller.metrics import percentile_ms
 from planner_controller.mission import CompiledMission, MissionSpec, MissionSpecError, compile_mission
 from planner_controller.modes import (
     RECEDING_HORIZON,
@@ -76,6 +75,7 @@ from planner_controller.modes import (
 from planner_controller.plan import PlanUpdate
 from planner_controller.product import Lasso, PlanningError, ProductState
 from planner_controller.receding_horizon import TargetKind, Window, local_step
+from planner_controller.stats import percentile_ms
 
 
 @dataclass(frozen=True)
