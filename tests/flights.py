@@ -254,8 +254,9 @@ FINGERPRINT_RTOL = 1e-9  # relative; with an absolute floor of the same size for
 def same_fingerprint(found: dict[str, list[float]], expected: dict[str, list[float]]) -> bool:
     """Whether two trace fingerprints agree (same columns, every figure within FINGERPRINT_RTOL)."""
     def close(a: list[float], b: list[float]) -> bool:
-        return len(a) == len(b) and all(math.isclose(x, y, rel_tol=FINGERPRINT_RTOL, abs_tol=FINGERPRINT_RTOL)
-                                        for x, y in zip(a, b, strict=True))
+        return len(a) == len(b) and all(
+            math.isclose(x, y, rel_tol=FINGERPRINT_RTOL, abs_tol=FINGERPRINT_RTOL) or (math.isnan(x) and math.isnan(y))
+            for x, y in zip(a, b, strict=True))
 
     return found.keys() == expected.keys() and all(close(found[k], expected[k]) for k in expected)
 

@@ -691,5 +691,6 @@ def test_a_trace_fingerprint_tells_a_change_of_behaviour_from_a_last_bit():
     moved = {**base, "r_x": [3.0, 1.25 + 1e-6, 1.25, 0.5, 0.25]}
     shorter = {**base, "t": [2.0, 0.005, 0.005, 0.0, 0.005]}
     assert same_fingerprint(last_bit, base)
+    assert same_fingerprint({**base, "bound": [2.0, math.nan]}, {**base, "bound": [2.0, math.nan]})  # PD's bound
     assert not same_fingerprint(moved, base) and not same_fingerprint(shorter, base)
     assert not same_fingerprint({"t": base["t"]}, base)
