@@ -1,7 +1,7 @@
 """The in-process link against UDP: the same 60 s lockstep route run on the double-integrator FMU, both ways.
 
 Over UDP the run goes through a `python -m plant_fmu` process (its start-up is not counted: it is started
-first); in process, `--link inproc` steps the FMU in the controller's process (planner_controller/inproc.py).
+first); in process, `--link inproc` steps the FMU in the controller's process (planner_controller/flight/inproc.py).
 Both write the same trace (tests/test_inproc.py); printed: each run's wall time and their ratio.
 """
 
@@ -11,7 +11,7 @@ import tempfile
 from pathlib import Path
 
 from bench.route_run import SCENARIO, SIM_SECONDS, sixty_second_route
-from planner_controller import runtime
+from planner_controller.flight import runtime
 from plant_fmu import build
 from protocol import new_key
 

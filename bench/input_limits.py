@@ -19,7 +19,7 @@ import spot
 from automata.fa.dfa import DFA
 from automata.fa.nfa import NFA
 
-from planner_controller import local_spec, ltl
+from planner_controller.planning import local_spec, ltl
 from planner_controller.scenario import load
 
 REPO = Path(__file__).resolve().parent.parent

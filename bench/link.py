@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner_controller import runtime
+from planner_controller.flight import runtime
 from planner_controller.scenario import load
 from plant_fmu import build
 from protocol import Command, Hello, LinkAuth, PlantClient, State, UdpEndpoint, encode, new_key, new_session_id

@@ -30,12 +30,12 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from planner_controller.controller import RouteFollower, route_of
-from planner_controller.environment import Environment, LocalRequest
-from planner_controller.interface import AsrInterface
-from planner_controller.planner import MissionPlanner
-from planner_controller.product import build_product
-from planner_controller.receding_horizon import local_step
+from planner_controller.control.controller import RouteFollower, route_of
+from planner_controller.control.interface import AsrInterface
+from planner_controller.planning.environment import Environment, LocalRequest
+from planner_controller.planning.planner import MissionPlanner
+from planner_controller.planning.product import build_product
+from planner_controller.planning.receding_horizon import local_step
 from planner_controller.scenario import load
 
 REPO = Path(__file__).resolve().parent.parent

@@ -33,8 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from planner_controller import runtime
-from planner_controller.realtime_timing import percentiles_ms, wait_until
+from planner_controller.flight import runtime
+from planner_controller.flight.realtime_timing import percentiles_ms, wait_until
 from planner_controller.scenario import REPO_ROOT, load
 from protocol.transport import UdpEndpoint
 

@@ -14,8 +14,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from planner_controller import recording, runtime
-from planner_controller.progress import ProgressLine
+from planner_controller.flight import recording, runtime
+from planner_controller.flight.progress import ProgressLine
 from planner_controller.scenario import load
 from plant_fmu import build
 from protocol import new_key

@@ -41,13 +41,13 @@ from typing import Any
 
 from bench.fmu_step import tick_cost_us
 from bench.plant_roundtrip import bare_rate, child
-from planner_controller import runtime
 from planner_controller.api import Run
-from planner_controller.controller import RouteFollower, route_of
+from planner_controller.control.controller import RouteFollower, route_of
+from planner_controller.control.kinematic import KinematicModel
+from planner_controller.control.vector_field import Vec3
+from planner_controller.flight import runtime
 from planner_controller.grid import cell_of
-from planner_controller.kinematic import KinematicModel
 from planner_controller.scenario import Scenario, load
-from planner_controller.vector_field import Vec3
 from plant_fmu import build
 from protocol import new_key
 from protocol.auth import LinkAuth

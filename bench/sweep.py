@@ -18,8 +18,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from planner_controller import experiments, runtime, sweep
+from planner_controller.flight import runtime
 from planner_controller.scenario import from_data
+from planner_controller.studies import experiments, sweep
 from plant_fmu import build
 
 SPEEDS = "0.6:2.0:0.2"  # m/s: 8 speeds

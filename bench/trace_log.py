@@ -24,10 +24,10 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from planner_controller import runtime
-from planner_controller.controller import Tick
-from planner_controller.export import export_csv
-from planner_controller.runlog import FLUSH_EVERY, MESSAGE_LOG, TRACE_FILE, ZSTD_LEVEL, RunLog, read_messages
+from planner_controller.control.controller import Tick
+from planner_controller.flight import runtime
+from planner_controller.flight.export import export_csv
+from planner_controller.flight.runlog import FLUSH_EVERY, MESSAGE_LOG, TRACE_FILE, ZSTD_LEVEL, RunLog, read_messages
 from planner_controller.scenario import load
 from protocol.codec import encode
 from protocol.messages import Command, State

@@ -23,9 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from planner_controller import runtime, tune
-from planner_controller.interface import PdController
-from planner_controller.laws import PD_TABLE_1
+from planner_controller.control.interface import PdController
+from planner_controller.control.laws import PD_TABLE_1
+from planner_controller.flight import runtime
+from planner_controller.studies import tune
 from plant_fmu import build
 from plant_fmu.plant import Plant
 from plant_fmu.server import PlantServer

@@ -23,15 +23,15 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from planner_controller.controller import ExitStatus
+from planner_controller.exits import ExitStatus
 from planner_controller.grid import cell_of
 from planner_controller.scenario import MAX_FILE_BYTES, Scenario, ScenarioError, _parse, from_data, parse_bytes
 
 if TYPE_CHECKING:
     import pandas
 
-    from planner_controller.sweep import SweepResult
-    from planner_controller.tune import TuneResult
+    from planner_controller.studies.sweep import SweepResult
+    from planner_controller.studies.tune import TuneResult
 
 LINKS = ("udp", "inproc")  # how the controller talks to the plant: runtime.LINKS (the plant process, or in process)
 DICT_SOURCE = Path("<dict>")  # names a scenario given as a dict in error messages
@@ -166,14 +166,14 @@ class Run:
     @cached_property
     def trace(self) -> dict[str, np.ndarray]:
         """The trace as one array per column (t, z_x ... bound; docs/architecture.md lists them)."""
-        from planner_controller.runlog import read_trace
+        from planner_controller.flight.runlog import read_trace
 
         return read_trace(self.folder)
 
     @cached_property
     def events(self) -> list[dict[str, Any]]:
         """events.jsonl, one dict per event, in order."""
-        from planner_controller.recording import read_events
+        from planner_controller.flight.recording import read_events
 
         return read_events(self.folder / "events.jsonl")
 
@@ -193,8 +193,8 @@ class Run:
     def plot(self, kind: str = "trajectory_3d", path: str | Path | None = None, dpi: int | None = None):
         """One of the run's figures: "trajectory_3d", "trajectory_xy" or "tracking_error". Returns the open
         matplotlib figure, or writes it to `path` (its suffix sets the format) and returns None."""
-        from planner_controller import plots, runtime
-        from planner_controller.figure_style import DEFAULT_DPI
+        from planner_controller.flight import plots, runtime
+        from planner_controller.flight.figure_style import DEFAULT_DPI
 
         kinds = ("trajectory_3d", "trajectory_xy", "tracking_error")
         if kind not in kinds:
@@ -261,8 +261,8 @@ def fly(scenario: Scenario | str | Path | Mapping[str, Any], *, fmu: str | Path 
     a key file). Bad input (an FMU that does not
     exist, say) is a Run whose status is BAD_INPUT and whose fault says why.
     """
-    from planner_controller import runtime
-    from planner_controller.figure_style import DEFAULT_DPI, FigureStyle
+    from planner_controller.flight import runtime
+    from planner_controller.flight.figure_style import DEFAULT_DPI, FigureStyle
 
     if link not in LINKS:
         raise ValueError(f"link: expected one of {', '.join(LINKS)}, found {link!r}")
@@ -272,14 +272,14 @@ def fly(scenario: Scenario | str | Path | Mapping[str, Any], *, fmu: str | Path 
     live = None
     if view:
         try:
-            from planner_controller.recording import LiveView
+            from planner_controller.flight.recording import LiveView
 
             live = LiveView(scenario)
         except Exception as exc:  # no viewer binary, no display: the run flies without it
             _warn(f"--view: the Rerun viewer could not be opened ({type(exc).__name__}: {_first_line(exc)})")
     line = None
     if progress:
-        from planner_controller.progress import ProgressLine
+        from planner_controller.flight.progress import ProgressLine
 
         line = ProgressLine(sys.stdout)
     observer = _Observers(line, live) if (line or live) else None
@@ -293,7 +293,7 @@ def fly(scenario: Scenario | str | Path | Mapping[str, Any], *, fmu: str | Path 
     written, error = None, None
     if recording:
         try:
-            from planner_controller.recording import record
+            from planner_controller.flight.recording import record
 
             written = record(result.folder, scenario)
         except Exception as exc:  # the run folder is complete already; a recording is an extra
@@ -316,7 +316,7 @@ class Replay:
 def replay_run(run: Run | str | Path, fmu: str | Path | None = None) -> Replay:
     """Re-send a run's recorded COMMANDs to `fmu` (default: the FMU the run used) and compare the states.
     Raises replay.ReplayError (one line) for a folder that cannot be replayed."""
-    from planner_controller import replay as replaying
+    from planner_controller.flight import replay as replaying
 
     folder = run.folder if isinstance(run, Run) else Path(run)
     out, comparison = replaying.replay(folder, Path(fmu) if fmu is not None else None)
@@ -329,7 +329,7 @@ def tune_gains(controller: str, objective: str = "ramp",
     """Tune the gains of a registered law ("asr", "pd": laws.py) on the FMU, for the "ramp" (thesis section
     6.2) or "route" objective (the fastest safe v_max on the scenario's route). The result's `.gains` is a
     dict of the tuned keys. Raises tune.TuneError (a ValueError, one line) for bad input."""
-    from planner_controller import tune as tuning
+    from planner_controller.studies import tune as tuning
 
     if scenario is not None and not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
@@ -354,7 +354,7 @@ def run_sweep(scenario: str | Path, settings: Sequence[str] | Mapping[str, Seque
     per FMU and worker). A rerun into the same `out` flies only the missing runs. Raises sweep.SweepInputError
     (a ValueError, one line) for a bad setting or link.
     """
-    from planner_controller import sweep as sweeping
+    from planner_controller.studies import sweep as sweeping
 
     if isinstance(settings, Mapping):
         texts = [f"{key}={','.join(str(v) for v in values)}" for key, values in settings.items()]

@@ -16,10 +16,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import planner_controller
-from planner_controller import plant_spawn
 from planner_controller.bounded import CapExceeded
 from planner_controller.exits import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK, exit_code
-from planner_controller.figure_style import DEFAULT_DPI, FORMATS, FigureStyle
+from planner_controller.flight import plant_spawn
+from planner_controller.flight.figure_style import DEFAULT_DPI, FORMATS, FigureStyle
 from plant_fmu.contract import CONTRACT_NAMES, describe_names, parse_map
 
 if TYPE_CHECKING:
@@ -253,25 +253,25 @@ def command(args: argparse.Namespace) -> int:
                 print(f"planner_controller: {result.fault}", file=sys.stderr)
             return exit_code(result.status, result.fault)
         if args.command == "tune":
-            from planner_controller import tune_report
+            from planner_controller.studies import tune_report
 
             return tune_report.main(args)
         if args.command == "experiments":
-            from planner_controller import experiments
+            from planner_controller.studies import experiments
 
             return experiments.main(args)
         if args.command == "limits":
             print(limits())
             return EXIT_OK
         if args.command == "export":
-            from planner_controller import export
+            from planner_controller.flight import export
 
             return export.main(args.run_dir, args.csv)
         if args.command == "sweep":
-            from planner_controller import sweep
+            from planner_controller.studies import sweep
 
             return sweep.main(args)
-        from planner_controller import replay
+        from planner_controller.flight import replay
 
         return replay.main(args.run_dir, args.fmu, args.map)
     except (ScenarioError, CapExceeded) as exc:  # CapExceeded: a cap variable that is no number

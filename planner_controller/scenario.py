@@ -53,7 +53,11 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from planner_controller.environment import (
+from planner_controller.control.interface import AccelerationLaw
+from planner_controller.control.laws import DEFAULT_KIND, Range, kinds, law_class, table_defaults, table_ranges
+from planner_controller.control.vector_field import RouteError, exit_facet
+from planner_controller.control.vehicle import DEFAULT_PLANNER_PERIOD_S
+from planner_controller.planning.environment import (
     BlockedCellError,
     Box,
     Cell,
@@ -68,11 +72,13 @@ from planner_controller.environment import (
     WorldError,
     is_request_name,
 )
-from planner_controller.interface import AccelerationLaw
-from planner_controller.laws import DEFAULT_KIND, Range, kinds, law_class, table_defaults, table_ranges
-from planner_controller.mission import DEFAULT_PATIENCE, CompiledMission, MissionSpec, compile_mission, mission_field
-from planner_controller.vector_field import RouteError, exit_facet
-from planner_controller.vehicle import DEFAULT_PLANNER_PERIOD_S
+from planner_controller.planning.mission import (
+    DEFAULT_PATIENCE,
+    CompiledMission,
+    MissionSpec,
+    compile_mission,
+    mission_field,
+)
 from plant_fmu.configurations import CONFIGURATIONS
 from plant_fmu.contract import CONTRACT_NAMES
 from protocol.messages import MAX_NAME_LEN, MAX_PARAMS, PARAM_CAP, POS_CAP, TIME_MAX

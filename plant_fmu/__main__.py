@@ -18,7 +18,7 @@ Without a key the plant accepts unsigned datagrams from anyone and says so on st
 --args-stdin, alone on the command line: the command line comes from stdin instead, as a 4-byte big-endian
 length and a JSON array of strings (before the key, for --key-stdin among them). A controller starts a plant
 this way so that the plant imports fmpy while the controller loads its scenario, which says what to serve
-(planner_controller/plant_spawn.py). If stdin ends before a command line comes, the plant exits 0: its
+(planner_controller/flight/plant_spawn.py). If stdin ends before a command line comes, the plant exits 0: its
 controller needed no plant after all.
 
 --exit-with-parent (for a plant started by a controller, stdin a pipe from it): the plant stops when its
@@ -55,7 +55,7 @@ from protocol.transport import DEFAULT_SPIN_S, UdpEndpoint
 
 DEFAULT_FMU = Path(__file__).resolve().parent.parent / "build" / "fmu" / "quadrotor.fmu"
 KEY_STDIN_TIMEOUT_S = 10.0  # s to wait for the key on stdin, and for a command line once its length has come
-ARGS_STDIN = "--args-stdin"  # planner_controller.plant_spawn.ARGS_STDIN
+ARGS_STDIN = "--args-stdin"  # planner_controller.flight.plant_spawn.ARGS_STDIN
 MAX_ARGS_BYTES = 1 << 20  # bytes of a command line read from stdin
 PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
 PARENT_DEATH_SIGNAL = signal.SIGHUP  # what the kernel sends when the parent dies (SIGTERM is for stop())

@@ -26,7 +26,7 @@ def double_integrator_fmu(fmu_paths: dict[str, Path]) -> Path:
 
 
 def _serve(fmu: Path):
-    from planner_controller.runtime import PlantProcess
+    from planner_controller.flight.runtime import PlantProcess
 
     # idle between the tests that use it (for minutes, while others run): the fixture, not the idle
     # timeout, ends it

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from planner_controller import cli
-from planner_controller.runlog import read_trace
+from planner_controller.flight.runlog import read_trace
 from tests.oracle import Verdict, accepting_visits, satisfies
 from tests.worlds import CELL_SIZE, World
 

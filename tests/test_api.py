@@ -16,8 +16,8 @@ from hypothesis import strategies as st
 
 import planner_controller as pc
 from planner_controller import api
-from planner_controller.controller import ExitStatus
-from planner_controller.runlog import read_trace
+from planner_controller.exits import ExitStatus
+from planner_controller.flight.runlog import read_trace
 from planner_controller.scenario import ScenarioError, load
 
 REPO = Path(__file__).resolve().parent.parent

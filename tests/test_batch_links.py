@@ -9,9 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from planner_controller import cli, engine
-from planner_controller.runlog import read_trace
+from planner_controller import cli
+from planner_controller.flight.runlog import read_trace
 from planner_controller.scenario import load
+from planner_controller.studies import engine
 from tests.test_inproc import L_TURN, mission
 
 DURATION_S = 20.0  # s of simulated time per run
@@ -88,7 +89,7 @@ def test_a_link_that_is_neither_is_refused_with_exit_code_2(command, tmp_path, c
 
 
 def test_the_batch_functions_refuse_an_unknown_link(tmp_path):
-    from planner_controller import experiments, sweep
+    from planner_controller.studies import experiments, sweep
 
     with pytest.raises(ValueError, match="--link: expected one of udp, inproc, found 'tcp'"):
         experiments.run_experiments(tmp_path / "e", experiments.QUICK, link="tcp")
@@ -100,7 +101,7 @@ def test_the_batch_functions_refuse_an_unknown_link(tmp_path):
 def test_a_worker_s_reused_fmu_flies_each_run_as_a_fresh_one(one_worker, fmu_paths, tmp_path):
     """In process a worker loads an FMU once and its later runs reuse it (each HELLO resets it): a run after one
     in wind with a command delay flies the trace of the same run on an FMU loaded for it alone."""
-    from planner_controller import runtime
+    from planner_controller.flight import runtime
     from plant_fmu.configurations import MODERATE_WIND
 
     fmu = fmu_paths["quadrotor"]

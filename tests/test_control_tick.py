@@ -10,10 +10,10 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from planner_controller.controller import RouteFollower
-from planner_controller.interface import AccelerationLaw, AsrInterface, PdController, clamp_norm, clamp_norm3
-from planner_controller.kinematic import KinematicModel, SpeedLimitError
-from planner_controller.vector_field import FieldGains, Route
+from planner_controller.control.controller import RouteFollower
+from planner_controller.control.interface import AccelerationLaw, AsrInterface, PdController, clamp_norm, clamp_norm3
+from planner_controller.control.kinematic import KinematicModel, SpeedLimitError
+from planner_controller.control.vector_field import FieldGains, Route
 
 DT = 0.005  # s
 STEPS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))

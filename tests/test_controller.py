@@ -12,11 +12,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner_controller.controller import WAIT_LIMIT_S, RouteFollower
+from planner_controller.control.controller import WAIT_LIMIT_S, RouteFollower
+from planner_controller.control.interface import AsrInterface, PdController
+from planner_controller.control.kinematic import fly
+from planner_controller.control.vector_field import Route
 from planner_controller.grid import cell_center, cell_of
-from planner_controller.interface import AsrInterface, PdController
-from planner_controller.kinematic import fly
-from planner_controller.vector_field import Route
 
 DT = 0.005  # s, the controller's tick
 PLANNER_TICKS = 20  # ticks between two planner turns (10 Hz)

@@ -7,7 +7,7 @@ from collections import deque
 import numpy as np
 import pytest
 
-from planner_controller.environment import (
+from planner_controller.planning.environment import (
     BlockedCellError,
     Box,
     Environment,

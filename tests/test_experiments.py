@@ -12,16 +12,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner_controller import cli, experiments, report
-from planner_controller.experiments import e7 as conditions
-from planner_controller.experiments import records, results
-from planner_controller.experiments.e1 import E1, E1Sweep
-from planner_controller.experiments.e2 import E2
-from planner_controller.experiments.e3 import E3
-from planner_controller.experiments.e4 import E4
-from planner_controller.experiments.e5 import E5
-from planner_controller.laws import AsrLaw
+from planner_controller import cli
+from planner_controller.control.laws import AsrLaw
 from planner_controller.scenario import ControllerSpec, ScenarioError, load, load_gains
+from planner_controller.studies import experiments, report
+from planner_controller.studies.experiments import e7 as conditions
+from planner_controller.studies.experiments import records, results
+from planner_controller.studies.experiments.e1 import E1, E1Sweep
+from planner_controller.studies.experiments.e2 import E2
+from planner_controller.studies.experiments.e3 import E3
+from planner_controller.studies.experiments.e4 import E4
+from planner_controller.studies.experiments.e5 import E5
 from tests.flights import same_fingerprint, trace_fingerprint
 
 REFERENCE = Path(__file__).parent / "data" / "experiments_quick_reference.json"

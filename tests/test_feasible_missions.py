@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 
 from planner_controller import cli
-from planner_controller.ltl import lasso_satisfies
-from planner_controller.planner import verify_visits
+from planner_controller.planning.ltl import lasso_satisfies
+from planner_controller.planning.planner import verify_visits
 from planner_controller.scenario import load
 
 MISSIONS = Path(__file__).resolve().parent / "missions"

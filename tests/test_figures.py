@@ -13,9 +13,9 @@ import pytest
 from PIL import Image
 
 import planner_controller as pc
-from planner_controller import progress, runtime
-from planner_controller.controller import ExitStatus
-from planner_controller.figure_style import FigureStyle
+from planner_controller.exits import ExitStatus
+from planner_controller.flight import progress, runtime
+from planner_controller.flight.figure_style import FigureStyle
 
 MAGIC = {"png": b"\x89PNG\r\n\x1a\n", "pdf": b"%PDF-"}
 

@@ -6,16 +6,16 @@ from itertools import pairwise
 
 import pytest
 
-from planner_controller.environment import Box, Environment, FineRegion
-from planner_controller.fine_resolution import (
+from planner_controller.grid import coarse_of, manhattan
+from planner_controller.planning.environment import Box, Environment, FineRegion
+from planner_controller.planning.fine_resolution import (
     refinement_near,
     resolve,
 )
-from planner_controller.grid import coarse_of, manhattan
-from planner_controller.livelock import LivelockDetector, LivelockMemory, LivelockPolicy
-from planner_controller.modes import RECEDING_HORIZON, PlannerMode, RecedingHorizon, on_cell, on_replan
-from planner_controller.product import build_product
-from planner_controller.receding_horizon import TargetKind, Window, local_step
+from planner_controller.planning.livelock import LivelockDetector, LivelockMemory, LivelockPolicy
+from planner_controller.planning.modes import RECEDING_HORIZON, PlannerMode, RecedingHorizon, on_cell, on_replan
+from planner_controller.planning.product import build_product
+from planner_controller.planning.receding_horizon import TargetKind, Window, local_step
 
 # A wall at x = 4 from y = 0 to 5; at coarse resolution the only way past is the gap at y = 6, outside the
 # sensing window of the vehicle at (2, 1, 0). The goal (5, 1, 0) is inside the window, behind the wall.

@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner_controller.controller import ExitStatus, FixedRoute
-from planner_controller.runlog import RunLog
-from planner_controller.runtime import FlightRun, collides
+from planner_controller.control.controller import FixedRoute
+from planner_controller.exits import ExitStatus
+from planner_controller.flight.runlog import RunLog
+from planner_controller.flight.runtime import FlightRun, collides
 from planner_controller.scenario import load
 from protocol.messages import State
 

@@ -1,4 +1,4 @@
-"""The in-process plant link (planner_controller/inproc.py) against the UDP link to a plant process."""
+"""The in-process plant link (planner_controller/flight/inproc.py) against the UDP link to a plant process."""
 
 from __future__ import annotations
 
@@ -8,10 +8,11 @@ from pathlib import Path
 
 import pytest
 
-from planner_controller import cli, runtime
-from planner_controller.controller import ExitStatus
-from planner_controller.inproc import InprocClient
-from planner_controller.runlog import MESSAGE_LOG, read_messages
+from planner_controller import cli
+from planner_controller.exits import ExitStatus
+from planner_controller.flight import runtime
+from planner_controller.flight.inproc import InprocClient
+from planner_controller.flight.runlog import MESSAGE_LOG, read_messages
 from planner_controller.scenario import load
 from plant_fmu.plant import FmuLoadError, InitialState, Plant
 from protocol.codec import decode

@@ -22,7 +22,7 @@ import pytest
 from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 
-from planner_controller import cli, runtime
+from planner_controller import cli
 from planner_controller.bounded import (
     CAPS,
     FIELD_CELLS,
@@ -33,9 +33,10 @@ from planner_controller.bounded import (
     CapExceeded,
     run_capped,
 )
-from planner_controller.controller import ExitStatus
-from planner_controller.local_spec import LocalSpec
-from planner_controller.runlog import DIR_MODE, FILE_MODE
+from planner_controller.exits import ExitStatus
+from planner_controller.flight import runtime
+from planner_controller.flight.runlog import DIR_MODE, FILE_MODE
+from planner_controller.planning.local_spec import LocalSpec
 from planner_controller.scenario import MAX_FILE_BYTES, RANGES, Scenario, ScenarioError, load
 
 REPO = Path(__file__).resolve().parent.parent

@@ -5,8 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from planner_controller.grid import cell_center, cell_of
-from planner_controller.interface import (
+from planner_controller.control.interface import (
     DEFAULT_ALPHA,
     AccelerationLaw,
     AsrInterface,
@@ -20,8 +19,9 @@ from planner_controller.interface import (
     sufficient_bound,
     tracking_bound,
 )
-from planner_controller.kinematic import KinematicModel
-from planner_controller.vector_field import DEFAULT_GAINS, Route
+from planner_controller.control.kinematic import KinematicModel
+from planner_controller.control.vector_field import DEFAULT_GAINS, Route
+from planner_controller.grid import cell_center, cell_of
 
 DT = 0.005  # s, the controller's tick
 

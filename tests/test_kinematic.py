@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
+from planner_controller.control.kinematic import KinematicError, KinematicModel, SpeedLimitError, fly, step
+from planner_controller.control.vector_field import Route
 from planner_controller.grid import cell_center
-from planner_controller.kinematic import KinematicError, KinematicModel, SpeedLimitError, fly, step
-from planner_controller.vector_field import Route
 
 
 def test_step_is_the_exact_solution_for_a_constant_velocity():

@@ -17,11 +17,13 @@ import numpy as np
 import pytest
 from numpy.typing import ArrayLike
 
-from planner_controller import laws, runtime, tune, tune_report
-from planner_controller.controller import ExitStatus
-from planner_controller.interface import AsrInterface, PdController, clamp_norm
-from planner_controller.laws import PD_KD, PD_KP, Law, LawError, PdLaw, Range, SearchSpace
+from planner_controller.control import laws
+from planner_controller.control.interface import AsrInterface, PdController, clamp_norm
+from planner_controller.control.laws import PD_KD, PD_KP, Law, LawError, PdLaw, Range, SearchSpace
+from planner_controller.exits import ExitStatus
+from planner_controller.flight import runtime
 from planner_controller.scenario import ScenarioError, load
+from planner_controller.studies import tune, tune_report
 from tests.flights import trace_sha256
 
 REPO = Path(__file__).resolve().parent.parent

@@ -35,8 +35,8 @@ import numpy as np
 import pytest
 
 from bench.loss_proxy import TO_CONTROLLER, TO_PLANT, LossProxy
-from planner_controller import runtime
-from planner_controller.controller import ExitStatus
+from planner_controller.exits import ExitStatus
+from planner_controller.flight import runtime
 from planner_controller.scenario import Scenario, load
 from protocol import (
     LEASE_S,
@@ -468,7 +468,7 @@ def test_a_plant_started_by_the_controller_ends_when_the_controller_is_killed(tm
 PARENT_SCRIPT = """
 import sys, threading
 from pathlib import Path
-from planner_controller.runtime import PlantProcess
+from planner_controller.flight.runtime import PlantProcess
 started = {}
 def start():
     started["plant"] = PlantProcess(Path(sys.argv[1]), "lockstep")

@@ -7,9 +7,9 @@ from itertools import pairwise
 import numpy as np
 import pytest
 
-from planner_controller.environment import Box, Environment, LocalRequest
 from planner_controller.grid import manhattan
-from planner_controller.livelock import (
+from planner_controller.planning.environment import Box, Environment, LocalRequest
+from planner_controller.planning.livelock import (
     LivelockDetector,
     LivelockMemory,
     LivelockParams,
@@ -17,9 +17,9 @@ from planner_controller.livelock import (
     LivelockReason,
     global_route,
 )
-from planner_controller.modes import RECEDING_HORIZON, GlobalFallback, PlannerMode, follow, on_cell, on_replan
-from planner_controller.product import build_product
-from planner_controller.receding_horizon import Choice, LocalPlan, TargetKind, local_step
+from planner_controller.planning.modes import RECEDING_HORIZON, GlobalFallback, PlannerMode, follow, on_cell, on_replan
+from planner_controller.planning.product import build_product
+from planner_controller.planning.receding_horizon import Choice, LocalPlan, TargetKind, local_step
 
 # The trap: a cup opening west, its bottom at x = 10, the goal east of it. With a sensing range of 3 and
 # the Manhattan distance as the cost-to-go, the best boundary cell seen from (6, 7) lay in the cup, and from

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from planner_controller.local_spec import LocalSpec, LocalSpecError
+from planner_controller.planning.local_spec import LocalSpec, LocalSpecError
 
 NAMES = ("extinguish", "assist", "pickup", "dropoff")
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner_controller import ltl
+from planner_controller.planning import ltl
 
 F8 = "GF photo & G(photo -> X upload) & G(upload -> X photo)"
 E = frozenset()

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner_controller import metrics
-from planner_controller.runtime import collides
+from planner_controller.flight import metrics
+from planner_controller.flight.runtime import collides
 from planner_controller.scenario import load
 
 REPO = Path(__file__).resolve().parent.parent

@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from planner_controller import runtime
-from planner_controller.controller import ExitStatus
-from planner_controller.planner import verify_visits
+from planner_controller.exits import ExitStatus
+from planner_controller.flight import runtime
+from planner_controller.planning.planner import verify_visits
 from planner_controller.scenario import load
 
 REPO = Path(__file__).resolve().parent.parent

@@ -18,15 +18,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner_controller import runtime
-from planner_controller.environment import Environment, GoalFields
-from planner_controller.ltl import prefix_consistent, translate
-from planner_controller.metrics import inside_grid, route_metrics
-from planner_controller.receding_horizon import Goals, TargetKind, choose
-from planner_controller.runlog import MESSAGE_LOG, read_messages, read_trace
-from planner_controller.runtime import collides
+from planner_controller.control.vehicle import planner_ticks
+from planner_controller.flight import runtime
+from planner_controller.flight.metrics import inside_grid, route_metrics
+from planner_controller.flight.runlog import MESSAGE_LOG, read_messages, read_trace
+from planner_controller.flight.runtime import collides
+from planner_controller.planning.environment import Environment, GoalFields
+from planner_controller.planning.ltl import prefix_consistent, translate
+from planner_controller.planning.receding_horizon import Goals, TargetKind, choose
 from planner_controller.scenario import load
-from planner_controller.vehicle import planner_ticks
 from protocol.codec import decode
 from protocol.messages import State
 

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from planner_controller.environment import Environment
-from planner_controller.product import build_product
-from planner_controller.receding_horizon import TargetKind, Window, cost_to_go, local_step, progress_allowed
+from planner_controller.planning.environment import Environment
+from planner_controller.planning.product import build_product
+from planner_controller.planning.receding_horizon import TargetKind, Window, cost_to_go, local_step, progress_allowed
 
 STEPS = ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1))
 SEQUENCE = "F(r0 & F(r1 & F r2))"

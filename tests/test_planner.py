@@ -17,16 +17,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner_controller.controller import RouteFollower, route_of
-from planner_controller.environment import Box, Environment, LocalRequest
+from planner_controller.control.controller import RouteFollower, route_of
+from planner_controller.control.interface import AsrInterface
+from planner_controller.flight.planner_thread import PlannerThread
 from planner_controller.grid import cell_center, cell_of, coarse_of, manhattan
-from planner_controller.interface import AsrInterface
-from planner_controller.ltl import EmptyLanguageError, FormulaSyntaxError, UnknownPropositionError
-from planner_controller.modes import PlannerMode
 from planner_controller.plan import PlanUpdate
-from planner_controller.planner import MissionPlanner, MissionSpec, MissionSpecError, verify_visits
-from planner_controller.planner_thread import PlannerThread
-from planner_controller.product import PlanningError
+from planner_controller.planning.environment import Box, Environment, LocalRequest
+from planner_controller.planning.ltl import EmptyLanguageError, FormulaSyntaxError, UnknownPropositionError
+from planner_controller.planning.modes import PlannerMode
+from planner_controller.planning.planner import MissionPlanner, MissionSpec, MissionSpecError, verify_visits
+from planner_controller.planning.product import PlanningError
 from planner_controller.scenario import Scenario, load
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"

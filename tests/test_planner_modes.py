@@ -1,4 +1,4 @@
-"""The planner's modes as one state machine (planner_controller/modes.py): every row of its transition table is
+"""The planner's modes as one state machine (planner_controller/planning/modes.py): every row of its transition table is
 taken by a constructed situation, with its guard and precedence; the policies keep no hidden state."""
 
 from __future__ import annotations
@@ -9,12 +9,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from planner_controller.controller import RouteFollower, route_of
-from planner_controller.environment import Box, Environment, FineRegion
-from planner_controller.fine_resolution import FineRoute, fine_route
+from planner_controller.control.controller import RouteFollower, route_of
+from planner_controller.control.interface import AsrInterface
 from planner_controller.grid import cell_center
-from planner_controller.interface import AsrInterface
-from planner_controller.livelock import (
+from planner_controller.planning.environment import Box, Environment, FineRegion
+from planner_controller.planning.fine_resolution import FineRoute, fine_route
+from planner_controller.planning.livelock import (
     Episode,
     FallbackRoute,
     LivelockDetector,
@@ -22,8 +22,8 @@ from planner_controller.livelock import (
     LivelockPolicy,
     LivelockReason,
 )
-from planner_controller.mission import MissionSpec
-from planner_controller.modes import (
+from planner_controller.planning.mission import MissionSpec
+from planner_controller.planning.modes import (
     RECEDING_HORIZON,
     FineResolution,
     GlobalFallback,
@@ -33,9 +33,9 @@ from planner_controller.modes import (
     on_cell,
     on_replan,
 )
-from planner_controller.planner import MissionPlanner
-from planner_controller.product import PlanningError, build_product
-from planner_controller.receding_horizon import Choice, LocalPlan, TargetKind, cost_to_go, local_step
+from planner_controller.planning.planner import MissionPlanner
+from planner_controller.planning.product import PlanningError, build_product
+from planner_controller.planning.receding_horizon import Choice, LocalPlan, TargetKind, cost_to_go, local_step
 
 DT = 0.005  # s, the control tick
 PLANNER_EVERY = 20  # ticks: the planner's period of 0.1 s
@@ -291,7 +291,7 @@ def test_the_policies_keep_no_hidden_state(monkeypatch, fine_resolution: bool) -
         fine_calls.append((args[:2] + copy.deepcopy(args[2:]), answer))  # the world by reference, the rest copied
         return answer
 
-    monkeypatch.setattr("planner_controller.planner.fine_route", recorded_fine_route)
+    monkeypatch.setattr("planner_controller.planning.planner.fine_route", recorded_fine_route)
     _fly(WALL, mission, WALL_START, planner=planner)
     names = {name for name, _, _ in recording.calls}
     assert names == (set() if fine_resolution else {"watch", "leave", "follow"})  # fine first: no live-lock

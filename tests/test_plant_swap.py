@@ -22,10 +22,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner_controller import cli, replay, runtime
-from planner_controller.controller import ExitStatus
+from planner_controller import cli
+from planner_controller.exits import ExitStatus
+from planner_controller.flight import replay, runtime
+from planner_controller.flight.runlog import MESSAGE_LOG, read_messages, read_trace
 from planner_controller.grid import cell_center
-from planner_controller.runlog import MESSAGE_LOG, read_messages, read_trace
 from planner_controller.scenario import ScenarioError, load
 from plant_fmu import build
 from plant_fmu.contract import CONTRACT_NAMES, MapError, Missing, check_map

@@ -7,9 +7,9 @@ import math
 import networkx as nx
 import pytest
 
-from planner_controller import ltl
-from planner_controller.environment import Box, Environment
-from planner_controller.product import PlanningError, build_product, build_transition_system
+from planner_controller.planning import ltl
+from planner_controller.planning.environment import Box, Environment
+from planner_controller.planning.product import PlanningError, build_product, build_transition_system
 
 F8 = "GF photo & G(photo -> X upload) & G(upload -> X photo)"
 

@@ -12,10 +12,10 @@ import time
 import numpy as np
 import pytest
 
-from planner_controller import runtime
+from planner_controller.flight import runtime
+from planner_controller.flight.planner_thread import PlannerThread
+from planner_controller.flight.realtime_timing import NO_GC, WORST, LatenessLog, expected_ticks, wait_until
 from planner_controller.plan import PlanUpdate
-from planner_controller.planner_thread import PlannerThread
-from planner_controller.realtime_timing import NO_GC, WORST, LatenessLog, expected_ticks, wait_until
 from planner_controller.scenario import load
 from tests.test_inproc import L_TURN
 

@@ -7,10 +7,10 @@ from itertools import pairwise
 import numpy as np
 import pytest
 
-from planner_controller.environment import Box, Environment, LocalRequest, UnreachableRequestError
 from planner_controller.grid import manhattan
-from planner_controller.product import build_product
-from planner_controller.receding_horizon import TargetKind, Window, local_step, progress_allowed
+from planner_controller.planning.environment import Box, Environment, LocalRequest, UnreachableRequestError
+from planner_controller.planning.product import build_product
+from planner_controller.planning.receding_horizon import TargetKind, Window, local_step, progress_allowed
 
 F8 = "GF photo & G(photo -> X upload) & G(upload -> X photo)"
 BOTH = frozenset({"extinguish", "assist"})

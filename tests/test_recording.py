@@ -11,8 +11,8 @@ import pytest
 import rerun as rr
 
 import planner_controller as pc
-from planner_controller import recording, runtime
-from planner_controller.controller import ExitStatus
+from planner_controller.exits import ExitStatus
+from planner_controller.flight import recording, runtime
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -21,9 +21,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from planner_controller import cli, runtime
-from planner_controller.controller import Tick
-from planner_controller.runlog import (
+from planner_controller import cli
+from planner_controller.control.controller import Tick
+from planner_controller.flight import runtime
+from planner_controller.flight.runlog import (
     CELL_COLUMNS,
     FLUSH_EVERY,
     MESSAGE_LOG,

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from planner_controller import replay, runtime
-from planner_controller.controller import ExitStatus
-from planner_controller.runlog import read_trace
+from planner_controller.exits import ExitStatus
+from planner_controller.flight import replay, runtime
+from planner_controller.flight.runlog import read_trace
 from planner_controller.scenario import load
 from protocol import LOST_S, new_key
 

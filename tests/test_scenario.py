@@ -10,10 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from planner_controller.control.interface import DEFAULT_ALPHA, DEFAULT_K, DEFAULT_U_MAX, AsrInterface, PdController
+from planner_controller.control.kinematic import fly
+from planner_controller.control.laws import PD_TABLE_1
+from planner_controller.control.vector_field import Route
 from planner_controller.grid import cell_center
-from planner_controller.interface import DEFAULT_ALPHA, DEFAULT_K, DEFAULT_U_MAX, AsrInterface, PdController
-from planner_controller.kinematic import fly
-from planner_controller.laws import PD_TABLE_1
 from planner_controller.scenario import (
     DEFAULT_FMU,
     ControllerSpec,
@@ -22,7 +23,6 @@ from planner_controller.scenario import (
     ScenarioError,
     load,
 )
-from planner_controller.vector_field import Route
 
 SCENARIOS = Path(__file__).resolve().parent.parent / "scenarios"
 ALL_FILES = sorted(SCENARIOS.rglob("*.toml"))
@@ -648,7 +648,7 @@ def test_loading_a_mission_scenario_imports_no_automata_library():
     """Syntax and ranges at load; Spot (and the product) only once the mission's meaning is checked."""
     code = ("import sys\nfrom planner_controller.scenario import load\n"
             "s = load('scenarios/surveillance.toml')\nassert s.mission is not None\n"
-            "heavy = ('spot', 'planner_controller.ltl', 'planner_controller.product', 'automata')\n"
+            "heavy = ('spot', 'planner_controller.planning.ltl', 'planner_controller.planning.product', 'automata')\n"
             "print(sorted(m for m in heavy if m in sys.modules))\n"
             "s.compile_mission()\nprint('spot' in sys.modules)\n")
     proc = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parent.parent, capture_output=True,
@@ -658,7 +658,8 @@ def test_loading_a_mission_scenario_imports_no_automata_library():
 
 
 def test_the_run_builds_the_product_once_and_hands_it_to_the_planner(monkeypatch):
-    from planner_controller import product, runtime
+    from planner_controller.flight import runtime
+    from planner_controller.planning import product
 
     built = []
     real = product.build_product
@@ -672,7 +673,7 @@ def test_the_run_builds_the_product_once_and_hands_it_to_the_planner(monkeypatch
 
 def test_loading_and_the_product_label_the_free_space_once(monkeypatch):
     """The loader's reach check and the product's start check are one labelling of the grid (the world's)."""
-    from planner_controller import environment
+    from planner_controller.planning import environment
 
     grids = []
     real = environment._label

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from planner_controller import cli, plant_spawn
+from planner_controller import cli
+from planner_controller.flight import plant_spawn
 
 REPO = Path(__file__).resolve().parent.parent
 # Modules that a fixed route, flown without figures or recording, has no use for (pyarrow it has: the trace).
@@ -122,7 +123,7 @@ def test_a_bad_command_line_on_stdin_is_one_line_and_exit_2(sent):
 
 
 def test_a_spare_handed_its_command_line_serves_as_if_started_with_it(double_integrator_fmu):
-    from planner_controller.runtime import PlantProcess
+    from planner_controller.flight.runtime import PlantProcess
 
     plant_spawn.spawn_spare()
     process = PlantProcess(double_integrator_fmu, "lockstep", key=b"k" * 32)

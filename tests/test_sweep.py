@@ -20,8 +20,10 @@ from distributed import Client
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner_controller import cli, runtime, sweep
+from planner_controller import cli
+from planner_controller.flight import runtime
 from planner_controller.scenario import from_data, load
+from planner_controller.studies import sweep
 from tests.flights import trace_sha256
 
 REPO = Path(__file__).resolve().parent.parent

@@ -14,16 +14,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner_controller import cli, laws, tune, tune_report
-from planner_controller.interface import (
+from planner_controller import cli
+from planner_controller.control import laws
+from planner_controller.control.interface import (
     AccelerationLaw,
     AsrInterface,
     PdController,
     check_input_bound,
     input_bound,
 )
-from planner_controller.laws import PD_TABLE_1
+from planner_controller.control.laws import PD_TABLE_1
 from planner_controller.scenario import load
+from planner_controller.studies import tune, tune_report
 
 REPO = Path(__file__).resolve().parent.parent
 COMPARISON = REPO / "scenarios" / "routes" / "comparison.toml"

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from planner_controller.kinematic import fly, step
-from planner_controller.vector_field import (
+from planner_controller.control.kinematic import fly, step
+from planner_controller.control.vector_field import (
     DEFAULT_GAINS,
     Facet,
     FieldGainError,

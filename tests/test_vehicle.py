@@ -1,4 +1,4 @@
-"""One vehicle tick for every clock (planner_controller/vehicle.py): a planner failure stops the run on the
+"""One vehicle tick for every clock (planner_controller/control/vehicle.py): a planner failure stops the run on the
 next tick, lockstep, realtime and tuning give the same commands for the same states, and the planner's
 period is seconds whatever dt is."""
 
@@ -13,12 +13,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner_controller import cli, runtime, tune
-from planner_controller.controller import ExitStatus, FixedRoute, RouteFollower
-from planner_controller.planner_thread import PlannerThread
-from planner_controller.runlog import read_trace
+from planner_controller import cli
+from planner_controller.control.controller import FixedRoute, RouteFollower
+from planner_controller.control.vehicle import ClockedPlanner, Vehicle, planner_ticks
+from planner_controller.exits import ExitStatus
+from planner_controller.flight import runtime
+from planner_controller.flight.planner_thread import PlannerThread
+from planner_controller.flight.runlog import read_trace
 from planner_controller.scenario import ScenarioError, load
-from planner_controller.vehicle import ClockedPlanner, Vehicle, planner_ticks
+from planner_controller.studies import tune
 
 REPO = Path(__file__).resolve().parent.parent
 STRAIGHT = REPO / "scenarios" / "routes" / "01_straight.toml"
