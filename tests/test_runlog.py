@@ -277,7 +277,9 @@ def test_a_run_killed_mid_flight_keeps_its_trace_and_messages_up_to_the_last_flu
     assert rows >= FLUSH_EVERY and rows % FLUSH_EVERY == 0
     np.testing.assert_array_equal(trace["t"], np.arange(rows) * 0.005)
     messages = [decode(m) for m in read_messages(folder / MESSAGE_LOG)]
-    assert len(messages) % 2 == 0 and len(messages) >= 2 * (rows - FLUSH_EVERY)
+    # the log is flushed before the journal: it holds every flushed row's COMMAND and STATE (lockstep logs a
+    # COMMAND once its STATE is in, so the last row's pair may still be pending)
+    assert len(messages) % 2 == 0 and len(messages) >= 2 * (rows - 1)
     commands, states = messages[0::2], messages[1::2]
     assert all(isinstance(c, Command) and c.seq == k for k, c in enumerate(commands))
     assert all(isinstance(s, State) and s.seq == k for k, s in enumerate(states))

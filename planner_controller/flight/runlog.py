@@ -278,8 +278,10 @@ class RunLog:
         self._pending.clear()
 
     def flush(self) -> None:
-        """The rows since the last flush into the journal, the block into a row group once it is full, and
-        the message bodies into the message log; all flushed to the OS."""
+        """The message bodies into the message log, then the rows since the last flush into the journal and the
+        block into a row group once it is full; all flushed to the OS. The messages go first, so that a run
+        killed between the two leaves a message log that covers its trace (a tick's COMMAND and STATE)."""
+        self._write_messages()
         if self._journal is None:
             self._open()
         if self._n > self._journaled:
@@ -289,7 +291,6 @@ class RunLog:
             self._journaled = self._n
         if self._n == ROW_GROUP_TICKS:
             self._write_row_group()
-        self._write_messages()
         self.flushes += 1
 
     def _write_row_group(self) -> None:
