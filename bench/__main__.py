@@ -1,4 +1,6 @@
-"""Run every benchmark in turn."""
+"""Run every benchmark in turn (`make bench`); `python -m bench.<name>` runs one, with its own options."""
+
+import sys
 
 from bench import (
     experiments,
@@ -19,6 +21,14 @@ from bench import (
 )
 
 if __name__ == "__main__":
+    if sys.argv[1:] in (["-h"], ["--help"]):  # say what runs, run nothing
+        print(__doc__.strip())
+        print("benchmarks, in order: fmu_step plant_roundtrip route_run startup recording trace_log planner tune "
+              "input_limits link inproc_link random_worlds sweep experiments realtime")
+        sys.exit(0)
+    if sys.argv[1:]:
+        print(f"python -m bench: expected no argument (or --help), found {' '.join(sys.argv[1:])!r}", file=sys.stderr)
+        sys.exit(2)
     fmu_step.main()
     plant_roundtrip.main()
     route_run.main()
