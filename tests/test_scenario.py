@@ -694,3 +694,58 @@ def test_a_mission_error_found_after_loading_names_the_source_and_the_field():
     assert str(caught.value).startswith("<dict>: mission.formula: expected propositions of requests.global "
                                         "(photo), found ")
     assert "uplaod" in str(caught.value) and "\n" not in str(caught.value)
+
+
+def _oracle_faults(shape, obstacles, start, requests):
+    """Each request entry's faults, found apart from the code under test: on an obstacle, on a cell another
+    entry uses, or cut off from the start (a breadth-first search over the free cells, face steps)."""
+    blocked = set(obstacles)
+    seen, frontier = {start}, [start]
+    while frontier:
+        c = frontier.pop()
+        for a in range(3):
+            for d in (-1, 1):
+                n = tuple(c[i] + (d if i == a else 0) for i in range(3))
+                if all(0 <= n[i] < shape[i] for i in range(3)) and n not in blocked and n not in seen:
+                    seen.add(n)
+                    frontier.append(n)
+    cells = [c for entries in requests.values() for c in entries]
+    faults = {}
+    for name, entries in requests.items():
+        for i, c in enumerate(entries):
+            faults[f"requests.global.{name}[{i}]"] = {
+                "a free cell": c in blocked, "a cell no other request uses": cells.count(c) > 1,
+                "a cell reachable from vehicle.start": c not in blocked and c not in seen}
+    return faults
+
+
+@pytest.mark.parametrize("seed", range(150))
+def test_random_worlds_are_refused_exactly_when_a_request_is_bad_and_the_error_names_a_bad_one(seed):
+    """Seeded random grids with random obstacles and requests placed anywhere: the loader accepts a world
+    exactly when the oracle finds no request on an obstacle, shared, or cut off from the start; otherwise its
+    one-line error names a request entry that the oracle finds at fault in the way the error says."""
+    from planner_controller import api
+
+    rng = np.random.default_rng(seed)
+    shape = tuple(int(n) for n in rng.integers(3, 7, size=3))
+    cells = [(i, j, k) for i in range(shape[0]) for j in range(shape[1]) for k in range(shape[2])]
+    obstacles = [cells[i] for i in rng.choice(len(cells), size=int(len(cells) * rng.uniform(0.2, 0.6)),
+                                              replace=False)]
+    free = [c for c in cells if c not in set(obstacles)]
+    start = free[int(rng.integers(len(free)))]
+    pool = free if rng.random() < 0.5 else cells  # half the worlds place requests on free cells only
+    requests = {name: [pool[int(i)] for i in rng.integers(len(pool), size=int(rng.integers(1, 3)))]
+                for name in ("a", "b", "c")[: int(rng.integers(1, 4))]}
+    data = {"environment": {"shape": list(shape), "obstacles": [list(c) for c in obstacles]},
+            "requests": {"global": {n: [list(c) for c in cs] for n, cs in requests.items()}},
+            "mission": {"formula": " & ".join(f"GF {n}" for n in requests)}, "vehicle": {"start": list(start)}}
+    faults = _oracle_faults(shape, obstacles, start, requests)
+    if not any(any(f.values()) for f in faults.values()):
+        api.load_scenario(data)
+        return
+    with pytest.raises(ScenarioError) as caught:
+        api.load_scenario(data)
+    err = caught.value
+    assert "\n" not in str(err) and err.field_path in faults, str(err)
+    kind = next(k for k in faults[err.field_path] if err.expected.startswith(k))
+    assert faults[err.field_path][kind], str(err)
