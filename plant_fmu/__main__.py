@@ -228,7 +228,8 @@ def main(argv: list[str] | None = None) -> int:
     host, port = transport.address
     print(f"plant_fmu: serving {plant.model_name} ({args.mode}) on udp://{host}:{port}", flush=True)
     try:
-        reason = server.serve()
+        with transport.waking_on_signals():  # a SIGTERM that lands on numpy's BLAS thread still ends the poll
+            reason = server.serve()
     finally:
         transport.close()
         plant.close()

@@ -166,8 +166,10 @@ class PlantServer:
         """Wait for the next deadline while taking datagrams, then step with the held command."""
         deadline = session.t0 + (session.steps + 1) * session.dt
         while not self._stop and self.session is session:
-            got = self.transport.recv_until(deadline)  # None once the deadline has passed, or on stop()
+            got = self.transport.recv_until(deadline)  # None once the deadline has passed, or on a wake
             if got is None:
+                if time.monotonic() < deadline:  # a wake: stop() (the loop's test), or a signal that did not stop
+                    continue
                 break
             self._handle(*got)
             if time.monotonic() >= deadline:  # datagrams still waiting are taken at the next tick

@@ -22,10 +22,11 @@ import math
 import os
 import queue
 import select
+import signal
 import socket
 from abc import ABC, abstractmethod
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from time import monotonic
 from types import TracebackType
@@ -300,6 +301,20 @@ class UdpEndpoint(Transport):
             return
         with contextlib.suppress(BlockingIOError):  # a full pipe: awake already
             os.write(self._wake_write, b"w")
+
+    @contextlib.contextmanager
+    def waking_on_signals(self) -> Iterator[None]:
+        """Within the block, any signal with a Python handler also ends the receive waiting now
+        (signal.set_wakeup_fd on the wake pipe). A process-directed signal (kill, SIGTERM from a supervisor)
+        can land on any thread that does not block it, such as a BLAS worker that numpy started; the main
+        thread then sleeps on in poll and its handler runs only when the poll times out. With the wake pipe
+        as the wakeup fd the C-level handler writes a byte whichever thread took the signal, the poll returns,
+        and the handler runs in the main thread before its next receive. Main thread only."""
+        previous = signal.set_wakeup_fd(self._wake_write, warn_on_full_buffer=False)
+        try:
+            yield
+        finally:
+            signal.set_wakeup_fd(previous)
 
     def _drain_wake(self) -> None:
         with contextlib.suppress(BlockingIOError):

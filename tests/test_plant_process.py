@@ -7,7 +7,9 @@ What the plant did is read from its own exit line (`plant_fmu: stopped (...); ..
 
 from __future__ import annotations
 
+import ctypes
 import math
+import os
 import random
 import re
 import select
@@ -96,12 +98,13 @@ class ExitReport:
 class Served:
     """One `python -m plant_fmu` child process, started on a free port; with `key`, handed over its stdin."""
 
-    def __init__(self, fmu: Path, mode: str = "lockstep", *extra: str, key: bytes | None = None) -> None:
+    def __init__(self, fmu: Path, mode: str = "lockstep", *extra: str, key: bytes | None = None,
+                 env: dict[str, str] | None = None) -> None:
         command = [sys.executable, "-m", "plant_fmu", "--fmu", str(fmu), "--port", "0", "--mode", mode, *extra]
         if key is not None:
             command.append("--key-stdin")
         self.proc = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True)
+                                     text=True, env=None if env is None else {**os.environ, **env})
         if key is not None:
             self.proc.stdin.buffer.write(key)
         self.proc.stdin.close()
@@ -149,8 +152,9 @@ class Served:
 
 
 @contextmanager
-def served(fmu: Path, mode: str = "lockstep", *extra: str, key: bytes | None = None) -> Iterator[Served]:
-    plant = Served(fmu, mode, *extra, key=key)
+def served(fmu: Path, mode: str = "lockstep", *extra: str, key: bytes | None = None,
+           env: dict[str, str] | None = None) -> Iterator[Served]:
+    plant = Served(fmu, mode, *extra, key=key, env=env)
     try:
         yield plant
     finally:
@@ -715,6 +719,21 @@ def test_a_plant_without_a_key_says_so_at_start_up(quadrotor_fmu):
         assert plant.stop() == 0
     assert plant.stderr.splitlines() == [
         "plant_fmu: WARNING: unauthenticated link (no --key): any local process can open, take over or steer a session"]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="tgkill is Linux's")
+def test_a_sigterm_that_lands_on_another_thread_still_stops_the_plant(quadrotor_fmu):
+    # kill(2) hands a process's signal to any thread that does not block it. numpy's BLAS starts a worker
+    # thread at import (two, forced here); a SIGTERM it takes must still end the main thread's poll, or the
+    # plant serves on until its idle timeout (CI saw it: "plant did not exit on SIGTERM").
+    tgkill = ctypes.CDLL(None, use_errno=True).tgkill
+    with served(quadrotor_fmu, "lockstep", "--idle-timeout", "600", env={"OPENBLAS_NUM_THREADS": "2"}) as plant:
+        pid = plant.proc.pid
+        others = sorted(int(t) for t in os.listdir(f"/proc/{pid}/task") if int(t) != pid)
+        assert others, "the plant has no thread besides the main one"
+        assert tgkill(pid, others[0], int(signal.SIGTERM)) == 0, os.strerror(ctypes.get_errno())
+        assert plant.wait() == 0
+    assert plant.report().reason == "signal"
 
 
 def test_idle_timeout_ends_the_session_and_exits_zero(quadrotor_fmu):
