@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -47,11 +48,28 @@ def test_ten_appendix_routes_exist():
     assert len(ROUTES) == 10
 
 
-@pytest.mark.parametrize("k", [1.0, 2.0])
-@pytest.mark.parametrize("v_max", [0.3, 0.6, 0.9, 1.4])
+BOUND_SPEEDS = (0.3, 0.6, 0.9, 1.4)
+BOUND_GAINS = (1.0, 2.0)
+
+
+def bound_routes(v_max: float, k: float) -> list[Path]:
+    """The quarter of the routes flown at (v_max, k): the eight pairs rotate through the four quarters, so
+    every route is flown twice and every speed over half the routes. `python -m bench.asr_bound` flies the
+    whole grid (every route at every pair)."""
+    offset = (2 * BOUND_SPEEDS.index(v_max) + BOUND_GAINS.index(k)) % 4
+    return ROUTES[offset::4]
+
+
+def test_the_bound_grid_flies_every_route_twice():
+    flown = Counter(p for v in BOUND_SPEEDS for k in BOUND_GAINS for p in bound_routes(v, k))
+    assert set(flown) == set(ROUTES) and set(flown.values()) == {2}
+
+
+@pytest.mark.parametrize("k", BOUND_GAINS)
+@pytest.mark.parametrize("v_max", BOUND_SPEEDS)
 def test_asr_bound_is_a_theorem_on_the_double_integrator(di_plant, tmp_path, v_max, k):
     """|r - z| <= 2 v_max / k on r'' = u_a: a violation here is a bug (MATH.md)."""
-    for path in ROUTES:
+    for path in bound_routes(v_max, k):
         result = runtime.run_route(with_speed(path, v_max, "asr", k), tmp_path, plant=di_plant, figures=False)
         m = result.metrics
         assert result.status is ExitStatus.GOAL, (path.name, result.status, result.fault)
