@@ -82,8 +82,9 @@ sweep: install
 	@test -n "$(SET)" || { echo 'make sweep: set SET="KEY=VALUES ...", e.g. SET="vehicle.v_max=0.4:1.6:0.2"'; exit 2; }
 	$(PY) -m planner_controller sweep $(SCENARIO) $(SWEEP_ARGS) $(LINK_ARG)
 
+# the suite's temporary folders live in this clone (build/pytest), not in a /tmp folder every clone shares
 test: install
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --basetemp=build/pytest
 
 lint: $(STAMP)
 	$(PY) -m ruff check .
