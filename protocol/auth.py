@@ -25,6 +25,7 @@ key changes nothing.
 
 from __future__ import annotations
 
+import hashlib
 import hmac
 import os
 import secrets
@@ -45,6 +46,7 @@ OVERHEAD = HEADER_SIZE + TAG_SIZE  # bytes a signature adds to a datagram
 STAMP_WINDOW_S = 60.0  # s, how far from the receiver's wall clock the first stamp of a new link may be
 MAX_LINKS = 64  # links whose last stamp a receiver remembers
 _MARK_BYTE = bytes([MARK])
+_SHA256_BLOCK = 64  # bytes, SHA-256's block: the size of HMAC's padded key
 
 
 class KeyFileError(ProtocolError):
@@ -106,9 +108,13 @@ class LinkAuth:
 
     def __init__(self, key: bytes, *, link: int | None = None, clock: Callable[[], float] = time.time) -> None:
         self._key = check_key(key)
-        # HMAC's keyed state (the key's inner and outer pads hashed), made once: each tag starts from a copy of
-        # it, which skips the two compression rounds of the key that a one-shot hmac.digest does every time
-        self._keyed = hmac.new(self._key, digestmod="sha256")
+        # HMAC's keyed state, made once: SHA-256 with the key's inner pad and with its outer pad hashed (RFC 2104;
+        # a 32-byte key is zero-padded to the 64-byte block). Each tag starts from copies of the two, which skips
+        # the two compression rounds of the key that a one-shot hmac.digest does every time, and the Python
+        # layer of hmac.HMAC.copy (its object and its attributes), which cost as much again
+        block = self._key.ljust(_SHA256_BLOCK, b"\0")
+        self._inner = hashlib.sha256(bytes(b ^ 0x36 for b in block))
+        self._outer = hashlib.sha256(bytes(b ^ 0x5C for b in block))
         self.link = secrets.randbits(32) if link is None else link  # this endpoint's link id
         self._prefix = _MARK_BYTE + self.link.to_bytes(4, "big")
         self._clock = clock
@@ -119,16 +125,20 @@ class LinkAuth:
         """The signed datagram of `body`. Raises EncodeError if it would exceed MAX_DATAGRAM bytes."""
         if len(body) + OVERHEAD > MAX_DATAGRAM:
             raise EncodeError(f"signed datagram of {len(body) + OVERHEAD} bytes exceeds {MAX_DATAGRAM}")
-        stamp = max(self._stamp + 1, int(self._clock() * 1e6))
+        stamp = int(self._clock() * 1e6)
+        if stamp <= self._stamp:
+            stamp = self._stamp + 1
         self._stamp = stamp
         signed = self._prefix + stamp.to_bytes(8, "big") + body
         return signed + self._tag(signed)
 
     def _tag(self, data: bytes | memoryview) -> bytes:
         """HMAC-SHA256 of `data` under the key, truncated to TAG_SIZE bytes."""
-        mac = self._keyed.copy()
-        mac.update(data)
-        return mac.digest()[:TAG_SIZE]
+        inner = self._inner.copy()
+        inner.update(data)
+        outer = self._outer.copy()
+        outer.update(inner.digest())
+        return outer.digest()[:TAG_SIZE]
 
     def open(self, data: bytes | memoryview) -> bytes | memoryview:
         """The body of a signed datagram whose tag and stamp check out. Raises DecodeError: UNSIGNED,
