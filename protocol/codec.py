@@ -9,6 +9,7 @@ reason is one `DropReason`; no other exception leaves it for any input bytes.
 from __future__ import annotations
 
 import operator
+import struct
 from dataclasses import fields
 
 import msgpack
@@ -19,8 +20,10 @@ from protocol.messages import (
     MAX_TEXT_LEN,
     MAX_VARIABLES,
     MESSAGE_TYPES,
+    Command,
     Hello,
     Message,
+    State,
 )
 
 PROTOCOL_VERSION = 1
@@ -46,9 +49,119 @@ _BY_CLASS = {cls: _Spec(cls) for cls in MESSAGE_TYPES}
 _BY_CODE = {spec.code: spec for spec in _BY_CLASS.values()}
 
 
+class _Hot:
+    """The fixed layout of a COMMAND or a STATE datagram, the two messages of every lockstep tick, packed and
+    unpacked with `struct` instead of through a map: what msgpack.packb makes of the message's map, byte for
+    byte. The map header, version, type code and the key "session"; the session id; the key "seq"; seq; then
+    each float field's key and its float64s (a vector's under an array header of 3); for a STATE, last, the key
+    "flags" and the flags. The ints (session, seq, flags) have msgpack's variable width, the floats are float64
+    always (msgpack packs every Python float so)."""
+
+    __slots__ = ("head", "floats", "seps", "template", "tail_key", "size")
+
+    def __init__(self, cls: type[Command] | type[State], float_fields: tuple[tuple[str, int], ...],
+                 tail_key: str | None) -> None:
+        spec = _BY_CLASS[cls]
+        self.head = (bytes([0x80 | spec.n_keys]) + msgpack.packb(VERSION_KEY) + msgpack.packb(PROTOCOL_VERSION)
+                     + msgpack.packb(TYPE_KEY) + msgpack.packb(spec.code) + msgpack.packb("session"))
+        seps: list[bytes] = []
+        for name, width in float_fields:  # width 1: a float, 3: a vector of three
+            seps.append(msgpack.packb(name) + (b"\x93" if width == 3 else b"") + b"\xcb")
+            seps += [b"\xcb"] * (width - 1)
+        self.seps = tuple(seps)
+        self.floats = struct.Struct(">" + "".join(f"{len(sep)}sd" for sep in seps))
+        self.template = [item for sep in seps for item in (sep, 0.0)]  # pack's arguments, floats to fill in
+        self.tail_key = None if tail_key is None else msgpack.packb(tail_key)
+        self.size = self.floats.size
+
+
+_SEQ_KEY = msgpack.packb("seq")
+_HOT_COMMAND = _Hot(Command, (("t", 1), ("a", 3), ("yaw", 1)), None)
+_HOT_STATE = _Hot(State, (("t", 1), ("pos", 3), ("vel", 3), ("att", 3), ("rates", 3), ("thrust", 1)), "flags")
+_UINT8, _UINT16, _UINT32, _UINT64 = 0xCC, 0xCD, 0xCE, 0xCF  # msgpack unsigned int headers
+_UINT_WIDTHS = {_UINT8: 1, _UINT16: 2, _UINT32: 4, _UINT64: 8}  # header -> bytes of the int after it
+
+
+def _packed_uint(n: int) -> bytes:
+    """msgpack's packing of an int in [0, 2**64): the narrowest form that holds it."""
+    if n < 0x80:
+        return bytes((n,))
+    if n < 0x100:
+        return bytes((_UINT8, n))
+    if n < 0x10000:
+        return b"\xcd" + n.to_bytes(2, "big")
+    if n < 0x100000000:
+        return b"\xce" + n.to_bytes(4, "big")
+    return b"\xcf" + n.to_bytes(8, "big")
+
+
+def _unpacked_uint(data: bytes, at: int) -> tuple[int, int]:
+    """The non-negative int at `at` and the offset after it, in any of msgpack's widths; (-1, at) for anything
+    else (a negative int, another type, the end of the data)."""
+    if at >= len(data):
+        return -1, at
+    first = data[at]
+    if first < 0x80:
+        return first, at + 1
+    width = _UINT_WIDTHS.get(first)
+    if width is None or at + 1 + width > len(data):
+        return -1, at
+    return int.from_bytes(data[at + 1:at + 1 + width], "big"), at + 1 + width
+
+
+def _encode_hot(hot: _Hot, msg: Command | State, floats: tuple[float, ...]) -> bytes:
+    args = hot.template.copy()
+    args[1::2] = floats
+    parts = [hot.head, _packed_uint(msg.session), _SEQ_KEY, _packed_uint(msg.seq), hot.floats.pack(*args)]
+    if hot.tail_key is not None:
+        parts += (hot.tail_key, _packed_uint(msg.flags))
+    return b"".join(parts)
+
+
+def _decode_hot(data: bytes, session: int | None) -> Message | None:
+    """The COMMAND or STATE in `data` when it has exactly the hot layout and its message's constructor takes
+    the values (the very checks the map's values would go through); None for anything else, which `decode` then
+    takes the whole way, to accept it or to name the reason it drops it. So this path changes no outcome, only
+    its cost."""
+    if data.startswith(_HOT_STATE.head):
+        hot = _HOT_STATE
+    elif data.startswith(_HOT_COMMAND.head):
+        hot = _HOT_COMMAND
+    else:
+        return None
+    sid, at = _unpacked_uint(data, len(hot.head))
+    if (session is not None and sid != session) or not data.startswith(_SEQ_KEY, at):
+        return None
+    seq, at = _unpacked_uint(data, at + len(_SEQ_KEY))
+    end = at + hot.size
+    if hot is _HOT_STATE:
+        if not data.startswith(hot.tail_key, end):
+            return None
+        flags, after = _unpacked_uint(data, end + len(hot.tail_key))
+        if after != len(data):
+            return None
+    elif end != len(data):
+        return None
+    values = hot.floats.unpack_from(data, at)
+    if values[0::2] != hot.seps:
+        return None
+    f = values[1::2]
+    try:
+        if hot is _HOT_STATE:
+            return State(sid, seq, f[0], f[1:4], f[4:7], f[7:10], f[10:13], f[13], flags)
+        return Command(sid, seq, f[0], f[1:4], f[4])
+    except InvalidMessage:
+        return None
+
+
 def encode(msg: Message) -> bytes:
     """The datagram of `msg`. Raises EncodeError for a non-message or a datagram over MAX_DATAGRAM bytes."""
-    spec = _BY_CLASS.get(type(msg))
+    kind = type(msg)
+    if kind is State:
+        return _encode_hot(_HOT_STATE, msg, (msg.t, *msg.pos, *msg.vel, *msg.att, *msg.rates, msg.thrust))
+    if kind is Command:
+        return _encode_hot(_HOT_COMMAND, msg, (msg.t, *msg.a, msg.yaw))
+    spec = _BY_CLASS.get(kind)
     if spec is None:
         raise EncodeError(f"not a protocol message: {type(msg).__name__}")
     body: dict[str, object] = {VERSION_KEY: PROTOCOL_VERSION, TYPE_KEY: spec.code}
@@ -153,6 +266,9 @@ def decode(data: bytes, session: int | None = None) -> Message:
     """
     if len(data) > MAX_DATAGRAM:
         raise DecodeError(DropReason.OVERSIZE, f"{len(data)} bytes")
+    hot = _decode_hot(data if type(data) is bytes else bytes(data), session)
+    if hot is not None:
+        return hot
     body = _unpack(data)
     if type(body) is not dict:
         raise DecodeError(DropReason.NOT_A_MAP, type(body).__name__)

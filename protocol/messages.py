@@ -150,6 +150,15 @@ def _vec3(field: str, value: object, cap: float) -> Vec3:
     )
 
 
+def _fast_vec3(value: object, cap: float) -> bool:
+    """Whether `value` is already what _vec3 stores: a tuple of three floats, each in [-cap, cap]."""
+    if type(value) is not tuple or len(value) != 3:
+        return False
+    x, y, z = value
+    return (type(x) is float and type(y) is float and type(z) is float
+            and -cap <= x <= cap and -cap <= y <= cap and -cap <= z <= cap)
+
+
 def _uint(field: str, value: object, limit: int) -> int:
     """An int in [0, limit)."""
     if type(value) is not int:
@@ -314,6 +323,21 @@ class Command:
     yaw: float  # rad, desired yaw
 
     def __init__(self, session: int, seq: int, t: float, a: Sequence[float], yaw: float) -> None:
+        # The common case in one test (the tick builds one per step): exact types, every value in range, so
+        # the per-field checks below would store these very values
+        if (
+            type(session) is int and type(seq) is int and type(t) is float and type(yaw) is float
+            and type(a) is tuple and len(a) == 3 and type(a[0]) is float and type(a[1]) is float
+            and type(a[2]) is float and 0 <= session < SESSION_LIMIT and 0 <= seq < SEQ_LIMIT
+            and 0.0 <= t <= TIME_MAX and -ANGLE_CAP <= yaw <= ANGLE_CAP and -ACC_CAP <= a[0] <= ACC_CAP
+            and -ACC_CAP <= a[1] <= ACC_CAP and -ACC_CAP <= a[2] <= ACC_CAP
+        ):
+            _set(self, "session", session)
+            _set(self, "seq", seq)
+            _set(self, "t", t)
+            _set(self, "a", a)
+            _set(self, "yaw", yaw)
+            return
         _set(self, "session", _uint("session", session, SESSION_LIMIT))
         _set(self, "seq", _uint("seq", seq, SEQ_LIMIT))
         _set(self, "t", _real("t", t, 0.0, TIME_MAX))
@@ -349,6 +373,24 @@ class State:
         thrust: float,
         flags: int = 0,
     ) -> None:
+        # The common case in one test (the plant builds one per step), as Command's
+        if (
+            type(session) is int and type(seq) is int and type(t) is float and type(thrust) is float
+            and type(flags) is int and 0 <= session < SESSION_LIMIT and 0 <= seq < SEQ_LIMIT
+            and 0.0 <= t <= TIME_MAX and 0.0 <= thrust <= THRUST_MAX and not flags & ~_KNOWN_FLAGS and flags >= 0
+            and _fast_vec3(pos, POS_CAP) and _fast_vec3(vel, VEL_CAP) and _fast_vec3(att, ANGLE_CAP)
+            and _fast_vec3(rates, RATE_CAP)
+        ):
+            _set(self, "session", session)
+            _set(self, "seq", seq)
+            _set(self, "t", t)
+            _set(self, "pos", pos)
+            _set(self, "vel", vel)
+            _set(self, "att", att)
+            _set(self, "rates", rates)
+            _set(self, "thrust", thrust)
+            _set(self, "flags", flags)
+            return
         _set(self, "session", _uint("session", session, SESSION_LIMIT))
         _set(self, "seq", _uint("seq", seq, SEQ_LIMIT))
         _set(self, "t", _real("t", t, 0.0, TIME_MAX))

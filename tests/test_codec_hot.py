@@ -1,0 +1,87 @@
+"""The codec's fixed-layout path for COMMAND and STATE (protocol/codec.py `_Hot`) against the general one: the
+same bytes out, and for any datagram in, the same message or the same drop reason."""
+
+from __future__ import annotations
+
+import random
+
+import msgpack
+import pytest
+
+from protocol import codec
+from protocol.errors import DecodeError
+from protocol.messages import Command, State
+
+SESSION = 0x5EED_0F_C0DE
+WIDTHS = (0, 1, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**63 - 1)  # every msgpack uint width's edges
+
+
+def mapped(msg: Command | State) -> bytes:
+    """msgpack's packing of the message's map, as the codec packs the other messages."""
+    spec = codec._BY_CLASS[type(msg)]
+    return msgpack.packb({"v": codec.PROTOCOL_VERSION, "type": spec.code,
+                          **{name: getattr(msg, name) for name in spec.names}})
+
+
+def outcome(data: bytes, session: int | None, *, hot: bool, monkeypatch: pytest.MonkeyPatch):
+    with monkeypatch.context() as patched:
+        if not hot:
+            patched.setattr(codec, "_decode_hot", lambda data, session: None)
+        try:
+            msg = codec.decode(data, session)
+        except DecodeError as exc:
+            return "dropped", exc.reason
+    return "accepted", msg, tuple(type(getattr(msg, name)) for name in codec._BY_CLASS[type(msg)].names)
+
+
+def messages(rng: random.Random, n: int) -> list[Command | State]:
+    def real() -> float:
+        return rng.choice([0.0, -0.0, 1.5, rng.uniform(-1e3, 1e3), rng.uniform(-1.0, 1.0)])
+
+    def vec() -> tuple[float, float, float]:
+        return (real(), real(), real())
+
+    found: list[Command | State] = []
+    for _ in range(n):
+        session, seq = rng.choice(WIDTHS + (2**64 - 1,)), rng.choice(WIDTHS)
+        if rng.random() < 0.5:
+            found.append(Command(session, seq, abs(real()), vec(), real()))
+        else:
+            found.append(State(session, seq, abs(real()), vec(), vec(), vec(), vec(), abs(real()), rng.choice([0, 1])))
+    return found
+
+
+def test_the_hot_encoding_is_msgpacks_packing_of_the_map() -> None:
+    for msg in messages(random.Random(15), 2000):
+        assert codec.encode(msg) == mapped(msg)
+        assert codec.decode(codec.encode(msg), msg.session) == msg
+
+
+def test_every_mutated_datagram_decodes_as_through_the_map(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = random.Random(16)
+    taken = 0
+    for msg in messages(rng, 1500):
+        data = bytearray(codec.encode(msg))
+        for _ in range(rng.randint(1, 3)):
+            at = rng.randrange(len(data))
+            kind = rng.random()
+            if kind < 0.6:
+                data[at] = rng.randrange(256)
+            elif kind < 0.8:
+                del data[at]
+            else:
+                data.insert(at, rng.randrange(256))
+        for session in (None, msg.session, msg.session ^ 1):
+            hot = outcome(bytes(data), session, hot=True, monkeypatch=monkeypatch)
+            assert hot == outcome(bytes(data), session, hot=False, monkeypatch=monkeypatch)
+            taken += hot[0] == "accepted"
+    assert taken > 100  # mutations inside a float's bytes keep many datagrams valid: the accepting path is tested
+
+
+def test_a_non_canonical_but_valid_datagram_is_taken_the_general_way() -> None:
+    msg = Command(SESSION, 7, 0.035, (0.5, -0.25, 0.0), 0.0)
+    # the same map with the fields in another order, and with an int float: msgpack, not the hot layout
+    shuffled = msgpack.packb({"seq": 7, "v": 1, "type": "COMMAND", "session": SESSION, "t": 0.035,
+                              "a": [0.5, -0.25, 0], "yaw": 0.0})
+    assert codec.decode(shuffled, SESSION) == msg
+    assert codec._decode_hot(shuffled, SESSION) is None
