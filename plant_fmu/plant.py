@@ -43,6 +43,7 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
     fmi2Real,
     fmi2ValueReference,
+    fmi2Warning,
 )
 from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Float64
 
@@ -188,6 +189,8 @@ def rk4_step(f: Any, t: float, x: list[float], h: float) -> list[float]:
 
 class Plant:
     """One instance of an FMU, stepped with held inputs; reusable across runs through :meth:`reset`."""
+
+    _direct: dict[str, Any] | None = None  # FMI 2.0 name -> fmpy's ctypes function, bound by _fmi2 at first use
 
     def __init__(self, path: str | Path, variables: Mapping[str, str] | None = None, instance_name: str = "plant"):
         self.path = Path(path)
@@ -362,9 +365,30 @@ class Plant:
             self._call("fmi2SetReal", component, self._in_vr, n, values)
             self._integrate(t, dt)
         else:
-            self._call("fmi2SetReal", component, self._in_vr, n, values)
-            self._call("fmi2DoStep", component, t, dt, 1)
+            self._fmi2("fmi2SetReal", component, self._in_vr, n, values)
+            self._fmi2("fmi2DoStep", component, t, dt, 1)
         return self.read(t + dt)
+
+    def _fmi2(self, name: str, *args: Any) -> None:
+        """The FMI 2.0 call `name` of every step (fmi2SetReal, fmi2DoStep, fmi2GetReal) through fmpy's ctypes
+        function itself, its argument types set by fmpy: fmpy's Python wrapper of it (a method, its logging hook,
+        its status check) costs about as much as the call. Raises what `_call` raises: a status above
+        fmi2Warning, with the FMU's last log message, or the library failing. With an FMI call logger set on
+        the fmpy instance, through `_call`, which logs."""
+        function = self._direct.get(name) if self._direct is not None else None
+        if function is None:
+            if self._fmu.fmiCallLogger is not None:
+                self._call(name, *args)
+                return
+            if self._direct is None:
+                self._direct = {}
+            function = self._direct[name] = self._fmu._functions[name]
+        try:
+            status = function(*args)
+        except OSError as exc:  # the shared library crashed on entry
+            raise FmuCallError(name, 4, str(exc)) from None
+        if status > fmi2Warning:
+            raise FmuCallError(name, status, self._log[-1] if self._log else "")
 
     def read(self, t: float) -> PlantState:
         """The outputs now, labelled with time t (s)."""
@@ -372,7 +396,7 @@ class Plant:
         if self._fmi3:
             self._call("fmi3GetFloat64", self._fmu.component, self._out_vr, n, self._out_val, n)
         else:
-            self._call("fmi2GetReal", self._fmu.component, self._out_vr, n, self._out_val)
+            self._fmi2("fmi2GetReal", self._fmu.component, self._out_vr, n, self._out_val)
         out = self._out_val[:]
         v = [out[i] if i >= 0 else 0.0 for i in self._out_layout]
         return PlantState(t, (v[0], v[1], v[2]), (v[3], v[4], v[5]), (v[6], v[7], v[8]),
