@@ -40,6 +40,7 @@ from protocol.messages import Message
 Address = tuple[str, int]  # (IPv4 address or in-process name, port)
 
 DEFAULT_RCVBUF = 1 << 20  # bytes asked for the socket receive buffer (the kernel may cap it)
+yield_cpu: Callable[[], None] = getattr(os, "sched_yield", lambda: None)  # not on every platform
 DEFAULT_SPIN_S = 0.0002  # s a receive busy-polls before it sleeps in poll(), backing off after misses; 0: never
 SPIN_BACKOFF_MAX = 64  # receives, the longest run of receives that skip the spin after missed spins
 
@@ -254,6 +255,9 @@ class UdpEndpoint(Transport):
         # A spin that ends without a datagram is a miss: the answer was not imminent, or the peer is waiting
         # for the CPU this spin holds (a loaded machine). After a miss the next 1, 3, 7, ... up to
         # SPIN_BACKOFF_MAX receives go straight to poll; a spin that finds its datagram resets the backoff.
+        # Each turn of the spin yields the core (sched_yield): on a machine with more runnable processes than
+        # cores, the peer that is to answer may be waiting for this very core, and a spin that kept it would
+        # delay the answer it waits for; with no one waiting, the yield returns at once.
         spin_s = self.spin_s
         if self._spin_skip:
             self._spin_skip -= 1
@@ -272,6 +276,7 @@ class UdpEndpoint(Transport):
                 if monotonic() >= deadline:  # a stream of bad datagrams does not hold a receive past its deadline
                     return None
                 continue
+            yield_cpu()  # a peer waiting for this core runs now, not after the spin
             now = monotonic()
             if now >= spin_until:
                 if spin_s and spin_until > started:  # a spin that had time to find something, and did not
