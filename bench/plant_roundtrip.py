@@ -49,7 +49,7 @@ from plant_fmu import build
 from protocol.client import PlantClient
 from protocol.codec import encode
 from protocol.messages import Command, Hello, State, new_session_id
-from protocol.transport import DEFAULT_SPIN_S, Address, UdpEndpoint
+from protocol.transport import DEFAULT_SPIN_S, Address, UdpEndpoint, yield_cpu
 
 ROUND_TRIPS = 1500  # per variant and round, machine as it is
 LOADED_ROUND_TRIPS = 1000  # per variant and round, with competitors
@@ -73,7 +73,8 @@ STATE_BODY = msgpack.unpackb(encode(State(_SESSION, 0, 0.005, (1.25, -0.5, 2.0),
 
 def _wait_function(sock: socket.socket, wait: str, spin_s: float) -> Callable[[], tuple[bytes, Address] | None]:
     """The receive of the bare ping-pong: 'blocking' recvfrom, or 'timed' poll + recvfrom after `spin_s` of
-    busy-polling, which returns None after RECV_TIMEOUT_S without a datagram."""
+    busy-polling (yielding the core each turn, as the link's endpoints do), which returns None after
+    RECV_TIMEOUT_S without a datagram."""
     if wait == "blocking":
         return lambda: sock.recvfrom(2048)
     poller = select.poll()
@@ -86,6 +87,7 @@ def _wait_function(sock: socket.socket, wait: str, spin_s: float) -> Callable[[]
             try:
                 return sock.recvfrom(2048, socket.MSG_DONTWAIT)
             except BlockingIOError:
+                yield_cpu()  # as UdpEndpoint's spin does
                 if time.monotonic() >= spin_until:
                     break
         while True:

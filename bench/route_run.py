@@ -236,7 +236,8 @@ def udp_round(scenario: Scenario, out: Path, process: runtime.PlantProcess) -> d
     math, array_math = isolated_math_s(scenario, result.folder)
     return {"rtf": ticks * TICK_S / clock.wall, "udp_tick": clock.wall / ticks,
             "math_loop": statistics.median(clock.run.compute), "math": math, "array_math": array_math,
-            "controller_busy": clock.cpu / clock.wall, "plant_busy": clock.plant_cpu / clock.wall}
+            "controller_busy": clock.cpu / clock.wall, "plant_busy": clock.plant_cpu / clock.wall,
+            "controller_cpu": clock.cpu / ticks, "plant_cpu": clock.plant_cpu / ticks}
 
 
 def inproc_round(scenario: Scenario, out: Path, fmu: Path) -> dict[str, float]:
@@ -337,8 +338,10 @@ def report(figures: dict[str, list[float]]) -> None:
     print(f"  tick over UDP                       {span(figures['udp_tick'], 1e6)} us")
     print(f"  tick in process (link inproc)       {span(figures['inproc_tick'], 1e6)} us   "
           f"UDP / in process: {span(figures['link_ratio'], 1.0, '.2f')}")
-    print(f"  controller busy                     {span(figures['controller_busy'], 100.0, '.0f')} % of the loop")
-    print(f"  plant busy                          {span(figures['plant_busy'], 100.0, '.0f')} % of the loop")
+    print(f"  controller busy                     {span(figures['controller_busy'], 100.0, '.0f')} % of the loop, "
+          f"CPU per tick {span(figures['controller_cpu'], 1e6)} us")
+    print(f"  plant busy                          {span(figures['plant_busy'], 100.0, '.0f')} % of the loop, "
+          f"CPU per tick {span(figures['plant_cpu'], 1e6)} us")
 
 
 if __name__ == "__main__":
