@@ -323,26 +323,25 @@ class Command:
     yaw: float  # rad, desired yaw
 
     def __init__(self, session: int, seq: int, t: float, a: Sequence[float], yaw: float) -> None:
-        # The common case in one test (the tick builds one per step): exact types, every value in range, so
-        # the per-field checks below would store these very values
-        if (
+        # The common case in one test (the tick builds one per step): exact types, every value in range, which
+        # the per-field checks would store as they are
+        if not (
             type(session) is int and type(seq) is int and type(t) is float and type(yaw) is float
             and type(a) is tuple and len(a) == 3 and type(a[0]) is float and type(a[1]) is float
             and type(a[2]) is float and 0 <= session < SESSION_LIMIT and 0 <= seq < SEQ_LIMIT
             and 0.0 <= t <= TIME_MAX and -ANGLE_CAP <= yaw <= ANGLE_CAP and -ACC_CAP <= a[0] <= ACC_CAP
             and -ACC_CAP <= a[1] <= ACC_CAP and -ACC_CAP <= a[2] <= ACC_CAP
         ):
-            _set(self, "session", session)
-            _set(self, "seq", seq)
-            _set(self, "t", t)
-            _set(self, "a", a)
-            _set(self, "yaw", yaw)
-            return
-        _set(self, "session", _uint("session", session, SESSION_LIMIT))
-        _set(self, "seq", _uint("seq", seq, SEQ_LIMIT))
-        _set(self, "t", _real("t", t, 0.0, TIME_MAX))
-        _set(self, "a", _vec3("a", a, ACC_CAP))
-        _set(self, "yaw", _real("yaw", yaw, -ANGLE_CAP, ANGLE_CAP))
+            session = _uint("session", session, SESSION_LIMIT)
+            seq = _uint("seq", seq, SEQ_LIMIT)
+            t = _real("t", t, 0.0, TIME_MAX)
+            a = _vec3("a", a, ACC_CAP)
+            yaw = _real("yaw", yaw, -ANGLE_CAP, ANGLE_CAP)
+        _set(self, "session", session)
+        _set(self, "seq", seq)
+        _set(self, "t", t)
+        _set(self, "a", a)
+        _set(self, "yaw", yaw)
 
 
 @dataclass(frozen=True, slots=True, init=False)
@@ -374,32 +373,31 @@ class State:
         flags: int = 0,
     ) -> None:
         # The common case in one test (the plant builds one per step), as Command's
-        if (
+        if not (
             type(session) is int and type(seq) is int and type(t) is float and type(thrust) is float
             and type(flags) is int and 0 <= session < SESSION_LIMIT and 0 <= seq < SEQ_LIMIT
             and 0.0 <= t <= TIME_MAX and 0.0 <= thrust <= THRUST_MAX and not flags & ~_KNOWN_FLAGS and flags >= 0
             and _fast_vec3(pos, POS_CAP) and _fast_vec3(vel, VEL_CAP) and _fast_vec3(att, ANGLE_CAP)
             and _fast_vec3(rates, RATE_CAP)
         ):
-            _set(self, "session", session)
-            _set(self, "seq", seq)
-            _set(self, "t", t)
-            _set(self, "pos", pos)
-            _set(self, "vel", vel)
-            _set(self, "att", att)
-            _set(self, "rates", rates)
-            _set(self, "thrust", thrust)
-            _set(self, "flags", flags)
-            return
-        _set(self, "session", _uint("session", session, SESSION_LIMIT))
-        _set(self, "seq", _uint("seq", seq, SEQ_LIMIT))
-        _set(self, "t", _real("t", t, 0.0, TIME_MAX))
-        _set(self, "pos", _vec3("pos", pos, POS_CAP))
-        _set(self, "vel", _vec3("vel", vel, VEL_CAP))
-        _set(self, "att", _vec3("att", att, ANGLE_CAP))
-        _set(self, "rates", _vec3("rates", rates, RATE_CAP))
-        _set(self, "thrust", _real("thrust", thrust, 0.0, THRUST_MAX))
-        _set(self, "flags", _flags(flags))
+            session = _uint("session", session, SESSION_LIMIT)
+            seq = _uint("seq", seq, SEQ_LIMIT)
+            t = _real("t", t, 0.0, TIME_MAX)
+            pos = _vec3("pos", pos, POS_CAP)
+            vel = _vec3("vel", vel, VEL_CAP)
+            att = _vec3("att", att, ANGLE_CAP)
+            rates = _vec3("rates", rates, RATE_CAP)
+            thrust = _real("thrust", thrust, 0.0, THRUST_MAX)
+            flags = _flags(flags)
+        _set(self, "session", session)
+        _set(self, "seq", seq)
+        _set(self, "t", t)
+        _set(self, "pos", pos)
+        _set(self, "vel", vel)
+        _set(self, "att", att)
+        _set(self, "rates", rates)
+        _set(self, "thrust", thrust)
+        _set(self, "flags", flags)
 
 
 @dataclass(frozen=True, slots=True, init=False)
