@@ -12,6 +12,7 @@ PlantBusy, which says how long the other controller has held the plant.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -106,12 +107,14 @@ class PlantClient:
             )
         return ack
 
-    def step(self, command: Command) -> State:
+    def step(self, command: Command, meanwhile: Callable[[], None] | None = None) -> State:
         """Send `command` and return the STATE with its seq. Raises PlantLost after lost_s seconds,
-        PlantClosed if the plant says BYE, ProtocolError if the command is not for this session."""
+        PlantClosed if the plant says BYE, ProtocolError if the command is not for this session.
+        meanwhile: called once the COMMAND is sent, before the wait for its STATE (work that the plant's step
+        need not wait for)."""
         if command.session != self.session:
             raise ProtocolError(f"command for session {command.session:#x}, client session is {self.session}")
-        return self._request(encode(command), State, command.seq, self.lost_s, f"COMMAND {command.seq}")
+        return self._request(encode(command), State, command.seq, self.lost_s, "COMMAND", meanwhile)
 
     @property
     def exchanged(self) -> tuple[bytes, bytes | memoryview]:
@@ -127,9 +130,11 @@ class PlantClient:
         self.transport.send(Bye(self.session, reason), self.plant_addr)
         self.session = None
 
-    def _request(self, data: bytes, want: type[_Answer], seq: int | None, give_up_s: float, what: str) -> _Answer:
-        """Send `data` until a `want` message (with `seq`, if given) arrives; return it. Round trips of
-        COMMANDs answered without a resend feed the timer (a HELLO's includes the FMU's reset)."""
+    def _request(self, data: bytes, want: type[_Answer], seq: int | None, give_up_s: float, what: str,
+                 meanwhile: Callable[[], None] | None = None) -> _Answer:
+        """Send `data` until a `want` message (with `seq`, if given) arrives; return it; `meanwhile` is called
+        after the first send. Round trips of COMMANDs answered without a resend feed the timer (a HELLO's
+        includes the FMU's reset). `what` names the request in PlantLost, with `seq` if given."""
         transport = self.transport
         clock = transport.clock
         counters = transport.counters
@@ -137,6 +142,8 @@ class PlantClient:
         addr = self.plant_addr
         start = clock()
         transport.send_encoded(data, addr)
+        if meanwhile is not None:
+            meanwhile()
         give_up_at = start + give_up_s
         wait = timer.rto
         resend_at = start + wait
@@ -169,7 +176,7 @@ class PlantClient:
             if now >= give_up_at and not stalled:
                 if busy is not None:
                     raise PlantBusy(busy.owner_age, busy.owner_silent, now - start)
-                raise PlantLost(what, now - start)
+                raise PlantLost(what if seq is None else f"{what} {seq}", now - start)
             transport.send_encoded(data, addr)
             counters.resent += 1
             resent = True

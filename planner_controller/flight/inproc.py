@@ -18,7 +18,7 @@ start-up and a socket round trip per tick are gone. There is no wall clock here,
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from plant_fmu.plant import InitialState, Plant, PlantError
@@ -63,13 +63,16 @@ class InprocClient:
         self.session, self._dt, self._steps, self._last = hello.session, hello.dt, 0, None
         return ack
 
-    def step(self, command: Command) -> State:
+    def step(self, command: Command, meanwhile: Callable[[], None] | None = None) -> State:
         """Step the FMU once with `command` and return STATE `command.seq`. ProtocolError for a command of
-        another session or out of turn; PlantClosed (the session is over) if the FMU fails or diverges."""
+        another session or out of turn; PlantClosed (the session is over) if the FMU fails or diverges.
+        meanwhile: called before the step, as PlantClient.step calls it once the COMMAND is sent."""
         if command.session != self.session:
             raise ProtocolError(f"command for session {command.session:#x}, client session is {self.session}")
         if command.seq != self._steps:
             raise ProtocolError(f"command seq {command.seq} out of turn, expected {self._steps}")
+        if meanwhile is not None:
+            meanwhile()
         t = self._steps * self._dt
         try:
             s = self.plant.step(t, self._dt, command.a, command.yaw)

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from planner_controller.control.controller import FixedRoute, RouteFollower, route_of
+from planner_controller.control.controller import FixedRoute, RouteFollower, Tick, route_of
 from planner_controller.control.vehicle import ClockedPlanner, Planner, RouteSource, Vehicle, planner_ticks
 from planner_controller.exits import ExitStatus
 from planner_controller.flight import metrics, plant_spawn
@@ -338,39 +338,72 @@ class FlightRun:
     def control(self, k: int, r: np.ndarray, r_dot: np.ndarray, att) -> Command | None:
         """Tick k of the vehicle (its stop checks, the planner's turn, the control step), its trace row and
         the COMMAND; None once the run must stop (`status` says why)."""
+        tick = self._advance(k, r, r_dot)
+        if tick is None:
+            return None
+        self.log.trace(tick, att, self.bound)
+        return self._command(k, tick)
+
+    def _advance(self, k: int, r, r_dot) -> Tick | None:
+        """Tick k of the vehicle and the planner's events; None once the run must stop (`status` says why)."""
         tick = self.vehicle.step(k, r, r_dot)
         if k % self.planner_ticks == 0:
             self._events(k * self.scenario.run.dt)
         if tick is None:
             self.status, self.error = self.vehicle.status, self.vehicle.error
             return None
-        t = tick.t
         self.compute.append(self.vehicle.compute_s)
-        self.log.trace(tick, att, self.bound)
+        return tick
+
+    def _command(self, k: int, tick: Tick) -> Command:
+        """The COMMAND of tick k, and the event of a cell entered."""
         if tick.cell != self.last_cell:
-            self.log.event(t, "enter_cell", cell=tick.cell, index=tick.index)
+            self.log.event(tick.t, "enter_cell", cell=tick.cell, index=tick.index)
             self.last_cell = tick.cell
-        return Command(self.session, k, t, tick.u_a, self.scenario.vehicle.yaw)
+        return Command(self.session, k, tick.t, tick.u_a, self.scenario.vehicle.yaw)
 
     def initial(self) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float]]:
         r = np.array(cell_center(self.scenario.vehicle.start, self.scenario.environment.cell_size))
         return r, np.zeros(3), (0.0, 0.0, self.scenario.vehicle.yaw)
 
-    def lockstep(self, client: PlantClient) -> None:
-        """Tick, COMMAND, wait for its STATE: the planner runs on every planner_ticks-th tick of simulated time."""
+    def lockstep(self, client: PlantClient | InprocClient) -> None:
+        """Tick, COMMAND, wait for its STATE: the planner runs on every planner_ticks-th tick of simulated time.
+
+        The recording waits for the plant: while the plant steps, the loop logs the last step's COMMAND and STATE
+        (the bytes in hand, as they went and came) and writes this tick's trace row, which before the send would
+        have made the plant wait for them. Same rows, same bytes, in the same order as recording them before
+        the send; whatever ends the loop, what is yet unrecorded is recorded on the way out."""
         self.vehicle = self._vehicle(ClockedPlanner(self.planner, self.planner_ticks))
         dt = self.scenario.run.dt
         r, r_dot, att = self.initial()
+        log = self.log
+        exchanged = None  # the last step's datagram bodies (the STATE's a view, valid until the next receive)
+        unrecorded: list[tuple[Any, Tick, Any, float]] = []  # (exchanged, tick, att, bound), recorded by `record`
+
+        def record() -> None:
+            if unrecorded:
+                pair, tick, tick_att, bound = unrecorded.pop()
+                if pair is not None:
+                    log.datagram(pair[0])
+                    log.datagram(pair[1])
+                log.trace(tick, tick_att, bound)
+
         k = 0
-        while (command := self.control(k, r, r_dot, att)) is not None:
-            state = client.step(command)
-            sent, received = client.exchanged  # the bytes in hand, logged as they are
-            self.log.datagram(sent)
-            self.log.datagram(received)
-            self.received = True
-            r, r_dot, att = self.world(state.pos), state.vel, state.att
-            k += 1
-            self.sim_time = k * dt
+        try:
+            while (tick := self._advance(k, r, r_dot)) is not None:
+                unrecorded.append((exchanged, tick, att, self.bound))
+                state = client.step(self._command(k, tick), record)
+                record()  # a step that called it already leaves nothing to record
+                exchanged = client.exchanged
+                self.received = True
+                r, r_dot, att = self.world(state.pos), state.vel, state.att
+                k += 1
+                self.sim_time = k * dt
+            if exchanged is not None:
+                log.datagram(exchanged[0])
+                log.datagram(exchanged[1])
+        finally:
+            record()
 
     def realtime(self, client: PlantClient) -> None:
         """200 Hz on absolute deadlines; the plant streams STATE at its own 200 Hz; the planner runs in its
