@@ -6,6 +6,13 @@ STAMP := $(VENV)/.installed
 FMU_DIR := build/fmu
 FMU_SOURCES := $(wildcard plant_fmu/fmus/*/*.c plant_fmu/fmus/*/*.h plant_fmu/fmus/*/*.xml) plant_fmu/build.py
 FMUS := $(FMU_DIR)/quadrotor.fmu $(FMU_DIR)/double_integrator.fmu
+# The project's bytecode, compiled ahead. An editable install leaves it to the interpreter to write on first
+# import, which an environment with PYTHONDONTWRITEBYTECODE forbids: then every process compiles every module
+# it imports anew (about a third of a run's start-up, bench/startup.py). A stale .pyc is never used: Python
+# checks it against its source's mtime and size and compiles that module in memory instead.
+PACKAGES := planner_controller plant_fmu protocol
+PY_SOURCES := $(shell find $(PACKAGES) -name '*.py')
+BYTECODE := $(VENV)/.bytecode
 
 FMU ?= $(FMU_DIR)/quadrotor.fmu
 PORT ?= 47800
@@ -38,12 +45,16 @@ LINK_ARG = $(if $(LINK),--link $(LINK))
 
 .PHONY: install fmu plant controller run replay experiments tune sweep test lint bench clean key
 
-install: $(STAMP) $(FMUS)
+install: $(STAMP) $(FMUS) $(BYTECODE)
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $@
+
+$(BYTECODE): $(STAMP) $(PY_SOURCES)
+	$(PY) -m compileall -q $(PACKAGES)
 	touch $@
 
 $(FMUS) &: $(STAMP) $(FMU_SOURCES)
@@ -99,5 +110,5 @@ key:
 	(umask 077 && head -c 32 /dev/urandom > "$(KEY)")
 
 clean:
-	rm -rf build runs .pytest_cache .ruff_cache .hypothesis
+	rm -rf build runs .pytest_cache .ruff_cache .hypothesis $(BYTECODE)
 	find . -name __pycache__ -type d -prune -not -path './$(VENV)/*' -exec rm -rf {} +
