@@ -196,10 +196,12 @@ def explanation(scenario: Scenario, result, metrics: dict) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
-    if args.command == "run" and args.plant is None and args.link == "udp":
-        plant_spawn.spawn_spare()  # the plant's interpreter boots while this one imports and loads (plant_spawn.py)
     try:
+        args = parser().parse_args(argv)  # --help and a bad argument exit here: the finally discards the spare
+        if args.command == "run" and args.plant is None and args.link == "udp":
+            plant_spawn.spawn_spare()  # the plant's interpreter boots while this one imports and loads (plant_spawn.py)
+        else:
+            plant_spawn.discard_spare()  # one that __main__ started on a guess, for a command that needs none
         return command(args)
     except KeyboardInterrupt:  # before a run folder exists (importing, loading, translating) or after it is written
         print("planner_controller: interrupted by the user", file=sys.stderr)

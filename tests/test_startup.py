@@ -150,3 +150,69 @@ def test_a_run_refused_before_its_plant_leaves_no_spare_behind(monkeypatch, tmp_
     (spare,) = spawned
     assert spare[0].returncode == 0  # reaped: its stdin ended, and it exited
     assert plant_spawn.take_spare() is None
+
+
+def spare_of(monkeypatch: pytest.MonkeyPatch) -> list[plant_spawn.Spawned]:
+    """Record every plant interpreter spawned from now on."""
+    spawned: list[plant_spawn.Spawned] = []
+    real = plant_spawn.spawn
+
+    def recorded() -> plant_spawn.Spawned:
+        spawned.append(real())
+        return spawned[-1]
+
+    monkeypatch.setattr(plant_spawn, "spawn", recorded)
+    return spawned
+
+
+@pytest.mark.parametrize("argv", [["run", "{scenario}", "--link", "inproc", "--no-figures", "--no-recording"],
+                                  ["limits"]])
+def test_a_spare_started_on_a_guess_for_a_command_that_needs_none_is_discarded(monkeypatch, tmp_path, argv,
+                                                                               double_integrator_fmu, capsys):
+    # python -m planner_controller starts the spare before argparse has read the command line (__main__.py)
+    spawned = spare_of(monkeypatch)
+    plant_spawn.spawn_spare()
+    found = []
+    real = cli.command
+
+    def command(args):
+        found.append(spawned[0][0].returncode)  # the spare, as the command starts
+        return real(args)
+
+    monkeypatch.setattr(cli, "command", command)
+    scenario = str(short_route(tmp_path, double_integrator_fmu))
+    assert cli.main([a.format(scenario=scenario) for a in argv] + (["--out", str(tmp_path)] if argv[0] == "run"
+                                                                   else [])) == 0
+    assert found == [0]  # discarded before the command ran (its stdin ended, it exited, reaped): no CPU taken
+    assert plant_spawn.take_spare() is None
+
+
+@pytest.mark.parametrize("argv", [["run"], ["run", "x.toml", "--no-such-flag"], ["run", "--help"]])
+def test_a_command_line_that_argparse_refuses_leaves_no_spare_behind(monkeypatch, argv, capsys):
+    spawned = spare_of(monkeypatch)
+    plant_spawn.spawn_spare()
+    with pytest.raises(SystemExit):
+        cli.main(argv)
+    (spare,) = spawned
+    assert spare[0].returncode == 0
+    assert plant_spawn.take_spare() is None
+
+
+def test_python_m_planner_controller_starts_a_runs_plant_before_it_imports_the_command_line(tmp_path,
+                                                                                           double_integrator_fmu):
+    # the spare comes first of all: before cli (and numpy), so a run that needs it finds it started, and uses it
+    code = ("import runpy, sys\n"
+            "from planner_controller.flight import plant_spawn\n"
+            "real = plant_spawn.spawn\n"
+            "def spawn():\n"
+            "    print('spawned', 'planner_controller.cli' in sys.modules, 'numpy' in sys.modules, flush=True)\n"
+            "    return real()\n"
+            "plant_spawn.spawn = spawn\n"
+            "sys.argv = ['planner_controller', *sys.argv[1:]]\n"
+            "runpy.run_module('planner_controller', run_name='__main__', alter_sys=True)\n")
+    done = subprocess.run([sys.executable, "-c", code, "run", str(short_route(tmp_path, double_integrator_fmu)),
+                           "--out", str(tmp_path / "runs"), "--no-figures", "--no-recording"], capture_output=True,
+                          text=True, cwd=REPO, timeout=WAIT_S)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[0] == "spawned False False"
+    assert done.stdout.count("spawned") == 1  # the run took that spare over: no second plant
