@@ -45,13 +45,19 @@ import threading
 import time
 from pathlib import Path
 
-from plant_fmu.contract import CONTRACT_NAMES, describe_names, parse_map
-from plant_fmu.plant import READ_KINDS, Plant, PlantError, read_description
-from plant_fmu.server import IDLE_TIMEOUT_S, PlantServer, StopReason
-from protocol.auth import KEY_SIZE, KeyFileError, LinkAuth, load_key
-from protocol.errors import TransportError
-from protocol.messages import Mode
-from protocol.transport import DEFAULT_SPIN_S, UdpEndpoint
+if __name__ == "__main__":
+    # The plant does no linear algebra, so numpy's OpenBLAS needs no pool of worker threads, whose start is
+    # 25-60 ms of the import of numpy (fmpy imports it) on the path to a run's first tick (bench/startup.py).
+    # Read by OpenBLAS when numpy loads it, below; a value in the environment wins.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from plant_fmu.contract import CONTRACT_NAMES, describe_names, parse_map  # noqa: E402
+from plant_fmu.plant import READ_KINDS, Plant, PlantError, read_description  # noqa: E402
+from plant_fmu.server import IDLE_TIMEOUT_S, PlantServer, StopReason  # noqa: E402
+from protocol.auth import KEY_SIZE, KeyFileError, LinkAuth, load_key  # noqa: E402
+from protocol.errors import TransportError  # noqa: E402
+from protocol.messages import Mode  # noqa: E402
+from protocol.transport import DEFAULT_SPIN_S, UdpEndpoint  # noqa: E402
 
 DEFAULT_FMU = Path(__file__).resolve().parent.parent / "build" / "fmu" / "quadrotor.fmu"
 KEY_STDIN_TIMEOUT_S = 10.0  # s to wait for the key on stdin, and for a command line once its length has come

@@ -736,6 +736,16 @@ def test_a_sigterm_that_lands_on_another_thread_still_stops_the_plant(quadrotor_
     assert plant.report().reason == "signal"
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/PID/task is Linux's")
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="OpenBLAS starts no worker thread on one core anyway")
+def test_a_plant_starts_no_blas_worker_threads_unless_its_environment_asks(quadrotor_fmu, monkeypatch):
+    # the plant does no linear algebra: OpenBLAS's pool (one thread per core) is start-up time for nothing
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    with served(quadrotor_fmu, "lockstep") as plant:
+        assert os.listdir(f"/proc/{plant.proc.pid}/task") == [str(plant.proc.pid)]
+        assert plant.stop() == 0
+
+
 def test_idle_timeout_ends_the_session_and_exits_zero(quadrotor_fmu):
     session = new_session_id()
     # idle 2 s: long beside any stall of a loaded machine between two steps, which must not end the session
