@@ -37,9 +37,22 @@ def plant_address(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+class VersionAction(argparse.Action):
+    """--version: the package's version, read from its metadata only when asked for (importlib.metadata is
+    ~20 ms of a run's start-up otherwise)."""
+
+    def __init__(self, option_strings: list[str], dest: str = argparse.SUPPRESS, **kwargs: object) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS,
+                         help="show program's version number and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: object) -> None:
+        print(f"{parser.prog} {planner_controller.version()}")  # on stdout, as argparse's own version action
+        parser.exit()
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m planner_controller", description=__doc__.splitlines()[0])
-    p.add_argument("--version", action="version", version=f"%(prog)s {planner_controller.version()}")
+    p.add_argument("--version", action=VersionAction)
     sub = p.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="fly a scenario")
     run.add_argument("scenario", type=Path, help="the scenario file (TOML; docs/scenarios.md lists its keys)")

@@ -62,6 +62,12 @@ def test_the_command_line_imports_neither_numpy_nor_anything_heavy_before_it_sta
     assert "numpy" not in found["modules"]  # the spare plant is on its way before numpy loads
 
 
+def test_the_command_line_reads_the_package_metadata_only_for_version():
+    found = imported("import json, sys\nfrom planner_controller import cli\n"
+                     "cli.parser().parse_args(['run', 'x.toml'])\nprint(json.dumps({'modules': sorted(sys.modules)}))")
+    assert "importlib.metadata" not in found["modules"]  # ~20 ms of a run's start-up
+
+
 @pytest.mark.parametrize("figures", [False, True])
 def test_a_fixed_route_run_imports_no_mission_stack_and_no_figures_means_no_images(
         double_integrator_fmu, tmp_path, figures):
