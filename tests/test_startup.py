@@ -222,3 +222,25 @@ def test_python_m_planner_controller_starts_a_runs_plant_before_it_imports_the_c
     assert done.returncode == 0, done.stderr
     assert done.stdout.splitlines()[0] == "spawned False False"
     assert done.stdout.count("spawned") == 1  # the run took that spare over: no second plant
+
+
+def test_the_startup_benchmark_tells_compiled_bytecode_from_missing_or_stale(tmp_path):
+    import compileall
+    import os
+
+    from bench.startup import stale_bytecode
+
+    package = tmp_path / "pkg"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    module = package / "mod.py"
+    module.write_text("X = 1\n")
+    assert stale_bytecode(tmp_path, ("pkg",)) == (2, ["pkg/__init__.py", "pkg/mod.py"])  # never compiled
+    assert compileall.compile_dir(package, quiet=1)
+    assert stale_bytecode(tmp_path, ("pkg",)) == (2, [])
+    module.write_text("X = 22\n")  # edited since: another size
+    assert stale_bytecode(tmp_path, ("pkg",)) == (2, ["pkg/mod.py"])
+    assert compileall.compile_dir(package, quiet=1)
+    stat = module.stat()
+    os.utime(module, (stat.st_atime, stat.st_mtime + 10))  # same size, touched
+    assert stale_bytecode(tmp_path, ("pkg",)) == (2, ["pkg/mod.py"])
