@@ -142,22 +142,6 @@ def test_a_spare_handed_its_command_line_serves_as_if_started_with_it(double_int
     assert "plant_fmu: stopped (signal); sessions=0" in process.output
 
 
-def test_a_run_refused_before_its_plant_leaves_no_spare_behind(monkeypatch, tmp_path, capsys):
-    spawned: list[plant_spawn.Spawned] = []
-    real = plant_spawn.spawn
-
-    def recorded() -> plant_spawn.Spawned:
-        spawned.append(real())
-        return spawned[-1]
-
-    monkeypatch.setattr(plant_spawn, "spawn", recorded)
-    assert cli.main(["run", str(tmp_path / "missing.toml"), "--out", str(tmp_path)]) == cli.EXIT_BAD_INPUT
-    assert "missing.toml" in capsys.readouterr().err
-    (spare,) = spawned
-    assert spare[0].returncode == 0  # reaped: its stdin ended, and it exited
-    assert plant_spawn.take_spare() is None
-
-
 def spare_of(monkeypatch: pytest.MonkeyPatch) -> list[plant_spawn.Spawned]:
     """Record every plant interpreter spawned from now on."""
     spawned: list[plant_spawn.Spawned] = []
@@ -169,6 +153,15 @@ def spare_of(monkeypatch: pytest.MonkeyPatch) -> list[plant_spawn.Spawned]:
 
     monkeypatch.setattr(plant_spawn, "spawn", recorded)
     return spawned
+
+
+def test_a_run_refused_before_its_plant_leaves_no_spare_behind(monkeypatch, tmp_path, capsys):
+    spawned = spare_of(monkeypatch)
+    assert cli.main(["run", str(tmp_path / "missing.toml"), "--out", str(tmp_path)]) == cli.EXIT_BAD_INPUT
+    assert "missing.toml" in capsys.readouterr().err
+    (spare,) = spawned
+    assert spare[0].returncode == 0  # reaped: its stdin ended, and it exited
+    assert plant_spawn.take_spare() is None
 
 
 @pytest.mark.parametrize("argv", [["run", "{scenario}", "--link", "inproc", "--no-figures", "--no-recording"],
@@ -189,7 +182,7 @@ def test_a_spare_started_on_a_guess_for_a_command_that_needs_none_is_discarded(m
     scenario = str(short_route(tmp_path, double_integrator_fmu))
     assert cli.main([a.format(scenario=scenario) for a in argv] + (["--out", str(tmp_path)] if argv[0] == "run"
                                                                    else [])) == 0
-    assert found == [0]  # discarded before the command ran (its stdin ended, it exited, reaped): no CPU taken
+    assert found == [0]  # discarded before the command ran: its stdin ended, it exited, it was reaped
     assert plant_spawn.take_spare() is None
 
 
