@@ -581,6 +581,24 @@ def test_a_condition_s_scenario_file_carries_its_parameters(tmp_path):
     assert condition.parameters()["command_delay"] == 0.2 and condition.parameters()["wind_x"] == 3.0
 
 
+def test_a_run_is_known_by_what_its_file_says_not_by_the_file_s_name(tmp_path):
+    """E7's ideal, windless comparison file loads to the comparison route: its sweeps at E1's alpha and u_max
+    ask for E1's runs (the runner flies them once), the other conditions' and alpha = 1's are runs of their own;
+    a file rewritten with other content is another run."""
+    fmus = {"quadrotor": Path("q.fmu"), "double_integrator": Path("d.fmu")}
+    plan = experiments.Plan(tmp_path, experiments.FULL, fmus)
+    e1 = {job.key for study in experiments.e1.studies(plan).values() for job in study.possible}
+    first = {name: study.steps.send(None)[0] for name, study in conditions.studies(plan).items()}
+    shared = {name for name, job in first.items() if job.key in e1}
+    assert shared == {"E7 asr alpha=0.185 u_max=4 ideal, no wind", "E7 pd u_max=4 ideal, no wind"}
+    copy = tmp_path / "copy.toml"
+    copy.write_text(experiments.COMPARISON.read_text().replace('name = "comparison"', 'name = "another"'))
+    job = plan.route_job(copy, 0.9, plan.asr(experiments.COMPARISON), "x")
+    assert job.key == plan.route_job(experiments.COMPARISON, 0.9, plan.asr(experiments.COMPARISON), "x").key
+    copy.write_text(copy.read_text().replace("v_max = 0.6", "v_max = 0.6\nv_slow = 0.2"))
+    assert plan.route_job(copy, 0.9, plan.asr(experiments.COMPARISON), "x").key != job.key
+
+
 def synthetic_results(asr: float, pd: float, pairs: list[tuple[float, float]]) -> results.Results:
     """The parts of the results the verdicts read: E1's answers and E7's pairs (ASR, PD) (strict); E2 and E3
     without runs, E4 and E5 not flown."""

@@ -16,13 +16,14 @@ import hashlib
 import json
 from collections.abc import Generator, Iterable
 from dataclasses import dataclass, field
+from functools import cache, cached_property
 from pathlib import Path
 from typing import TextIO
 
 from distributed import Future, wait
 from tqdm import tqdm
 
-from planner_controller.scenario import ControllerSpec, Scenario, load
+from planner_controller.scenario import ControllerSpec, Scenario, ScenarioError, load
 from planner_controller.studies import bars
 from planner_controller.studies.engine import BATCH_LINK, LOCKSTEP, Engine, fly
 
@@ -62,8 +63,34 @@ class Job:
 
     @property
     def key(self) -> tuple:
-        """What makes two jobs the same run (lockstep runs are deterministic, so one is flown once)."""
-        return (self.scenario, self.fmu, self.v_max, self.controller, self.duration)
+        """What makes two jobs the same run (lockstep runs are deterministic, so one is flown once): what the
+        scenario file says, not where it is (`scenario_identity`), and the job's FMU, speed, controller and time
+        limit. E7's ideal, windless comparison files say what scenarios/routes/comparison.toml says, so its
+        sweeps at E1's alpha and u_max fly E1's runs."""
+        return (self.identity, self.fmu, self.v_max, self.controller, self.duration)
+
+    @cached_property
+    def identity(self) -> str:
+        """`scenario_identity` of the job's file as it is when first asked (once per job)."""
+        try:
+            stat = self.scenario.stat()
+        except OSError:
+            return f"file {self.scenario}"  # its run will say why it cannot fly
+        return scenario_identity(self.scenario, stat.st_mtime_ns, stat.st_size)
+
+
+@cache
+def scenario_identity(path: Path, mtime_ns: int = 0, size: int = 0) -> str:
+    """A digest of the scenario a file loads to, without its name, its path or its text (the run's name and
+    the file's comments do not change the flight; a relative path in it is resolved by the reader), read once
+    per file version (`mtime_ns`, `size`). A file that does not load is known by its path (its run will say
+    why it cannot fly)."""
+    try:
+        s = load(path)
+    except ScenarioError:
+        return f"file {path}"
+    body = repr(dataclasses.replace(s, name="", path=Path(), text="", source=None))
+    return hashlib.sha256(body.encode()).hexdigest()
 
 
 @dataclass(frozen=True)
@@ -273,8 +300,8 @@ class Runner:
                         priority = job.cost + (SEQUENTIAL_PRIORITY if study.sequential else 0.0)
                         future = self.engine.submit(run_job, job, key=task_key(job), priority=priority)
                         self.running[future] = job
-                if all(job.key in self.outcomes for job in study.batch):
-                    study.advance([self.outcomes[job.key] for job in study.batch])
+                if all(job.key in self.outcomes for job in study.batch):  # each study sees its own jobs
+                    study.advance([dataclasses.replace(self.outcomes[job.key], job=job) for job in study.batch])
                     moved = True
 
     def step(self, timeout: float | None = None) -> bool:

@@ -20,8 +20,9 @@ runs (`--link udp`); both links fly the same runs. The schedule (`--schedule`):
 
 - "pooled" (the default): the runs of every experiment go into one pool at once, E7's with E1-E6's, so the
   workers never wait at a barrier between experiments: while E6 waits on the tuning or a sweep on its last
-  run, the others' runs fly. The runner flies a run that two experiments ask for once (E7's E4 at alpha =
-  0.185 is E4's own run), the sequential sweeps' runs first, then the longest. Once a phase's runs are done
+  run, the others' runs fly. The runner flies a run that two experiments ask for once, whatever the files'
+  names (batch.Job.key: E7's E4 at alpha = 0.185 is E4's own run, and its ideal, windless sweeps at E1's alpha
+  and u_max fly E1's runs), the sequential sweeps' runs first, then the longest. Once a phase's runs are done
   (E1-E6, then E7), its experiments' `collect` reads their numbers back from the run folders into their
   records in this process, and each experiment's `draw` becomes a task on the workers, below every run in
   priority (the costlier first), so the figures fill the last run's tail and are drawn two at a time;

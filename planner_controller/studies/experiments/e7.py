@@ -21,7 +21,9 @@ line's width). The verdicts at the top of the report come from these results (`v
 The runs are `batch.Job`s (one scenario file per plant condition, written into the experiments folder) fed to
 the engine (batch.Runner) in the same pool as E1-E6's (or after them with `--schedule phased`); E7 is
 collected after E1-E6. E7 also takes E4's mission at the thesis-implied alpha: the same run as E4's when E4
-flies that alpha, which is then flown once for both.
+flies that alpha, which is then flown once for both. Likewise the ideal, windless sweeps at E1's alpha and
+u_max: their scenario file says what the comparison route's says, so their runs are E1's (batch.Job.key), and
+their rows link E1's run folders.
 """
 
 from __future__ import annotations
