@@ -9,6 +9,7 @@ the double integrator).
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -52,6 +53,67 @@ def _fine_cells(env: Environment) -> list[tuple[np.ndarray, float]]:
             for region in env.fine_regions for c in region.obstacle_cells()]
 
 
+def _voxel_faces(filled: np.ndarray) -> dict[tuple[int, int, int], list[np.ndarray]]:
+    """The faces `Axes3D.voxels` draws (between a filled voxel and an empty one or the outside), per voxel as
+    corner indices, in its order: the voxels in the order it meets them, each face wound as it winds it (the
+    winding sets the shading)."""
+    square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.intp)
+    faces: dict[tuple[int, int, int], list[np.ndarray]] = {}
+    permute = np.eye(3, dtype=np.intp)
+    for _ in range(3):  # the YZ, ZX and XY orientations, as voxels cycles them
+        pc, qc, rc = (int(n) for n in permute.T.dot(filled.shape))
+        pos = square.dot(permute.T)
+        neg = pos[::-1]
+        for p in range(pc):
+            for q in range(qc):
+                column = [tuple(int(i) for i in permute.dot([p, q, r])) for r in range(rc + 1)]
+                if filled[column[0]]:
+                    faces.setdefault(column[0], []).append(np.array(column[0]) + neg)
+                for a, b in itertools.pairwise(column[:rc]):
+                    if filled[a] and not filled[b]:
+                        faces.setdefault(a, []).append(np.array(b) + pos)
+                    elif not filled[a] and filled[b]:
+                        faces.setdefault(b, []).append(np.array(b) + neg)
+                if filled[column[rc - 1]]:
+                    faces.setdefault(column[rc - 1], []).append(np.array(column[rc]) + pos)
+        permute = np.roll(permute, 1, axis=0)
+    return faces
+
+
+def voxels(ax, corners: np.ndarray, filled: np.ndarray, colors: np.ndarray, **kwargs: Any) -> None:
+    """`ax.voxels(*corners, filled, facecolors=colors, **kwargs)` with the same artists, drawn the same, pixel for
+    pixel, in a fraction of its time: the faces of every voxel shaded in one call instead of one per voxel, and
+    each voxel's collection added without rescaling the axes (world_3d sets the limits itself). Each voxel
+    stays a collection of its own, so the faces and the paths are depth-sorted as before."""
+    from mpl_toolkits.mplot3d import art3d
+
+    x, y, z = (np.broadcast_to(c, tuple(np.array(filled.shape) + 1)) for c in corners)
+    had_data = ax.has_data()
+    ax.auto_scale_xyz(x, y, z)  # the data limits voxels sets first
+    found = _voxel_faces(filled)
+    polygons = {coord: [np.stack([x[tuple(f.T)], y[tuple(f.T)], z[tuple(f.T)]], axis=-1) for f in faces]
+                for coord, faces in found.items()}
+    if not polygons:
+        return
+    every = [face for faces in polygons.values() for face in faces]
+    if not had_data:  # voxels' first collection on empty axes resets the data limits to its own, the rest add
+        ax.auto_scale_xyz(*np.concatenate(every).T, had_data=False)
+    colored = np.concatenate([np.repeat(mcolors_rgba(colors[coord]), len(faces), axis=0)
+                              for coord, faces in polygons.items()])
+    shaded = art3d._shade_colors(colored, art3d._generate_normals(every))  # as Poly3DCollection(shade=True) does
+    start = 0
+    for faces in polygons.values():
+        ax.add_collection3d(art3d.Poly3DCollection(faces, facecolors=shaded[start:start + len(faces)],
+                                                   edgecolors=None, **kwargs), autolim=False)
+        start += len(faces)
+
+
+def mcolors_rgba(color: Any) -> np.ndarray:
+    from matplotlib import colors
+
+    return colors.to_rgba_array(color)
+
+
 def world_3d(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
     """Obstacles grey, global requests green, local requests by priority, fine obstacles dark yellow; z blue,
     the vehicle r red."""
@@ -66,16 +128,15 @@ def world_3d(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
     for req, color in _local_colors(env).items():
         filled[req.cell], colors[req.cell] = True, color + "a0"
     ax.set_autoscale_on(False)  # the limits are set below: voxels would rescale the axes once per voxel
-    ax.voxels(*(np.indices(np.array(shape) + 1) * h), filled, facecolors=colors, edgecolor="#40404020",
-              linewidth=0.2)
+    voxels(ax, np.indices(np.array(shape) + 1) * h, filled, colors, edgecolor="#40404020", linewidth=0.2)
     for region in env.fine_regions:
         n = region.refinement
         fine = np.zeros((n, n, n), dtype=bool)
         for c in region.obstacles:
             fine[c] = True
         corner = np.array(region.cell) * h
-        ax.voxels(*(corner[:, None, None, None] + np.indices((n + 1,) * 3) * h / n), fine,
-                  facecolors=FINE_OBSTACLE + "c0", edgecolor="#60400060", linewidth=0.2)
+        voxels(ax, corner[:, None, None, None] + np.indices((n + 1,) * 3) * h / n, fine,
+               np.full(fine.shape, FINE_OBSTACLE + "c0", dtype=object), edgecolor="#60400060", linewidth=0.2)
     ax.plot(z[:, 0], z[:, 1], z[:, 2], color="tab:blue", linewidth=1.4, label="abstract model z")
     ax.plot(r[:, 0], r[:, 1], r[:, 2], color="red", linewidth=1.0, label="vehicle r")
     ax.set_xlim(0, shape[0] * h)

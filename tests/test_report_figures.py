@@ -1,0 +1,54 @@
+"""The report's own drawing helpers: `report_figures.voxels` draws what matplotlib's `Axes3D.voxels` draws,
+pixel for pixel, with and without data on the axes before it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner_controller.flight.figure_style import file_figure
+from planner_controller.studies import report_figures
+
+
+def pixels(draw) -> tuple[np.ndarray, object]:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = file_figure(figsize=(4, 3.5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(projection="3d")
+    ax.set_autoscale_on(False)
+    draw(ax)
+    ax.set_xlim(0, 5)
+    ax.set_ylim(0, 4)
+    ax.set_zlim(0, 3)
+    fig.canvas.draw()
+    return np.asarray(fig.canvas.buffer_rgba()).copy(), ax
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_voxels_draws_what_axes3d_voxels_draws(seed):
+    rng = np.random.default_rng(seed)
+    filled = rng.random((5, 4, 3)) < 0.4
+    colors = np.empty(filled.shape, dtype=object)
+    colors[...] = "#80808030"
+    colors[rng.random(filled.shape) < 0.3] = "#2ca02ca0"
+    fine = rng.random((2, 2, 2)) < 0.5
+    corners = np.indices(np.array(filled.shape) + 1) * 1.0
+    fine_corners = np.array([1.0, 1.0, 1.0])[:, None, None, None] + np.indices((3, 3, 3)) * 0.5
+    style = {"edgecolor": "#40404020", "linewidth": 0.2}
+
+    def ours(ax):
+        report_figures.voxels(ax, corners, filled, colors, **style)
+        report_figures.voxels(ax, fine_corners, fine, np.full(fine.shape, "#d4a017c0", dtype=object), **style)
+        ax.plot([0, 5], [0, 4], [0, 3], color="red")
+
+    def matplotlib_s(ax):
+        ax.voxels(*corners, filled, facecolors=colors, **style)
+        ax.voxels(*fine_corners, fine, facecolors="#d4a017c0", **style)
+        ax.plot([0, 5], [0, 4], [0, 3], color="red")
+
+    (found, a), (expected, b) = pixels(ours), pixels(matplotlib_s)
+    assert np.array_equal(found, expected)
+    assert len(a.collections) == len(b.collections) > 0  # one collection per voxel, as voxels makes them
+    assert np.array_equal(a.xy_dataLim.get_points(), b.xy_dataLim.get_points())
+    assert np.array_equal(a.zz_dataLim.get_points(), b.zz_dataLim.get_points())
