@@ -13,7 +13,9 @@ exit, into a fresh folder. The variants take turns within each round:
 
 Printed: the median wall time of each variant, its CPU time (the command's processes, workers, tuning and plant
 processes included: on a loaded machine the steadier figure), the E1-E6 and E7 parts (results.json: each from
-the command's start, or its phase's, to its last run), the load average before and after, and the ratios. The
+the command's start, or its phase's, to its last run), the wall time after the last run (the figures still
+being drawn, the report; of the full run, the tuning's wall time too), the load average before and after, the
+ratios, and the floor that the CPU time sets on the machine's cores (CPU seconds / cores). The
 target is half the issue's baseline wall time: 15 s for --quick, 220 s for the full run (whose baseline had no
 E7: 381 runs then, about 1,100 now, so the E1-E6 part is set beside it as well). A full run takes many minutes
 per variant on a loaded 2-core machine, so `make bench` runs the quick one only; `--full` adds the full one,
@@ -36,6 +38,7 @@ from pathlib import Path
 from planner_controller.scenario import REPO_ROOT
 
 BASELINE_S = {"quick": 15.0, "full": 220.0}  # s, the issue's wall times (issue 15, "Benchmark")
+BASELINE_RUNS = 381  # runs of the full baseline (E1-E6, before E7)
 TARGET_RATIO = 2.0  # baseline / ours: half the time
 VARIANTS = {
     "default": [],
@@ -63,8 +66,12 @@ def experiments_time(variant: str, quick: bool, out: Path) -> dict[str, float]:
     if done.returncode not in (0, 1):  # 1: some run did not complete, which is a result, not a failure
         raise RuntimeError(f"experiments ({variant}) exited {done.returncode}: {done.stderr.strip()[-300:]}")
     results = json.loads((out / "results.json").read_text())
+    tuning = (results["E6"].get("tuning") or {}).values()
     return {"wall_s": wall, "cpu_s": cpu, "e1_e6_s": results["wall_time_s"], "e7_s": results["E7"]["wall_time_s"],
-            "runs": results["run_count"] + results["E7"]["run_count"]}
+            "runs": results["run_count"] + results["E7"]["run_count"],
+            "last_run_s": (results["wall_time_s"] + results["E7"]["wall_time_s"] if "phased" in VARIANTS[variant]
+                           else max(results["wall_time_s"], results["E7"]["wall_time_s"])),
+            "tuning_s": sum(t["wall_time_s"] for t in tuning if isinstance(t, dict) and t.get("wall_time_s"))}
 
 
 def compare(quick: bool, rounds: int, variants: list[str]) -> dict[str, dict[str, float]]:
@@ -75,6 +82,12 @@ def compare(quick: bool, rounds: int, variants: list[str]) -> dict[str, dict[str
             for variant in (variants if n % 2 == 0 else variants[::-1]):
                 found[variant].append(experiments_time(variant, quick, Path(tmp) / f"{variant[:3]}-{n}"))
     return {v: {key: statistics.median(r[key] for r in runs) for key in runs[0]} for v, runs in found.items()}
+
+
+def tail(f: dict[str, float]) -> float:
+    """s of wall time after the last run of the command (the figures still being drawn, the report); phased,
+    E7's part counts from its phase's start, after E1-E6's (the moment between is left out)."""
+    return f["wall_s"] - f["last_run_s"]
 
 
 def load() -> str:
@@ -93,12 +106,16 @@ def show(name: str, figures: dict[str, dict[str, float]], rounds: int, loads: tu
           f"round(s) ({loads[0]} before, {loads[1]} after, on 2 cores: a shared machine, noisy):")
     for variant, f in figures.items():
         print(f"  {variant:<16} {f['wall_s']:7.1f} s wall, {f['cpu_s']:7.1f} s CPU   (E1-E6 {f['e1_e6_s']:.1f} s, "
-              f"E7 {f['e7_s']:.1f} s, {f['runs']:.0f} runs)")
+              f"E7 {f['e7_s']:.1f} s, {f['runs']:.0f} runs; after the last run: {tail(f):.1f} s of figures and "
+              f"report{f', tuning {tuning:.1f} s of it' if (tuning := f.get('tuning_s')) else ''})")
     print(f"  the issue's baseline {baseline:.0f} s / default {ours['wall_s']:.1f} s wall: "
           f"{verdict(baseline, ours['wall_s'])}")
     if name == "full":
         print(f"    (that baseline had no E7; E1-E6's part, {ours['e1_e6_s']:.1f} s from the start to its last run: "
-              f"{verdict(baseline, ours['e1_e6_s'])})")
+              f"{verdict(baseline, ours['e1_e6_s'])}; per run, {BASELINE_RUNS} runs then, {ours['runs']:.0f} now: "
+              f"{1e3 * baseline / BASELINE_RUNS:.0f} ms then, {1e3 * ours['wall_s'] / ours['runs']:.0f} ms now)")
+    print(f"  CPU floor: {ours['cpu_s']:.1f} s of CPU on {os.cpu_count()} cores is at least "
+          f"{ours['cpu_s'] / (os.cpu_count() or 1):.1f} s of wall; the target is {baseline / TARGET_RATIO:.1f} s")
     for variant, f in figures.items():
         if variant != "default":
             print(f"  {variant} / default (same rounds): wall {f['wall_s'] / ours['wall_s']:.2f}x, "
