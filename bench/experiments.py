@@ -74,13 +74,16 @@ def experiments_time(variant: str, quick: bool, out: Path) -> dict[str, float]:
             "tuning_s": sum(t["wall_time_s"] for t in tuning if isinstance(t, dict) and t.get("wall_time_s"))}
 
 
-def compare(quick: bool, rounds: int, variants: list[str]) -> dict[str, dict[str, float]]:
-    """Median figures per variant over `rounds` rounds, the variants taking turns within each round."""
+def compare(quick: bool, rounds: int, variants: list[str], keep: Path | None = None) -> dict[str, dict[str, float]]:
+    """Median figures per variant over `rounds` rounds, the variants taking turns within each round; `keep`: the
+    commands' folders go there (and stay) instead of into a temporary folder."""
     found: dict[str, list[dict[str, float]]] = {v: [] for v in variants}
     with tempfile.TemporaryDirectory() as tmp:
+        where = keep or Path(tmp)
         for n in range(rounds):
             for variant in (variants if n % 2 == 0 else variants[::-1]):
-                found[variant].append(experiments_time(variant, quick, Path(tmp) / f"{variant[:3]}-{n}"))
+                out = where / f"{'quick' if quick else 'full'}-{variant.replace(' ', '_')}-{n}"
+                found[variant].append(experiments_time(variant, quick, out))
     return {v: {key: statistics.median(r[key] for r in runs) for key in runs[0]} for v, runs in found.items()}
 
 
@@ -129,15 +132,19 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
                    help="the variants of the full run, comma-separated (default,old scheduling)")
     p.add_argument("--udp", action="store_true", help="the udp link as a variant too")
     p.add_argument("--rounds", type=int, default=1, help="rounds per variant (1)")
+    p.add_argument("--keep", type=Path, help="keep the commands' experiment folders in this new folder")
     args = p.parse_args(argv)
     quick_variants = ["default", "old scheduling", *(["udp link"] if args.udp else [])]
     full_variants = [v.strip() for v in args.full_variants.split(",") if v.strip()]
     if "default" not in full_variants or any(v not in VARIANTS for v in full_variants):
         p.error(f"--full-variants: expected 'default' and any of {', '.join(VARIANTS)}, found {args.full_variants!r}")
+    if args.keep is not None and args.keep.exists():
+        p.error(f"--keep: expected a new folder, found {str(args.keep)!r}, which exists")
     out: dict[str, float] = {}
     for name in ("quick", "full") if args.full else ("quick",):
         before = load()
-        figures = compare(name == "quick", args.rounds, quick_variants if name == "quick" else full_variants)
+        figures = compare(name == "quick", args.rounds, quick_variants if name == "quick" else full_variants,
+                          args.keep)
         show(name, figures, args.rounds, (before, load()))
         out.update({f"{name}_{v.replace(' ', '_')}_s": f["wall_s"] for v, f in figures.items()})
     return out
