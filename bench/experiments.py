@@ -110,7 +110,7 @@ def show(name: str, figures: dict[str, dict[str, float]], rounds: int, loads: tu
     for variant, f in figures.items():
         print(f"  {variant:<16} {f['wall_s']:7.1f} s wall, {f['cpu_s']:7.1f} s CPU   (E1-E6 {f['e1_e6_s']:.1f} s, "
               f"E7 {f['e7_s']:.1f} s, {f['runs']:.0f} runs; after the last run: {tail(f):.1f} s of figures and "
-              f"report{f', tuning {tuning:.1f} s of it' if (tuning := f.get('tuning_s')) else ''})")
+              f"report{f'; the tuning took {tuning:.1f} s, beside the runs' if (tuning := f.get('tuning_s')) else ''})")
     print(f"  the issue's baseline {baseline:.0f} s / default {ours['wall_s']:.1f} s wall: "
           f"{verdict(baseline, ours['wall_s'])}")
     if name == "full":

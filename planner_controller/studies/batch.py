@@ -279,11 +279,21 @@ class Runner:
         self.outcomes: dict[tuple, Outcome] = {}
         self.running: dict[Future, Job] = {}
         self._known: set[tuple] = set()
+        self._waited_on: set[tuple] = set()  # runs a sequential study may ask for: flown with its precedence
 
     def add(self, study: Study) -> None:
         """Start a study (its runs are counted in the tally by whoever made it: `Tally.expect`)."""
-        study.advance(None)
-        self.studies.append(study)
+        self.add_all([study])
+
+    def add_all(self, studies: Iterable[Study]) -> None:
+        """Start studies together: a run that one of them asks for at once and a sequential one may ask for
+        later (E1's, which E6's and E7's sweeps share) is given the sequential precedence when it is submitted
+        (a task's priority cannot change once it is), so no sweep waits at the end on a run left for last."""
+        studies = list(studies)
+        self._waited_on |= {job.key for s in studies if s.sequential for job in s.possible}
+        for study in studies:
+            study.advance(None)
+            self.studies.append(study)
         self._settle()
 
     def _settle(self) -> None:
@@ -297,7 +307,8 @@ class Runner:
                 for job in study.batch:
                     if job.key not in self._known:
                         self._known.add(job.key)
-                        priority = job.cost + (SEQUENTIAL_PRIORITY if study.sequential else 0.0)
+                        waited_on = study.sequential or job.key in self._waited_on
+                        priority = job.cost + (SEQUENTIAL_PRIORITY if waited_on else 0.0)
                         future = self.engine.submit(run_job, job, key=task_key(job), priority=priority)
                         self.running[future] = job
                 if all(job.key in self.outcomes for job in study.batch):  # each study sees its own jobs

@@ -219,8 +219,7 @@ class Batch:
         try:
             tally.start()
             runner = Runner(engine, tally)
-            for study in chosen:
-                runner.add(study)
+            runner.add_all(chosen)
             while True:
                 self._arrived(runner, tally)
                 while waiting and self._ready(waiting[0]):  # in order: a phase's records see the earlier ones'
