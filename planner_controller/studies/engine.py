@@ -50,9 +50,14 @@ FAULTS = (ExitStatus.PLANT_LOST, ExitStatus.PLANT_ERROR)  # the plant of such a 
 # A local cluster's housekeeping, which costs CPU for every second it runs, idle or not: each worker's
 # statistical profiler (a stack sample every 10 ms, for a dashboard we do not start), the event loops' 20 ms
 # tick watch and the 0.5 s resource monitor. Off or slowed: an idle 2-worker cluster's processes went from
-# about 0.11 to 0.03 CPU seconds per second on this 2-core machine, on a run's whole wall time.
+# about 0.11 to 0.03 CPU seconds per second on this 2-core machine, on a run's whole wall time. Work stealing
+# is off too: a worker has one thread and takes a task when it is free (the scheduler queues the rest), so
+# there is nothing to steal, only the scheduler's balancing pass to pay. A local cluster's workers have no
+# memory limit (LOCAL_MEMORY_LIMIT), which stops each nanny's and worker's memory monitor (psutil every 0.1 s):
+# with both, `experiments --quick`'s main process took 1.9-2.0 s of CPU instead of 2.3-2.4 s (load 4-6).
 QUIET = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s",
-         "distributed.admin.system-monitor.interval": "5s"}
+         "distributed.admin.system-monitor.interval": "5s", "distributed.scheduler.work-stealing": False}
+LOCAL_MEMORY_LIMIT = 0  # no limit: a run takes about 260 MB, far below what a worker could be given
 LINKS = runtime.LINKS  # how a batch run reaches its plant: a worker's plant process, or in the worker's process
 BATCH_LINK = "inproc"  # the link of `experiments` and `sweep` unless told otherwise (`run` keeps UDP)
 
@@ -242,7 +247,7 @@ class Engine:
             with dask.config.set({"distributed.worker.multiprocessing-method": method, **QUIET}):
                 self.cluster = LocalCluster(
                     n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                    dashboard_address=None, silence_logs=logging.ERROR,
+                    memory_limit=LOCAL_MEMORY_LIMIT, dashboard_address=None, silence_logs=logging.ERROR,
                     scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"})
                 self.client = Client(self.cluster)
         self.client.register_plugin(Plants(ignore_sigint=self.cluster is not None), name=PLUGIN_NAME)
