@@ -16,13 +16,14 @@ import hashlib
 import json
 from collections.abc import Generator, Iterable
 from dataclasses import dataclass, field
+from functools import cache, cached_property
 from pathlib import Path
 from typing import TextIO
 
 from distributed import Future, wait
 from tqdm import tqdm
 
-from planner_controller.scenario import ControllerSpec, Scenario, load
+from planner_controller.scenario import ControllerSpec, Scenario, ScenarioError, load
 from planner_controller.studies import bars
 from planner_controller.studies.engine import BATCH_LINK, LOCKSTEP, Engine, fly
 
@@ -62,8 +63,34 @@ class Job:
 
     @property
     def key(self) -> tuple:
-        """What makes two jobs the same run (lockstep runs are deterministic, so one is flown once)."""
-        return (self.scenario, self.fmu, self.v_max, self.controller, self.duration)
+        """What makes two jobs the same run (lockstep runs are deterministic, so one is flown once): what the
+        scenario file says, not where it is (`scenario_identity`), and the job's FMU, speed, controller and time
+        limit. E7's ideal, windless comparison files say what scenarios/routes/comparison.toml says, so its
+        sweeps at E1's alpha and u_max fly E1's runs."""
+        return (self.identity, self.fmu, self.v_max, self.controller, self.duration)
+
+    @cached_property
+    def identity(self) -> str:
+        """`scenario_identity` of the job's file as it is when first asked (once per job)."""
+        try:
+            stat = self.scenario.stat()
+        except OSError:
+            return f"file {self.scenario}"  # its run will say why it cannot fly
+        return scenario_identity(self.scenario, stat.st_mtime_ns, stat.st_size)
+
+
+@cache
+def scenario_identity(path: Path, mtime_ns: int = 0, size: int = 0) -> str:
+    """A digest of the scenario a file loads to, without its name, its path or its text (the run's name and
+    the file's comments do not change the flight; a relative path in it is resolved by the reader), read once
+    per file version (`mtime_ns`, `size`). A file that does not load is known by its path (its run will say
+    why it cannot fly)."""
+    try:
+        s = load(path)
+    except ScenarioError:
+        return f"file {path}"
+    body = repr(dataclasses.replace(s, name="", path=Path(), text="", source=None))
+    return hashlib.sha256(body.encode()).hexdigest()
 
 
 @dataclass(frozen=True)
@@ -252,11 +279,21 @@ class Runner:
         self.outcomes: dict[tuple, Outcome] = {}
         self.running: dict[Future, Job] = {}
         self._known: set[tuple] = set()
+        self._waited_on: set[tuple] = set()  # runs a sequential study may ask for: flown with its precedence
 
     def add(self, study: Study) -> None:
         """Start a study (its runs are counted in the tally by whoever made it: `Tally.expect`)."""
-        study.advance(None)
-        self.studies.append(study)
+        self.add_all([study])
+
+    def add_all(self, studies: Iterable[Study]) -> None:
+        """Start studies together: a run that one of them asks for at once and a sequential one may ask for
+        later (E1's, which E6's and E7's sweeps share) is given the sequential precedence when it is submitted
+        (a task's priority cannot change once it is), so no sweep waits at the end on a run left for last."""
+        studies = list(studies)
+        self._waited_on |= {job.key for s in studies if s.sequential for job in s.possible}
+        for study in studies:
+            study.advance(None)
+            self.studies.append(study)
         self._settle()
 
     def _settle(self) -> None:
@@ -270,11 +307,12 @@ class Runner:
                 for job in study.batch:
                     if job.key not in self._known:
                         self._known.add(job.key)
-                        priority = job.cost + (SEQUENTIAL_PRIORITY if study.sequential else 0.0)
+                        waited_on = study.sequential or job.key in self._waited_on
+                        priority = job.cost + (SEQUENTIAL_PRIORITY if waited_on else 0.0)
                         future = self.engine.submit(run_job, job, key=task_key(job), priority=priority)
                         self.running[future] = job
-                if all(job.key in self.outcomes for job in study.batch):
-                    study.advance([self.outcomes[job.key] for job in study.batch])
+                if all(job.key in self.outcomes for job in study.batch):  # each study sees its own jobs
+                    study.advance([dataclasses.replace(self.outcomes[job.key], job=job) for job in study.batch])
                     moved = True
 
     def step(self, timeout: float | None = None) -> bool:

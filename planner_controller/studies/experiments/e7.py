@@ -21,7 +21,9 @@ line's width). The verdicts at the top of the report come from these results (`v
 The runs are `batch.Job`s (one scenario file per plant condition, written into the experiments folder) fed to
 the engine (batch.Runner) in the same pool as E1-E6's (or after them with `--schedule phased`); E7 is
 collected after E1-E6. E7 also takes E4's mission at the thesis-implied alpha: the same run as E4's when E4
-flies that alpha, which is then flown once for both.
+flies that alpha, which is then flown once for both. Likewise the ideal, windless sweeps at E1's alpha and
+u_max: their scenario file says what the comparison route's says, so their runs are E1's (batch.Job.key), and
+their rows link E1's run folders.
 """
 
 from __future__ import annotations
@@ -220,9 +222,11 @@ def studies(plan: Plan, config: ConditionsConfig | None = None) -> dict[str, Stu
         if sweep.alpha is not None:
             tag = f"-a{sweep.alpha:g}{tag}"
         jobs = [plan.route_job(files[sweep.plant], v, controller, "e7", tag) for v in config.grid]
-        out[sweep.name] = Study(sweep.name, until_beyond_tolerance(jobs), len(jobs), sequential=True)
+        out[sweep.name] = Study(sweep.name, until_beyond_tolerance(jobs), len(jobs), sequential=True,
+                                possible=tuple(jobs))  # a retry (a new time limit) is beyond `possible`, uncounted
     if optional_scenario(plan, SURVEILLANCE) is None:
-        out[E4_STUDY] = Study(E4_STUDY, all_at_once([e4_job(plan, config.e4_alpha)]), 1, sequential=False)
+        job = e4_job(plan, config.e4_alpha)
+        out[E4_STUDY] = Study(E4_STUDY, all_at_once([job]), 1, sequential=False, possible=(job,))
     return out
 
 
