@@ -225,6 +225,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def command(args: argparse.Namespace) -> int:
     """The parsed command, run; its exit code."""
+    if args.command in ("tune", "experiments") or (args.command == "sweep" and args.scheduler is None):
+        from planner_controller.studies import forkserver
+
+        forkserver.start()  # a local cluster's workers: their server imports while this process does
     # imported after the spare plant is on its way: numpy and the rest are most of this process's start-up
     from planner_controller import api
     from planner_controller.exits import ExitStatus

@@ -40,9 +40,18 @@ def flown(result) -> dict:
 
 @pytest.fixture(scope="module")
 def one_worker():
-    """One local cluster for the module (a second one forked beside it can deadlock in the fork)."""
+    """One local cluster for the module."""
     with engine.Engine(1) as e:
         yield e
+
+
+def test_workers_are_not_forked_from_the_command_s_process(one_worker):
+    """They fork from the fork server (studies/forkserver.py): a fork of this process, which runs Dask's threads,
+    could inherit a lock that one of them holds and wait on it for good."""
+    parents = one_worker.client.run(os.getppid)
+    assert parents and os.getpid() not in parents.values()
+    (server,) = set(parents.values())
+    assert b"multiprocessing.forkserver" in Path(f"/proc/{server}/cmdline").read_bytes()
 
 
 def fly_both(e: engine.Engine, scenario, fmu: Path, out: Path) -> tuple[dict, dict, list[str]]:

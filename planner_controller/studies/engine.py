@@ -22,7 +22,6 @@ started on a run's first request, so a batch flown in process never starts one.
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import signal
 import threading
 import time
@@ -37,6 +36,7 @@ from distributed import Client, Future, LocalCluster, WorkerPlugin, get_worker
 from planner_controller.exits import ExitStatus
 from planner_controller.flight import runtime
 from planner_controller.scenario import Scenario
+from planner_controller.studies import forkserver
 from protocol.auth import new_key
 
 if TYPE_CHECKING:
@@ -239,12 +239,11 @@ class Engine:
         else:
             if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= MAX_LOCAL_WORKERS:
                 raise EngineInputError(f"--workers: expected an integer in [1, {MAX_LOCAL_WORKERS}], found {workers!r}")
-            # Workers forked where the platform can (they start in a tenth of a second with this process's
-            # modules, where a spawned one imports them again: 5 s for two on a loaded 2-core machine, see
-            # `python -m bench.sweep`). No dashboard; the scheduler's other HTTP routes (health, metrics)
-            # on a free port of 127.0.0.1.
-            method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+            # Workers fork from a fork server (forkserver.py), or are spawned where there is none. No dashboard;
+            # the scheduler's other HTTP routes (health, metrics) on a free port of 127.0.0.1.
+            method = "forkserver" if forkserver.available() else "spawn"
             with dask.config.set({"distributed.worker.multiprocessing-method": method, **QUIET}):
+                forkserver.start()  # started already by the command line, or now
                 self.cluster = LocalCluster(
                     n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                     memory_limit=LOCAL_MEMORY_LIMIT, dashboard_address=None, silence_logs=logging.ERROR,
