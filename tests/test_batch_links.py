@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import resource
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -52,6 +55,40 @@ def test_workers_are_not_forked_from_the_command_s_process(one_worker):
     assert parents and os.getpid() not in parents.values()
     (server,) = set(parents.values())
     assert b"multiprocessing.forkserver" in Path(f"/proc/{server}/cmdline").read_bytes()
+
+
+WORKER_CPU = """
+import time
+
+from planner_controller.studies import engine, forkserver
+
+def burn(seconds):
+    start = time.process_time()
+    while time.process_time() - start < seconds:
+        pass
+    return time.process_time() - start
+
+if __name__ == "__main__":
+    forkserver.start()
+    with engine.Engine(1) as e:
+        burnt = e.submit(burn, 0.8, key="burn").result()
+    print(burnt, time.process_time())  # the worker's CPU, then this process's own, its cluster closed
+"""
+
+
+def test_a_command_s_children_include_its_workers_cpu(tmp_path):
+    """The fork server is stopped and reaped at exit, so the workers' CPU time (the server reaps them) counts
+    in the command's own children, as bench.experiments reads it."""
+    script = tmp_path / "burn.py"
+    script.write_text(WORKER_CPU)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    assert done.returncode == 0, done.stderr
+    burnt, own = map(float, done.stdout.split()[-2:])
+    assert burnt >= 0.8
+    # without the stop, only the command's own time (and its interpreter's teardown) is there
+    assert (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime) >= own + burnt
 
 
 def fly_both(e: engine.Engine, scenario, fmu: Path, out: Path) -> tuple[dict, dict, list[str]]:

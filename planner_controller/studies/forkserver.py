@@ -8,12 +8,15 @@ tune worker in the test suite once waited on one for good (futex_wait). A spawne
 imports everything again, for every worker.
 
 `start()` is cheap and does not wait: the command line calls it before it imports the studies, so the server
-imports the workers' modules on the other core while this process imports its own. The server ends when this
-process does. This module imports nothing but the standard library.
+imports the workers' modules on the other core while this process imports its own. At this process's exit
+`stop()` ends the server and reaps it (so the workers' CPU time, which the server reaps, counts in this
+process's children, as a forked worker's did); it would end by itself once this process had gone. This module
+imports nothing but the standard library.
 """
 
 from __future__ import annotations
 
+import atexit
 import multiprocessing
 import multiprocessing.forkserver
 
@@ -32,6 +35,22 @@ def available() -> bool:
 def start() -> None:
     """Start this process's fork server now, loading WORKER_MODULES, unless it runs already; nothing where
     there is none. A later cluster's workers fork from it."""
+    global _stop_at_exit
     if available():
         multiprocessing.get_context("forkserver").set_forkserver_preload(list(WORKER_MODULES))
         multiprocessing.forkserver.ensure_running()
+        if not _stop_at_exit:
+            atexit.register(stop)
+            _stop_at_exit = True
+
+
+def stop() -> None:
+    """End this process's fork server, if it runs, and wait for it; a later start() starts another. Through the
+    standard library's own stop (ForkServer._stop, what its tests use): it has no public one."""
+    server = getattr(multiprocessing.forkserver, "_forkserver", None)
+    ending = getattr(server, "_stop", None)
+    if ending is not None:
+        ending()
+
+
+_stop_at_exit = False  # whether stop() is registered to run at exit
