@@ -328,7 +328,9 @@ def tune_gains(controller: str, objective: str = "ramp",
                seed: int = 1, workers: int = 1, max_evals: int | None = None) -> TuneResult:
     """Tune the gains of a registered law ("asr", "pd": laws.py) on the FMU, for the "ramp" (thesis section
     6.2) or "route" objective (the fastest safe v_max on the scenario's route). The result's `.gains` is a
-    dict of the tuned keys. Raises tune.TuneError (a ValueError, one line) for bad input."""
+    dict of the tuned keys. Raises tune.TuneError (a ValueError, one line) for bad input. With workers > 1 the
+    workers start from a fork server (studies/forkserver.py), which imports the calling script's main module
+    again: keep a script's top level under `if __name__ == "__main__":`."""
     from planner_controller.studies import tune as tuning
 
     if scenario is not None and not isinstance(scenario, Scenario):
@@ -352,7 +354,8 @@ def run_sweep(scenario: str | Path, settings: Sequence[str] | Mapping[str, Seque
     (default: a local cluster of `workers` processes). until_unsafe: the swept key whose series stops at its
     first unsafe run. link: "inproc" (each worker steps the FMU in its own process) or "udp" (a plant process
     per FMU and worker). A rerun into the same `out` flies only the missing runs. Raises sweep.SweepInputError
-    (a ValueError, one line) for a bad setting or link.
+    (a ValueError, one line) for a bad setting or link. A local cluster's workers start from a fork server, which
+    imports the calling script's main module again: keep a script's top level under `if __name__ == "__main__":`.
     """
     from planner_controller.studies import sweep as sweeping
 
