@@ -114,6 +114,14 @@ def mcolors_rgba(color: Any) -> np.ndarray:
     return colors.to_rgba_array(color)
 
 
+def error_axes(ax) -> None:
+    """The axes of a tracking error over time: labels, a floor at 0, a light grid."""
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("tracking error (m)")
+    ax.set_ylim(bottom=0.0)
+    ax.grid(True, linewidth=0.3)
+
+
 def world_3d(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
     """Obstacles grey, global requests green, local requests by priority, fine obstacles dark yellow; z blue,
     the vehicle r red."""
@@ -224,6 +232,11 @@ class Figures:
         self.made.setdefault(section, []).append(Figure(f"{FIGURES}/{name}", caption))
         return self.folder / FIGURES / name
 
+    def save(self, fig: Any, section: str, name: str, caption: str) -> None:
+        """The figure laid out tight and written where `path` says, at the report's resolution."""
+        fig.tight_layout()
+        fig.savefig(self.path(section, name, caption), dpi=100)
+
     def run(self, row: Row | None) -> RunFolder | None:
         """The run folder of a row, if it recorded a trajectory to draw."""
         if row is None or row.run is None:
@@ -268,8 +281,7 @@ class Figures:
             ax.grid(True, linewidth=0.3)
         axes[0].legend(fontsize=7, loc="upper left")
         fig.suptitle(caption, fontsize=10)
-        fig.tight_layout()
-        fig.savefig(self.path(section, name, caption), dpi=100)
+        self.save(fig, section, name, caption)
 
     def errors(self, section: str, name: str, caption: str, rows: Iterable[Row],
                label_key: str = "route") -> None:
@@ -295,14 +307,10 @@ class Figures:
             ax.plot(t, error, linewidth=1.0, label=label)
         for bound in sorted(bounds):
             ax.axhline(bound, color="red", linewidth=1.2, label=f"bound 2 v_max / k = {bound:.2f} m")
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("tracking error (m)")
-        ax.set_ylim(bottom=0.0)
-        ax.grid(True, linewidth=0.3)
+        error_axes(ax)
         ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         ax.set_title(caption, fontsize=10)
-        fig.tight_layout()
-        fig.savefig(self.path(section, name, caption), dpi=100)
+        self.save(fig, section, name, caption)
 
     def steady(self, section: str, name: str, caption: str, row: Row, steady: Steady) -> None:
         """The tracking error with the ticks that count as steady highlighted (thesis figure 39)."""
@@ -355,14 +363,10 @@ class Figures:
         for start, mode in edges:
             ax.axvline(start, color="0.3", linewidth=0.6, linestyle="--")
             ax.text(start, ax.get_ylim()[1] * 0.95, f" {mode}", fontsize=7, rotation=90, va="top")
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("tracking error (m)")
-        ax.set_ylim(bottom=0.0)
-        ax.grid(True, linewidth=0.3)
+        error_axes(ax)
         ax.legend(fontsize=7, loc="center", bbox_to_anchor=(0.5, 0.7))
         ax.set_title(caption, fontsize=9)
-        fig.tight_layout()
-        fig.savefig(self.path(section, name, caption), dpi=100)
+        self.save(fig, section, name, caption)
 
     def safe_vs_k(self, section: str, name: str, caption: str, e6: E6, u_max: float) -> None:
         """E6: the highest safe v_max against k, defaults and tuned; PD's as horizontal lines; the speed up to
@@ -397,8 +401,7 @@ class Figures:
         ax.grid(True, linewidth=0.3)
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the axes: no curve hidden
         ax.set_title(caption, fontsize=9)
-        fig.tight_layout()
-        fig.savefig(self.path(section, name, caption), dpi=100)
+        self.save(fig, section, name, caption)
 
     def bound_ratios(self, section: str, name: str, caption: str, di: DoubleIntegrator) -> None:
         """E6 double integrator: max over the routes of error / bound, against v_max, one line per k."""
@@ -415,8 +418,7 @@ class Figures:
         ax.grid(True, linewidth=0.3)
         ax.legend(fontsize=8)
         ax.set_title(caption, fontsize=9)
-        fig.tight_layout()
-        fig.savefig(self.path(section, name, caption), dpi=100)
+        self.save(fig, section, name, caption)
 
     def trajectory_3d(self, section: str, name: str, caption: str, row: Row | None,
                       scenario: Path) -> None:
