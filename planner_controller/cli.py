@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 import tomllib
 from pathlib import Path
@@ -223,9 +224,17 @@ def main(argv: list[str] | None = None) -> int:
         plant_spawn.discard_spare()  # unused if the run never got to its plant (bad input, say)
 
 
+def local_cluster(args: argparse.Namespace) -> bool:
+    """Whether the command flies on a local cluster of worker processes: experiments, a sweep without a
+    scheduler, a tune on more than one worker (one tunes in this process; tune_report's default is a core each)."""
+    if args.command == "tune":
+        return (args.workers if args.workers is not None else os.cpu_count() or 1) > 1
+    return args.command == "experiments" or (args.command == "sweep" and args.scheduler is None)
+
+
 def command(args: argparse.Namespace) -> int:
     """The parsed command, run; its exit code."""
-    if args.command in ("tune", "experiments") or (args.command == "sweep" and args.scheduler is None):
+    if local_cluster(args):
         from planner_controller.studies import forkserver
 
         forkserver.start()  # a local cluster's workers: their server imports while this process does

@@ -57,6 +57,19 @@ def test_workers_are_not_forked_from_the_command_s_process(one_worker):
     assert b"multiprocessing.forkserver" in Path(f"/proc/{server}/cmdline").read_bytes()
 
 
+@pytest.mark.parametrize(("argv", "clustered"), [
+    (["experiments", "--quick"], True),
+    (["sweep", "s.toml", "--set", "run.duration=1,2"], True),
+    (["sweep", "s.toml", "--set", "run.duration=1,2", "--scheduler", "tcp://127.0.0.1:1"], False),
+    (["tune", "--controller", "pd", "--workers", "2"], True),
+    (["tune", "--controller", "pd", "--workers", "1"], False),
+    (["run", "s.toml"], False),
+    (["limits"], False),
+])
+def test_the_fork_server_starts_for_the_commands_that_fly_on_a_local_cluster(argv, clustered):
+    assert cli.local_cluster(cli.parser().parse_args(argv)) is clustered
+
+
 WORKER_CPU = """
 import time
 
