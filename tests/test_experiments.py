@@ -121,10 +121,9 @@ def test_report_exists_with_every_section_and_figure(quick):
     assert flown + skipped == counts[-1][1]
     assert skipped > 0  # sweeps stopped early: higher speeds not needed
     e7 = result.results["E7"]
-    shared = e7["e4"]["folder"].startswith("e4/")  # E7's E4 at alpha 0.185 is E4's own run: flown once
-    assert shared
+    assert e7["e4"]["folder"].startswith("e4/")  # E7's E4 at alpha 0.185 is E4's own run: flown once
     # E7 flies a run again when its plant faulted: once more, one run
-    assert flown >= result.results["run_count"] + e7["run_count"] - shared > 0
+    assert flown >= result.results["run_count"] + e7["run_count"] - 1 > 0
 
 
 def test_the_runs_and_the_report_s_numbers_are_those_of_the_reference(quick):
@@ -661,8 +660,8 @@ def test_the_progress_total_is_fixed_and_reached_when_sweeps_stop_early():
     def outcome(j, safe):
         return experiments.Outcome(j, None, "goal", None, None, True, not safe)
 
-    e1 = experiments.Study("E1", experiments.all_at_once(low), 2, sequential=False, possible=tuple(low))
-    e6 = experiments.Study("E6", experiments.until_unsafe([*low, *high]), 5, sequential=True,
+    e1 = experiments.Study("E1", experiments.all_at_once(low), sequential=False, possible=tuple(low))
+    e6 = experiments.Study("E6", experiments.until_unsafe([*low, *high]), sequential=True,
                            possible=(*low, *high))
     tally = experiments.Tally("test", stream)
     for study in (e1, e6):
@@ -672,7 +671,7 @@ def test_the_progress_total_is_fixed_and_reached_when_sweeps_stop_early():
     tally.start()
     assert (tally.total, tally.done) == (5 + 4, 0)  # E6's low speeds are E1's runs: counted once
     later = [job(v) for v in (1.1, 1.2)]
-    tally.expect(experiments.Study("tuned", experiments.all_at_once(later), 2, sequential=False,
+    tally.expect(experiments.Study("tuned", experiments.all_at_once(later), sequential=False,
                                    possible=tuple(later)))
     assert tally.total == 9  # drawn from the reserve
     for j in low:

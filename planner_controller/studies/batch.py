@@ -80,7 +80,7 @@ class Job:
 
 
 @cache
-def scenario_identity(path: Path, mtime_ns: int = 0, size: int = 0) -> str:
+def scenario_identity(path: Path, mtime_ns: int, size: int) -> str:
     """A digest of the scenario a file loads to, without its name, its path or its text (the run's name and
     the file's comments do not change the flight; a relative path in it is resolved by the reader), read once
     per file version (`mtime_ns`, `size`). A file that does not load is known by its path (its run will say
@@ -167,12 +167,10 @@ class Study:
 
     name: str
     steps: Steps
-    planned: int  # the most runs it may ask for (the progress bar's total, when `possible` is not given)
     sequential: bool  # its runs wait on each other: the runner gives them precedence
-    asked: int = 0
+    possible: tuple[Job, ...]  # every job it may ask for (the progress bar's total counts a shared run once)
     batch: list[Job] = field(default_factory=list)
     outcomes: list[Outcome] | None = None  # set when it has finished
-    possible: tuple[Job, ...] = ()  # every job it may ask for, so runs shared with other studies count once
 
     def advance(self, sent: list[Outcome] | None) -> None:
         """Give the study the outcomes of its last batch (None to start it); take its next batch."""
@@ -180,7 +178,6 @@ class Study:
             self.batch = self.steps.send(sent)
         except StopIteration as stop:
             self.batch, self.outcomes = [], stop.value
-        self.asked += len(self.batch)
 
     @property
     def finished(self) -> bool:
@@ -190,11 +187,10 @@ class Study:
 class Tally:
     """The progress bar's count of runs, with a total that does not move while the runs go on.
 
-    The total is every distinct run the studies may ask for (a study without `possible` counts `planned`
-    runs of its own), plus runs `reserve`d for studies that are not known yet (E6's tuned sweeps, known when
-    the tuning ends). A run counts as done when it was flown, or when no unfinished study can ask for it any
-    more (a sweep that stopped at its first unsafe speed); a reserve that was not used counts as done once
-    `settle` says no more studies will come.
+    The total is every distinct run the studies may ask for, plus runs `reserve`d for studies that are not known
+    yet (E6's tuned sweeps, known when the tuning ends). A run counts as done when it was flown, or when no
+    unfinished study can ask for it any more (a sweep that stopped at its first unsafe speed); a reserve that was
+    not used counts as done once `settle` says no more studies will come.
     """
 
     def __init__(self, desc: str, stream: TextIO | None = None):
@@ -218,7 +214,7 @@ class Tally:
 
     def expect(self, study: Study) -> None:
         """Count a study's runs in the total (drawing them from the reserve, if any is left)."""
-        new = len({job.key for job in study.possible} - self.keys) if study.possible else study.planned
+        new = len({job.key for job in study.possible} - self.keys)
         self.keys |= {job.key for job in study.possible}
         self.studies.append(study)
         self.reserved = max(0, self.reserved - new)
@@ -234,16 +230,13 @@ class Tally:
 
     @property
     def total(self) -> int:
-        return len(self.keys) + sum(s.planned for s in self.studies if not s.possible) + self.reserved
+        return len(self.keys) + self.reserved
 
     @property
     def done(self) -> int:
         open_keys = {job.key for s in self.studies if not s.finished for job in s.possible}
         dropped = len(self.keys - self.flown - open_keys)
-        anonymous = sum(s.planned if s.finished else  # a study that asks a run again (a retry) asks past planned
-                        min(s.planned, s.asked - sum(job.key not in self.flown for job in s.batch))
-                        for s in self.studies if not s.possible)
-        return len(self.flown & self.keys) + dropped + anonymous + (self.reserved if self.settled else 0)
+        return len(self.flown & self.keys) + dropped + (self.reserved if self.settled else 0)
 
     def close(self) -> None:
         """The last state: the runs flown and those no study needed after all (or reserved and not used)."""

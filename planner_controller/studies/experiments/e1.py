@@ -71,7 +71,7 @@ def studies(plan: Plan) -> dict[str, Study]:
     for kind in KINDS:
         controller = plan.scenario(COMPARISON).controller.changed(kind)
         jobs = plan.sweep(controller, "e1", figures=E1_FIGURES[kind])
-        out[f"E1 {kind}"] = Study(f"E1 {kind}", all_at_once(jobs), len(jobs), sequential=False,
+        out[f"E1 {kind}"] = Study(f"E1 {kind}", all_at_once(jobs), sequential=False,
                                   possible=tuple(jobs))
     return out
 

@@ -41,7 +41,7 @@ def studies(plan: Plan) -> dict[str, Study]:
     """The ASR on every Appendix-A route at every E2 speed."""
     jobs = [plan.route_job(ROUTES_DIR / route, v, plan.asr(ROUTES_DIR / route), "e2")
             for v in plan.config.e2_speeds for route in plan.config.routes]
-    return {"E2": Study("E2", all_at_once(jobs), len(jobs), sequential=False, possible=tuple(jobs))}
+    return {"E2": Study("E2", all_at_once(jobs), sequential=False, possible=tuple(jobs))}
 
 
 def collect(c: Collected) -> E2:

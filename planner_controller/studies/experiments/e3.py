@@ -48,7 +48,7 @@ def studies(plan: Plan) -> dict[str, Study]:
                 for kind in THESIS_LAWS]
     else:
         jobs = [plan.mission_job(path, "e3", kind, E3_SPEED) for kind in THESIS_LAWS]
-    return {"E3": Study("E3", all_at_once(jobs), len(jobs), sequential=False, possible=tuple(jobs))}
+    return {"E3": Study("E3", all_at_once(jobs), sequential=False, possible=tuple(jobs))}
 
 
 def collect(c: Collected) -> E3:

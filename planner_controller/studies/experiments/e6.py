@@ -126,7 +126,7 @@ def k_sweeps(plan: Plan, base: Any, label: str, ks: Iterable[float]) -> dict[str
     for k in ks:
         jobs = plan.sweep(base.changed(ASR, k=k), "e6", tag=f"-{label}")
         name = f"E6 {label} k={k:g}"
-        studies_[name] = Study(name, until_unsafe(jobs), len(jobs), sequential=True, possible=tuple(jobs))
+        studies_[name] = Study(name, until_unsafe(jobs), sequential=True, possible=tuple(jobs))
     return studies_
 
 
@@ -136,7 +136,7 @@ def studies(plan: Plan) -> dict[str, Study]:
     jobs = [plan.route_job(ROUTES_DIR / route, v, plan.asr(ROUTES_DIR / route, k=k), "e6-di", tag="-di",
                            fmu="double_integrator")
             for k in plan.config.di_k for v in plan.config.di_speeds for route in plan.config.routes]
-    out[DI_STUDY] = Study(DI_STUDY, all_at_once(jobs), len(jobs), sequential=False, possible=tuple(jobs))
+    out[DI_STUDY] = Study(DI_STUDY, all_at_once(jobs), sequential=False, possible=tuple(jobs))
     return out
 
 
@@ -150,7 +150,7 @@ def tuned_studies(plan: Plan, tuned: Mapping[str, Tuned]) -> dict[str, Study]:
     pd = tuned.get(PD)
     if pd is not None and pd.controller is not None:
         jobs = plan.sweep(pd.controller.changed(PD), "e6", tag="-tuned")
-        out["E6 pd tuned"] = Study("E6 pd tuned", until_unsafe(jobs), len(jobs), sequential=True,
+        out["E6 pd tuned"] = Study("E6 pd tuned", until_unsafe(jobs), sequential=True,
                                    possible=tuple(jobs))
     return out
 

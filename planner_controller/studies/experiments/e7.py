@@ -222,11 +222,11 @@ def studies(plan: Plan, config: ConditionsConfig | None = None) -> dict[str, Stu
         if sweep.alpha is not None:
             tag = f"-a{sweep.alpha:g}{tag}"
         jobs = [plan.route_job(files[sweep.plant], v, controller, "e7", tag) for v in config.grid]
-        out[sweep.name] = Study(sweep.name, until_beyond_tolerance(jobs), len(jobs), sequential=True,
+        out[sweep.name] = Study(sweep.name, until_beyond_tolerance(jobs), sequential=True,
                                 possible=tuple(jobs))  # a retry (a new time limit) is beyond `possible`, uncounted
     if optional_scenario(plan, SURVEILLANCE) is None:
         job = e4_job(plan, config.e4_alpha)
-        out[E4_STUDY] = Study(E4_STUDY, all_at_once([job]), 1, sequential=False, possible=(job,))
+        out[E4_STUDY] = Study(E4_STUDY, all_at_once([job]), sequential=False, possible=(job,))
     return out
 
 

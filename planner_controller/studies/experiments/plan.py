@@ -134,7 +134,7 @@ def mission_studies(plan: Plan, name: str, path: Path, out: str) -> dict[str, St
     if optional_scenario(plan, path):
         return {}
     jobs = (plan.mission_job(path, out),)
-    return {name: Study(name, all_at_once(jobs), 1, sequential=False, possible=jobs)}
+    return {name: Study(name, all_at_once(jobs), sequential=False, possible=jobs)}
 
 
 @dataclass(frozen=True)
