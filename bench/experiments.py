@@ -40,6 +40,7 @@ from planner_controller.scenario import REPO_ROOT
 BASELINE_S = {"quick": 15.0, "full": 220.0}  # s, the issue's wall times (issue 15, "Benchmark")
 BASELINE_RUNS = 381  # runs of the full baseline (E1-E6, before E7)
 TARGET_RATIO = 2.0  # baseline / ours: half the time
+WORKERS = 2  # worker processes of every command timed (the command's default, passed)
 VARIANTS = {
     "default": [],
     "old scheduling": ["--schedule", "phased", "--run-figures"],
@@ -57,7 +58,7 @@ def experiments_time(variant: str, quick: bool, out: Path) -> dict[str, float]:
     """Wall time and CPU time (s, the command's processes) of one experiments command, and the wall time of its
     E1-E6 and E7 parts."""
     command = [sys.executable, "-m", "planner_controller", "experiments", *VARIANTS[variant], "--out", str(out),
-               *(["--quick"] if quick else [])]
+               "--workers", str(WORKERS), *(["--quick"] if quick else [])]
     cpu = cpu_of_children()
     started = time.monotonic()
     done = subprocess.run(command, cwd=REPO_ROOT, capture_output=True, text=True, check=False)
@@ -105,8 +106,8 @@ def verdict(baseline: float, ours: float) -> str:
 def show(name: str, figures: dict[str, dict[str, float]], rounds: int, loads: tuple[str, str]) -> None:
     ours = figures["default"]
     baseline = BASELINE_S[name]
-    print(f"experiments{' --quick' if name == 'quick' else ''}, 2 workers, whole command, median of {rounds} "
-          f"round(s) ({loads[0]} before, {loads[1]} after, on 2 cores: a shared machine, noisy):")
+    print(f"experiments{' --quick' if name == 'quick' else ''}, {WORKERS} workers, whole command, median of {rounds} "
+          f"round(s) ({loads[0]} before, {loads[1]} after, on {os.cpu_count()} cores: a shared machine, noisy):")
     for variant, f in figures.items():
         print(f"  {variant:<16} {f['wall_s']:7.1f} s wall, {f['cpu_s']:7.1f} s CPU   (E1-E6 {f['e1_e6_s']:.1f} s, "
               f"E7 {f['e7_s']:.1f} s, {f['runs']:.0f} runs; after the last run: {tail(f):.1f} s of figures and "

@@ -88,7 +88,8 @@ def parser() -> argparse.ArgumentParser:
     tune.add_argument("--map", action="append", default=[], metavar="CONTRACT=NAME", help=MAP_HELP)
     tune.add_argument("--out", type=Path, default=Path("runs"), help="where the tuning folder goes (runs/)")
     tune.add_argument("--seed", type=int, default=1, help="optimizer seed (default 1)")
-    tune.add_argument("--workers", type=int, help="worker processes (default: one per core)")
+    tune.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                      help="worker processes (default: one per core)")
     tune.add_argument("--max-evals", type=int, help="evaluation budget (default: the objective's)")
     experiments = sub.add_parser("experiments", help="the thesis's chapter-6 experiments and ours: report.md")
     experiments.add_argument("--quick", action="store_true", help="a reduced grid (2 speeds, 2 routes)")
@@ -226,9 +227,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def local_cluster(args: argparse.Namespace) -> bool:
     """Whether the command flies on a local cluster of worker processes: experiments, a sweep without a
-    scheduler, a tune on more than one worker (one tunes in this process; tune_report's default is a core each)."""
+    scheduler, a tune on more than one worker (one tunes in this process)."""
     if args.command == "tune":
-        return (args.workers if args.workers is not None else os.cpu_count() or 1) > 1
+        return args.workers > 1
     return args.command == "experiments" or (args.command == "sweep" and args.scheduler is None)
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import shlex
 import sys
 from datetime import UTC, datetime
@@ -373,8 +372,6 @@ def summary(result: TuneResult, folder: Path) -> str:
 
 def main(args: argparse.Namespace) -> int:
     """`python -m planner_controller tune ...`: 0 done, 2 bad input, 3 the plant failed or was stopped."""
-    if args.workers is None:
-        args.workers = os.cpu_count() or 1
     try:
         options = TuneOptions(seed=args.seed, workers=args.workers, max_evals=args.max_evals)
         if args.fmu is not None and not args.fmu.is_file():
