@@ -1,7 +1,7 @@
 """The approximate-simulation bound as a property over the whole grid: |r - z| <= 2 v_max / k on the double
 integrator (r'' = u_a), where it is a theorem (docs: the interface's bound), so one violation is a bug.
 
-Every route of scenarios/routes/ at every (v_max, k) of tests/test_runtime.py's grid, flown lockstep over the
+Every route of scenarios/routes/ at every (v_max, k) of tests/routes.py's grid, flown lockstep over the
 in-process link on the double-integrator FMU; the suite flies a rotating quarter of the routes at each pair.
 Printed: the runs, how many reached their goal, how many broke the bound, and the worst ratio of the tracking
 error to its bound (below 1 when the theorem holds), with the wall time of the runs.
@@ -19,7 +19,7 @@ from pathlib import Path
 from planner_controller.exits import ExitStatus
 from planner_controller.flight import runtime
 from plant_fmu import build
-from tests.test_runtime import BOUND_GAINS, BOUND_SPEEDS, ROUTES, with_speed
+from tests.routes import BOUND_GAINS, BOUND_SPEEDS, ROUTES, with_speed
 
 
 def main() -> int:
