@@ -134,7 +134,9 @@ class PlantClient:
                  meanwhile: Callable[[], None] | None = None) -> _Answer:
         """Send `data` until a `want` message (with `seq`, if given) arrives; return it; `meanwhile` is called
         after the first send. Round trips of COMMANDs answered without a resend feed the timer (a HELLO's
-        includes the FMU's reset). `what` names the request in PlantLost, with `seq` if given."""
+        includes the FMU's reset), unless `meanwhile` outlasted the timer's floor: the answer may have waited on
+        this process then (a run log's flush), which is no round trip. `what` names the request in PlantLost,
+        with `seq` if given."""
         transport = self.transport
         clock = transport.clock
         counters = transport.counters
@@ -142,8 +144,10 @@ class PlantClient:
         addr = self.plant_addr
         start = clock()
         transport.send_encoded(data, addr)
+        timed = seq is not None
         if meanwhile is not None:
             meanwhile()
+            timed = timed and clock() - start <= timer.min_s
         give_up_at = start + give_up_s
         wait = timer.rto
         resend_at = start + wait
@@ -156,7 +160,7 @@ class PlantClient:
                 msg = got[0]
                 if type(msg) is want:
                     if seq is None or msg.seq == seq:
-                        if seq is not None and not resent:
+                        if timed and not resent:
                             timer.sample(clock() - start)
                         return msg
                     counters.dropped[DropReason.STALE] += 1

@@ -457,6 +457,33 @@ class StallingLink(SilentLink):
         return None
 
 
+class AnsweringLink(SilentLink):
+    """A plant on the injected clock that answers every COMMAND `rtt` seconds after it was sent."""
+
+    def __init__(self, rtt: float) -> None:
+        super().__init__()
+        self.rtt = rtt
+
+    def recv_until(self, deadline: float):
+        self.now = max(self.now, self.sent_at[-1] + self.rtt)
+        return STATE, ("plant", 1)
+
+
+@pytest.mark.parametrize(("busy_s", "sampled"), [(0.0, True), (0.0004, True), (0.002, False)])
+def test_a_round_trip_is_timed_unless_the_work_meanwhile_outlasted_the_timer_s_floor(busy_s, sampled) -> None:
+    """Work done while the plant steps (the recording) is no part of the round trip; when it outlasts the
+    timer's floor, the answer may have waited on it, so that step feeds the timer nothing."""
+    link = AnsweringLink(rtt=0.0001)
+    client = PlantClient(link, ("plant", 1))
+    client.session = SESSION
+
+    def busy() -> None:
+        link.now += busy_s
+
+    client.step(Command(SESSION, STATE.seq, 0.0, (0.0, 0.0, 0.0), 0.0), meanwhile=busy)
+    assert client.timer.srtt == (pytest.approx(max(busy_s, 0.0001)) if sampled else None)
+
+
 def test_a_stall_of_the_controller_itself_is_not_taken_for_a_lost_plant() -> None:
     link = StallingLink(stall=1.5, answers=True)
     client = PlantClient(link, ("plant", 1))
