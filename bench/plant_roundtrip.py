@@ -87,9 +87,9 @@ def _wait_function(sock: socket.socket, wait: str, spin_s: float) -> Callable[[]
             try:
                 return sock.recvfrom(2048, socket.MSG_DONTWAIT)
             except BlockingIOError:
-                yield_cpu()  # as UdpEndpoint's spin does
                 if time.monotonic() >= spin_until:
                     break
+                yield_cpu()  # as UdpEndpoint's spin does
         while True:
             if not poller.poll(timeout_ms):
                 return None

@@ -276,13 +276,13 @@ class UdpEndpoint(Transport):
                 if monotonic() >= deadline:  # a stream of bad datagrams does not hold a receive past its deadline
                     return None
                 continue
-            yield_cpu()  # a peer waiting for this core runs now, not after the spin
             now = monotonic()
             if now >= spin_until:
                 if spin_s and spin_until > started:  # a spin that had time to find something, and did not
                     self._spin_backoff = min(2 * self._spin_backoff + 1, SPIN_BACKOFF_MAX)
                     self._spin_skip = self._spin_backoff
                 break
+            yield_cpu()  # a peer waiting for this core runs now, not after the spin (no spin: no yield)
         while True:
             remaining = deadline - monotonic()
             timeout_ms = math.ceil(remaining * 1000.0) if remaining > 0.0 else 0

@@ -612,3 +612,13 @@ def test_client_timing_must_be_ordered(resend_s: float, lost_s: float) -> None:
 
 def test_default_timing_matches_the_issue() -> None:
     assert (RESEND_S, LOST_S) == (0.020, 1.0)
+
+
+@pytest.mark.parametrize(("spin_s", "yields"), [(0.0, False), (0.002, True)])
+def test_a_receive_yields_the_core_only_while_it_spins(monkeypatch, spin_s, yields) -> None:
+    turns = []
+    monkeypatch.setattr(transport_module, "yield_cpu", lambda: turns.append(1))
+    with UdpEndpoint(spin_s=spin_s) as endpoint:
+        for _ in range(3):
+            assert endpoint.recv_until(time.monotonic() + 0.005) is None  # nothing comes
+    assert bool(turns) is yields
