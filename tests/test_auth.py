@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import hmac
 import os
 import subprocess
 import sys
@@ -53,6 +54,8 @@ def test_a_signed_datagram_is_the_body_framed_and_tagged_with_hmac_sha256() -> N
     inner = hashlib.sha256(bytes(b ^ 0x36 for b in KEY.ljust(64, b"\0")) + data[:-TAG_SIZE]).digest()
     outer = hashlib.sha256(bytes(b ^ 0x5C for b in KEY.ljust(64, b"\0")) + inner).digest()
     assert data[-TAG_SIZE:] == outer[:TAG_SIZE]
+    # and by the standard library's HMAC, a construction the code no longer uses (it copies keyed hashlib states)
+    assert data[-TAG_SIZE:] == hmac.digest(KEY, data[:-TAG_SIZE], "sha256")[:TAG_SIZE]
     receiver = LinkAuth(KEY, clock=wall)
     assert decode(receiver.open(data)) == STATE
     # an unsigned receiver never reads a signed datagram as a message

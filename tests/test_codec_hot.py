@@ -55,6 +55,7 @@ def test_the_hot_encoding_is_msgpacks_packing_of_the_map() -> None:
     for msg in messages(random.Random(15), 2000):
         assert codec.encode(msg) == mapped(msg)
         assert codec.decode(codec.encode(msg), msg.session) == msg
+        assert codec._decode_hot(codec.encode(msg), msg.session) == msg  # taken by the fixed layout, not the map
 
 
 def test_every_mutated_datagram_decodes_as_through_the_map(monkeypatch: pytest.MonkeyPatch) -> None:
