@@ -190,8 +190,6 @@ def rk4_step(f: Any, t: float, x: list[float], h: float) -> list[float]:
 class Plant:
     """One instance of an FMU, stepped with held inputs; reusable across runs through :meth:`reset`."""
 
-    _direct: dict[str, Any] | None = None  # FMI 2.0 name -> fmpy's ctypes function, bound by _fmi2 at first use
-
     def __init__(self, path: str | Path, variables: Mapping[str, str] | None = None, instance_name: str = "plant"):
         self.path = Path(path)
         md, self.kind = read_description(self.path)
@@ -375,14 +373,11 @@ class Plant:
         its status check) costs about as much as the call. Raises what `_call` raises: a status above
         fmi2Warning, with the FMU's last log message, or the library failing. With an FMI call logger set on
         the fmpy instance, through `_call`, which logs."""
-        function = self._direct.get(name) if self._direct is not None else None
-        if function is None:
-            if self._fmu.fmiCallLogger is not None:
-                self._call(name, *args)
-                return
-            if self._direct is None:
-                self._direct = {}
-            function = self._direct[name] = self._fmu._functions[name]
+        fmu = self._fmu
+        if fmu.fmiCallLogger is not None:
+            self._call(name, *args)
+            return
+        function = fmu._functions[name]  # fmpy's own table of the library's functions, as its _call reads it
         try:
             status = function(*args)
         except OSError as exc:  # the shared library crashed on entry
