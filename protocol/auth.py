@@ -107,12 +107,12 @@ class LinkAuth:
     """
 
     def __init__(self, key: bytes, *, link: int | None = None, clock: Callable[[], float] = time.time) -> None:
-        self._key = check_key(key)
+        key = check_key(key)
         # HMAC's keyed state, made once: SHA-256 with the key's inner pad and with its outer pad hashed (RFC 2104;
         # a 32-byte key is zero-padded to the 64-byte block). Each tag starts from copies of the two, which skips
         # the two compression rounds of the key that a one-shot hmac.digest does every time, and the Python
         # layer of hmac.HMAC.copy (its object and its attributes), which cost as much again
-        block = self._key.ljust(_SHA256_BLOCK, b"\0")
+        block = key.ljust(_SHA256_BLOCK, b"\0")
         self._inner = hashlib.sha256(bytes(b ^ 0x36 for b in block))
         self._outer = hashlib.sha256(bytes(b ^ 0x5C for b in block))
         self.link = secrets.randbits(32) if link is None else link  # this endpoint's link id

@@ -57,7 +57,7 @@ class _Hot:
     "flags" and the flags. The ints (session, seq, flags) have msgpack's variable width, the floats are float64
     always (msgpack packs every Python float so)."""
 
-    __slots__ = ("head", "floats", "seps", "template", "tail_key", "size")
+    __slots__ = ("head", "floats", "seps", "template", "tail_key")
 
     def __init__(self, cls: type[Command] | type[State], float_fields: tuple[tuple[str, int], ...],
                  tail_key: str | None) -> None:
@@ -72,7 +72,6 @@ class _Hot:
         self.floats = struct.Struct(">" + "".join(f"{len(sep)}sd" for sep in seps))
         self.template = [item for sep in seps for item in (sep, 0.0)]  # pack's arguments, floats to fill in
         self.tail_key = None if tail_key is None else msgpack.packb(tail_key)
-        self.size = self.floats.size
 
 
 _SEQ_KEY = msgpack.packb("seq")
@@ -133,7 +132,7 @@ def _decode_hot(data: bytes, session: int | None) -> Message | None:
     if (session is not None and sid != session) or not data.startswith(_SEQ_KEY, at):
         return None
     seq, at = _unpacked_uint(data, at + len(_SEQ_KEY))
-    end = at + hot.size
+    end = at + hot.floats.size
     if hot is _HOT_STATE:
         if not data.startswith(hot.tail_key, end):
             return None

@@ -87,14 +87,11 @@ def arrow() -> tuple[ModuleType, ModuleType]:
     return pyarrow, pyarrow.parquet
 
 
-def preload_arrow() -> threading.Thread | None:
+def preload_arrow() -> None:
     """Import pyarrow in a background thread, so that the first flush finds it loaded (an import that another
-    thread asks for meanwhile waits for this one: Python's per-module import lock). None if it is loaded."""
-    if "pyarrow.parquet" in sys.modules:
-        return None
-    thread = threading.Thread(target=arrow, name="preload-pyarrow", daemon=True)
-    thread.start()
-    return thread
+    thread asks for meanwhile waits for this one: Python's per-module import lock); nothing if it is loaded."""
+    if "pyarrow.parquet" not in sys.modules:
+        threading.Thread(target=arrow, name="preload-pyarrow", daemon=True).start()
 
 
 class RunLogError(ValueError):

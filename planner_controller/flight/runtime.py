@@ -378,11 +378,12 @@ class FlightRun:
         r, r_dot, att = self.initial()
         log = self.log
         exchanged = None  # the last step's datagram bodies (the STATE's a view, valid until the next receive)
-        unrecorded: list[tuple[Any, Tick, Any, float]] = []  # (exchanged, tick, att, bound), recorded by `record`
+        unrecorded: tuple[Any, Tick, Any, float] | None = None  # (exchanged, tick, att, bound), for `record`
 
         def record() -> None:
-            if unrecorded:
-                pair, tick, tick_att, bound = unrecorded.pop()
+            nonlocal unrecorded
+            if unrecorded is not None:
+                (pair, tick, tick_att, bound), unrecorded = unrecorded, None
                 if pair is not None:
                     log.datagram(pair[0])
                     log.datagram(pair[1])
@@ -391,9 +392,8 @@ class FlightRun:
         k = 0
         try:
             while (tick := self._advance(k, r, r_dot)) is not None:
-                unrecorded.append((exchanged, tick, att, self.bound))
-                state = client.step(self._command(k, tick), record)
-                record()  # a step that called it already leaves nothing to record
+                unrecorded = (exchanged, tick, att, self.bound)
+                state = client.step(self._command(k, tick), record)  # a step calls it once the COMMAND is sent
                 exchanged = client.exchanged
                 self.received = True
                 r, r_dot, att = self.world(state.pos), state.vel, state.att
