@@ -20,9 +20,9 @@ import atexit
 import multiprocessing
 import multiprocessing.forkserver
 
-WORKER_MODULES = (  # what a worker's tasks import: loaded once, by the server
-    "distributed", "planner_controller.studies.engine", "planner_controller.studies.tune",
-    "planner_controller.studies.sweep", "planner_controller.studies.experiments", "plant_fmu.plant",
+WORKER_MODULES = (  # what a worker's tasks import, loaded once by the server: the three studies bring the engine,
+    # distributed, the flight and the plant with them; pyarrow is the run log's, imported at its first flush
+    "planner_controller.studies.experiments", "planner_controller.studies.tune", "planner_controller.studies.sweep",
     "pyarrow.parquet",
 )
 
