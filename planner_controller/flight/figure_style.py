@@ -41,3 +41,11 @@ def file_figure(**kwargs: Any) -> Figure:
     from matplotlib.figure import Figure
 
     return Figure(**kwargs)
+
+
+def tight(fig: Figure) -> None:
+    """`fig.tight_layout()`, once. matplotlib leaves a placeholder layout engine on the figure after it, and
+    savefig draws a figure that has any engine twice (once to lay it out, once to print it); without one it
+    draws once, and writes the same bytes."""
+    fig.tight_layout()
+    fig.set_layout_engine(None)

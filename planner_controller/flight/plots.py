@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from planner_controller.flight.figure_style import DEFAULT_DPI, file_figure
+from planner_controller.flight.figure_style import DEFAULT_DPI, file_figure, tight
 from planner_controller.flight.runlog import private_open
 from planner_controller.grid import Cell
 
@@ -76,7 +76,7 @@ def _figure(path: Path | None, figsize: tuple[float, float]) -> Figure:
 
 def _finish(fig: Figure, path: Path | None, dpi: int) -> Figure | None:
     """Write the figure, or hand it back open (path None: the caller shows or saves it)."""
-    fig.tight_layout()
+    tight(fig)
     if path is None:
         return fig
     with private_open(path, "wb") as f:  # a run folder's file: its owner's only
@@ -214,7 +214,7 @@ def animation(path: Path, t: np.ndarray, z: np.ndarray, r: np.ndarray, h: float,
     from PIL import Image
 
     fig = _xy(file_figure(figsize=(6, 6)), z, r, h, route, obstacles, title, None, (Z_LABEL, R_LABEL), marked, names)
-    fig.tight_layout()
+    tight(fig)
     fig.set_dpi(dpi)
     ax = fig.axes[0]
     for line in [line for line in ax.lines if line.get_label().startswith("_")]:

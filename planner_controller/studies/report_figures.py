@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from planner_controller.flight import plots
-from planner_controller.flight.figure_style import file_figure
+from planner_controller.flight.figure_style import file_figure, tight
 from planner_controller.grid import cell_of
 from planner_controller.planning.environment import Environment
 from planner_controller.scenario import load
@@ -234,7 +234,7 @@ class Figures:
 
     def save(self, fig: Any, section: str, name: str, caption: str) -> None:
         """The figure laid out tight and written where `path` says, at the report's resolution."""
-        fig.tight_layout()
+        tight(fig)
         fig.savefig(self.path(section, name, caption), dpi=100)
 
     def run(self, row: Row | None) -> RunFolder | None:

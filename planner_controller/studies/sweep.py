@@ -49,7 +49,7 @@ from distributed import Future, wait
 
 from planner_controller.control.vector_field import DEFAULT_GAINS
 from planner_controller.exits import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK, ExitStatus
-from planner_controller.flight.figure_style import file_figure
+from planner_controller.flight.figure_style import file_figure, tight
 from planner_controller.flight.runlog import dump_json
 from planner_controller.scenario import REPO_ROOT, Scenario, ScenarioError, _parse, from_data
 from planner_controller.studies import bars
@@ -462,7 +462,7 @@ def summary_figure(folder: Path, keys: Sequence[str], table_rows: list[dict[str,
     if not numeric:
         bottom.set_xticks(range(len(xs)), [str(x) for x in xs])
     fig.suptitle(f"sweep of {x_key}" + (f" and {group_key}" if group_key else ""))
-    fig.tight_layout()
+    tight(fig)
     path = folder / "summary.png"
     fig.savefig(path, dpi=110)
     return path

@@ -20,7 +20,7 @@ import numpy as np
 
 from planner_controller.control.laws import PD_TABLE_1, PdLaw
 from planner_controller.exits import EXIT_BAD_INPUT, EXIT_FAULT, EXIT_INTERRUPTED, EXIT_OK
-from planner_controller.flight.figure_style import file_figure
+from planner_controller.flight.figure_style import file_figure, tight
 from planner_controller.flight.runlog import dump_json, new_run_dir
 from planner_controller.scenario import Scenario, ScenarioError, load
 from planner_controller.studies import bars
@@ -161,7 +161,7 @@ def plot_convergence(path: Path, result: TuneResult) -> None:
         ax.legend(loc="best", fontsize=8)
     fig.suptitle(f"{result.problem.controller} on the {result.problem.objective} objective: convergence "
                  f"({result.nfev} evaluations, {result.wall_time:.1f} s)")
-    fig.tight_layout()
+    tight(fig)
     fig.savefig(path, dpi=110)
 
 
@@ -191,7 +191,7 @@ def plot_ramp_response(path: Path, problem: Problem, before: RampResponse, after
             ax.legend(loc="best", fontsize=8)
     fig.suptitle(f"Ramp response ({problem.ramp.slope:g} m/s per axis), {problem.controller}: "
                  "start gains and tuned gains")
-    fig.tight_layout()
+    tight(fig)
     fig.savefig(path, dpi=110)
 
 
@@ -214,7 +214,7 @@ def plot_error_envelope(path: Path, problem: Problem, runs: list[tuple[str, Ramp
         ax.grid(True, linewidth=0.3)
     axes[1].legend(loc="upper right", fontsize=7)
     fig.suptitle("Tracking error on the ramp during the search, and the envelope (cf. thesis figure 24)")
-    fig.tight_layout()
+    tight(fig)
     fig.savefig(path, dpi=110)
 
 
