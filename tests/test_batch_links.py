@@ -104,6 +104,26 @@ def test_a_command_s_children_include_its_workers_cpu(tmp_path):
     assert (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime) >= own + burnt
 
 
+TRACKER = """
+import multiprocessing.resource_tracker as rt
+from planner_controller.studies import forkserver
+forkserver.start()
+print(rt._resource_tracker._pid)
+"""
+
+
+def test_the_command_reaps_the_resource_tracker_its_fork_server_started(tmp_path):
+    """At exit the tracker is stopped and waited for, so nothing of the command's outlives it: before, the
+    tracker was left to its own exit, a zombie here (this machine's init reaps nothing)."""
+    script = tmp_path / "tracker.py"
+    script.write_text(TRACKER)
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    pid = int(done.stdout.split()[-1])
+    status = Path(f"/proc/{pid}/status")  # gone once reaped; still there while it runs on or as a zombie
+    assert not status.exists(), status.read_text()
+
+
 def fly_both(e: engine.Engine, scenario, fmu: Path, out: Path) -> tuple[dict, dict, list[str]]:
     """The run in process, the worker's plant processes then, and the run over UDP."""
     inproc = e.submit(engine.fly, scenario, out / "inproc", fmu, False, "inproc", key=f"inproc-{out.name}").result()

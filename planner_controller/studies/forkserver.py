@@ -9,7 +9,7 @@ imports everything again, for every worker.
 
 `start()` is cheap and does not wait: the command line calls it before it imports the studies, so the server
 imports the workers' modules on the other core while this process imports its own. At this process's exit
-`stop()` ends the server and reaps it (so the workers' CPU time, which the server reaps, counts in this
+`stop()` ends the server and its resource tracker and reaps both (so the workers' CPU time, which the server reaps, counts in this
 process's children, as a forked worker's did); it would end by itself once this process had gone. This module
 imports nothing but the standard library.
 """
@@ -19,6 +19,7 @@ from __future__ import annotations
 import atexit
 import multiprocessing
 import multiprocessing.forkserver
+import multiprocessing.resource_tracker
 
 WORKER_MODULES = (  # what a worker's tasks import, loaded once by the server: the three studies bring the engine,
     # distributed, the flight and the plant with them; pyarrow is the run log's, imported at its first flush
@@ -45,12 +46,15 @@ def start() -> None:
 
 
 def stop() -> None:
-    """End this process's fork server, if it runs, and wait for it; a later start() starts another. Through the
-    standard library's own stop (ForkServer._stop, what its tests use): it has no public one."""
-    server = getattr(multiprocessing.forkserver, "_forkserver", None)
-    ending = getattr(server, "_stop", None)
-    if ending is not None:
-        ending()
+    """End this process's fork server and the resource tracker that it started beside it, if they run, and
+    wait for both; a later start() starts them again. Through the standard library's own stops
+    (ForkServer._stop and ResourceTracker._stop, what its tests use): it has no public ones. Unreaped, the
+    tracker outlived this process for a moment, and stayed a zombie under an init that reaps nothing."""
+    for owner, name in ((multiprocessing.forkserver, "_forkserver"),
+                        (multiprocessing.resource_tracker, "_resource_tracker")):
+        ending = getattr(getattr(owner, name, None), "_stop", None)
+        if ending is not None:
+            ending()
 
 
 _stop_at_exit = False  # whether stop() is registered to run at exit
