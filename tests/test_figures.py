@@ -88,6 +88,28 @@ def test_every_colour_has_a_legend_entry_and_requests_are_named(flown):
         matplotlib.pyplot.close(fig)
 
 
+def test_the_error_segments_join_z_and_r_at_the_same_instants(flown):
+    """One collection of ERROR_LINES segments in each trajectory figure, from z to r at evenly spread ticks."""
+    import numpy as np
+
+    from planner_controller.flight import plots
+
+    trace = flown.trace
+    z = np.column_stack([trace["z_x"], trace["z_y"], trace["z_z"]])
+    r = np.column_stack([trace["r_x"], trace["r_y"], trace["r_z"]])
+    ticks = np.unique(np.linspace(0, len(z) - 1, plots.ERROR_LINES).astype(int))
+    for kind, dims in (("trajectory_xy", 2), ("trajectory_3d", 3)):
+        fig = flown.plot(kind)
+        found = [c for c in fig.axes[0].collections if c.get_gid() == plots.ERROR_GID]
+        assert len(found) == 1, kind
+        segments = found[0].get_segments() if dims == 2 else found[0]._segments3d
+        segments = np.asarray(segments, dtype=float)
+        assert segments.shape == (len(ticks), 2, dims), kind
+        np.testing.assert_allclose(segments[:, 0], z[ticks, :dims])
+        np.testing.assert_allclose(segments[:, 1], r[ticks, :dims])
+        matplotlib.pyplot.close(fig)
+
+
 def test_a_failed_run_says_so_in_its_titles(double_integrator_fmu, di_plant, tmp_path):
     run = pc.fly(world(double_integrator_fmu, duration=1.0), out=tmp_path, plant=di_plant, recording=False)
     assert run.status is ExitStatus.TIMEOUT

@@ -48,8 +48,24 @@ def _cells_3d(ax, cells: Iterable[Cell], h: float, color: str, alpha: float) -> 
         ax.add_collection3d(Poly3DCollection(faces, facecolor=color, edgecolor="0.5", linewidth=0.2, alpha=alpha))
 
 
-def _error_indices(n: int) -> np.ndarray:
-    return np.unique(np.linspace(0, n - 1, min(n, ERROR_LINES)).astype(int)) if n else np.empty(0, dtype=int)
+def _error_segments(z: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """At most ERROR_LINES segments from z to r at the same instant, evenly spread along the run: (n, 2, dims)."""
+    n = len(z)
+    i = np.unique(np.linspace(0, n - 1, min(n, ERROR_LINES)).astype(int)) if n else np.empty(0, dtype=int)
+    return np.stack([z[i], r[i]], axis=1)
+
+
+ERROR_GID = "error segments"  # the collection of the error segments, which the animation leaves out
+
+
+def _error_collection(segments: np.ndarray, three_d: bool = False):
+    """The error segments as one collection: one artist to draw instead of one line per segment (they took a
+    third of a run's figure time)."""
+    if three_d:
+        from mpl_toolkits.mplot3d.art3d import Line3DCollection as Lines
+    else:
+        from matplotlib.collections import LineCollection as Lines
+    return Lines(segments, colors="gold", linewidths=0.8, capstyle="projecting", gid=ERROR_GID)
 
 
 CellGroup = tuple[Iterable[Cell], float, str, str]  # cells, their size (m), a colour, its legend label
@@ -102,8 +118,9 @@ def trajectory_3d(path: Path | None, z: np.ndarray, r: np.ndarray, h: float, rou
     _cells_3d(ax, obstacles, h, "0.4", 0.18)
     for cells, size, color, _ in marked:
         _cells_3d(ax, cells, size, color, 0.45)
-    for i in _error_indices(len(z)):
-        ax.plot(*zip(z[i], r[i], strict=True), color="gold", linewidth=0.8)
+    segments = _error_segments(z, r)
+    if len(segments):
+        ax.add_collection3d(_error_collection(segments, three_d=True))
     ax.plot(z[:, 0], z[:, 1], z[:, 2], color="green", linewidth=1.5, label=labels[0])
     ax.plot(r[:, 0], r[:, 1], r[:, 2], color="red", linewidth=1.2, label=labels[1])
     for label, other in (extra or {}).items():
@@ -157,8 +174,9 @@ def _xy(fig: Figure, z: np.ndarray, r: np.ndarray, h: float, route: Iterable[Cel
         for i, j in {(c[0], c[1]) for c in cells}:
             ax.add_patch(Rectangle((i * size, j * size), size, size, facecolor=color, edgecolor="0.6",
                                    alpha=alpha))
-    for i in _error_indices(len(z)):
-        ax.plot([z[i, 0], r[i, 0]], [z[i, 1], r[i, 1]], color="gold", linewidth=0.8)
+    segments = _error_segments(z[:, :2], r[:, :2])
+    if len(segments):
+        ax.add_collection(_error_collection(segments))
     ax.plot(z[:, 0], z[:, 1], color="green", linewidth=1.5, label=labels[0])
     ax.plot(r[:, 0], r[:, 1], color="red", linewidth=1.2, label=labels[1])
     for label, other in (extra or {}).items():
@@ -217,8 +235,8 @@ def animation(path: Path, t: np.ndarray, z: np.ndarray, r: np.ndarray, h: float,
     tight(fig)
     fig.set_dpi(dpi)
     ax = fig.axes[0]
-    for line in [line for line in ax.lines if line.get_label().startswith("_")]:
-        line.remove()  # the error segments of the whole run would show the path ahead of the vehicle
+    for collection in [c for c in ax.collections if c.get_gid() == ERROR_GID]:
+        collection.remove()  # the error segments of the whole run would show the path ahead of the vehicle
     z_line, r_line = ax.lines[0], ax.lines[1]
     dot, = ax.plot([], [], "o", color="red", markersize=6)
     clock = ax.text(0.02, 0.02, "", transform=ax.transAxes, fontsize=9)
