@@ -9,9 +9,9 @@ imports everything again, for every worker.
 
 `start()` is cheap and does not wait: the command line calls it before it imports the studies, so the server
 imports the workers' modules on the other core while this process imports its own. At this process's exit
-`stop()` ends the server and its resource tracker and reaps both (so the workers' CPU time, which the server reaps, counts in this
-process's children, as a forked worker's did); it would end by itself once this process had gone. This module
-imports nothing but the standard library.
+`stop()` ends the server and its resource tracker and reaps both (so the workers' CPU time, which the server
+reaps, counts in this process's children, as a forked worker's did); they would end by themselves once this
+process had gone. This module imports nothing but the standard library.
 """
 
 from __future__ import annotations
