@@ -236,6 +236,7 @@ class Plant:
         self._out_val = (fmi2Real * len(outputs))()
         self._has_yaw = "yaw_cmd" in inputs
         self._out_layout = tuple(self._out_index.get(name, -1) for name in REQUIRED_OUTPUTS + OPTIONAL_OUTPUTS)
+        self._out_all = self._out_layout == tuple(range(len(REQUIRED_OUTPUTS + OPTIONAL_OUTPUTS)))
         if self._fmi3:  # the flags fmi3DoStep writes back
             self._step_flags = [fmi3Boolean() for _ in range(3)]
             self._last_time = fmi3Float64()
@@ -346,6 +347,12 @@ class Plant:
         accel: world-frame acceleration command u_a (m/s^2); yaw: yaw command (rad), ignored by an FMU
         without ``yaw_cmd``.
         """
+        return self._state(t + dt, self.step_outputs(t, dt, accel, yaw))
+
+    def step_outputs(self, t: float, dt: float, accel: Sequence[float], yaw: float = 0.0) -> list[float]:
+        """`step`, its state as the 13 floats of OUTPUTS (PlantState's order: pos, vel, att, rates, thrust;
+        0.0 for an output the FMU lacks) and no PlantState: the plant server encodes them straight into its
+        STATE."""
         values = self._in_val
         values[0], values[1], values[2] = accel[0], accel[1], accel[2]
         if self._has_yaw:
@@ -365,7 +372,7 @@ class Plant:
         else:
             self._fmi2("fmi2SetReal", component, self._in_vr, n, values)
             self._fmi2("fmi2DoStep", component, t, dt, 1)
-        return self.read(t + dt)
+        return self._outputs()
 
     def _fmi2(self, name: str, *args: Any) -> None:
         """The FMI 2.0 call `name` of every step (fmi2SetReal, fmi2DoStep, fmi2GetReal) through fmpy's ctypes
@@ -387,15 +394,23 @@ class Plant:
 
     def read(self, t: float) -> PlantState:
         """The outputs now, labelled with time t (s)."""
+        return self._state(t, self._outputs())
+
+    def _outputs(self) -> list[float]:
+        """The outputs now, as the 13 floats of OUTPUTS (0.0 for one the FMU lacks)."""
         n = len(self._out_val)
         if self._fmi3:
             self._call("fmi3GetFloat64", self._fmu.component, self._out_vr, n, self._out_val, n)
         else:
             self._fmi2("fmi2GetReal", self._fmu.component, self._out_vr, n, self._out_val)
+        if self._out_all:  # every output bound, in OUTPUTS' order: the FMU's array is the list
+            return self._out_val[:]
         out = self._out_val[:]
-        v = [out[i] if i >= 0 else 0.0 for i in self._out_layout]
-        return PlantState(t, (v[0], v[1], v[2]), (v[3], v[4], v[5]), (v[6], v[7], v[8]),
-                          (v[9], v[10], v[11]), v[12])
+        return [out[i] if i >= 0 else 0.0 for i in self._out_layout]
+
+    @staticmethod
+    def _state(t: float, v: list[float]) -> PlantState:
+        return PlantState(t, (v[0], v[1], v[2]), (v[3], v[4], v[5]), (v[6], v[7], v[8]), (v[9], v[10], v[11]), v[12])
 
     # ---- Model Exchange: the plant's own integrator ----
 

@@ -31,7 +31,8 @@ from enum import Enum
 
 import numpy as np
 
-from plant_fmu.plant import InitialState, Plant, PlantError, PlantState
+from plant_fmu.plant import InitialState, Plant, PlantError
+from protocol.codec import encode_state
 from protocol.errors import DropReason, InvalidMessage
 from protocol.messages import (
     LEASE_S,
@@ -42,7 +43,6 @@ from protocol.messages import (
     HelloAck,
     Message,
     Mode,
-    State,
     StateFlags,
     seq_window,
 )
@@ -101,7 +101,7 @@ class Session:
     window: int  # seq_window of the session's mode and dt
     steps: int = 0  # doSteps taken
     last_seq: int = -1  # lockstep: seq of the last COMMAND stepped
-    last_state: State | None = None  # lockstep: its answer, resent for a duplicate
+    last_reply: bytes | None = None  # lockstep: its answer, the STATE's datagram body, resent for a duplicate
     command: tuple[tuple[float, float, float], float] = ((0.0, 0.0, 0.0), 0.0)  # held (a m/s^2, yaw rad)
     vel: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s, realtime: velocity after the last step
     last_heard: float = 0.0  # monotonic s of the last datagram of this session
@@ -184,13 +184,12 @@ class PlantServer:
         session.failsafe = silent
         accel, yaw = (hover_command(session.vel), session.command[1]) if silent else session.command
         try:
-            state = self._step(session, accel, yaw)
+            t, outputs = self._step(session, accel, yaw)
         except PlantError as exc:
             self._fail(session, exc)
             return
-        session.vel = state.vel
-        flags = _FAILSAFE if silent else 0
-        self._reply(session, session.steps - 1, state, flags)
+        session.vel = (outputs[3], outputs[4], outputs[5])
+        self._reply(session, session.steps - 1, t, outputs, _FAILSAFE if silent else 0)
 
     # ---- datagrams ----
 
@@ -274,24 +273,25 @@ class PlantServer:
             else:
                 self.transport.counters.dropped[DropReason.STALE] += 1
             return
-        if cmd.seq == session.last_seq and session.last_state is not None:
+        if cmd.seq == session.last_seq and session.last_reply is not None:
             self.transport.counters.dropped[DropReason.DUPLICATE] += 1
-            self._send(session.last_state, session.peer)
+            self.transport.send_encoded(session.last_reply, session.peer)  # signed afresh: a stamp of its own
             return
         if cmd.seq < session.last_seq:
             self.transport.counters.dropped[DropReason.STALE] += 1
             return
-        state = self._step(session, cmd.a, cmd.yaw)
+        t, outputs = self._step(session, cmd.a, cmd.yaw)
         session.last_seq = cmd.seq
-        session.last_state = self._reply(session, cmd.seq, state, 0)
+        session.last_reply = self._reply(session, cmd.seq, t, outputs, 0)
 
     # ---- helpers ----
 
-    def _step(self, session: Session, accel, yaw: float) -> PlantState:
+    def _step(self, session: Session, accel, yaw: float) -> tuple[float, list[float]]:
+        """One doStep of the session: the time after it (s) and the FMU's outputs then (Plant.step_outputs)."""
         t = session.steps * session.dt  # communication points t0 + n*dt, never accumulated
-        state = self.plant.step(t, session.dt, accel, yaw)
+        outputs = self.plant.step_outputs(t, session.dt, accel, yaw)
         session.steps += 1
-        return state
+        return t + session.dt, outputs
 
     def _fail(self, session: Session, exc: Exception) -> None:
         """The FMU failed: tell the controller and end the session; the process keeps serving."""
@@ -299,15 +299,17 @@ class PlantServer:
         self._send(Bye(session.id, f"plant failed: {exc}"[:200]), session.peer)
         self.session = None
 
-    def _reply(self, session: Session, seq: int, s: PlantState, flags: int) -> State | None:
-        """Send STATE seq; a diverged plant (non-finite or beyond the protocol's caps) ends the session."""
+    def _reply(self, session: Session, seq: int, t: float, outputs: list[float], flags: int) -> bytes | None:
+        """Send STATE seq, the state at time t (s), encoded straight from the FMU's outputs (no PlantState, no
+        State: the datagram is what both would have made); returns its body. A diverged plant (non-finite or
+        beyond the protocol's caps) ends the session."""
         try:
-            state = State(session.id, seq, s.t, s.pos, s.vel, s.att, s.rates, s.thrust, flags)
+            body = encode_state(session.id, seq, t, outputs, flags)
         except InvalidMessage as exc:
-            self._fail(session, PlantError(f"state out of range at t = {s.t:.3f} s ({exc})"))
+            self._fail(session, PlantError(f"state out of range at t = {t:.3f} s ({exc})"))
             return None
-        self._send(state, session.peer)
-        return state
+        self.transport.send_encoded(body, session.peer)
+        return body
 
     def _send(self, msg: Message, addr: Address) -> None:
         self.transport.send(msg, addr)

@@ -10,16 +10,26 @@ from __future__ import annotations
 
 import operator
 import struct
+from collections.abc import Sequence
 from dataclasses import fields
 
 import msgpack
 
 from protocol.errors import DecodeError, DropReason, EncodeError, InvalidMessage
 from protocol.messages import (
+    _KNOWN_FLAGS,
+    ANGLE_CAP,
     MAX_PARAMS,
     MAX_TEXT_LEN,
     MAX_VARIABLES,
     MESSAGE_TYPES,
+    POS_CAP,
+    RATE_CAP,
+    SEQ_LIMIT,
+    SESSION_LIMIT,
+    THRUST_MAX,
+    TIME_MAX,
+    VEL_CAP,
     Command,
     Hello,
     Message,
@@ -117,38 +127,86 @@ def _encode_hot(hot: _Hot, msg: Command | State, floats: tuple[float, ...]) -> b
     return b"".join(parts)
 
 
+_STATE_HEAD, _STATE_FLOATS, _STATE_TAIL = _HOT_STATE.head, _HOT_STATE.floats, _HOT_STATE.tail_key
+_STATE_SEPS = _HOT_STATE.seps
+_S0, _S1, _S2, _S3, _S4, _S5, _S6, _S7, _S8, _S9, _S10, _S11, _S12, _S13 = _STATE_SEPS
+
+
+def encode_state(session: int, seq: int, t: float, values: Sequence[float], flags: int = 0) -> bytes:
+    """The datagram of State(session, seq, t, values[0:3], values[3:6], values[6:9], values[9:12], values[12],
+    flags), byte for byte `encode` of that message, without building it: the plant's STATE of every step, from
+    the FMU's 13 outputs (plant_fmu.plant.Plant.step_outputs). Raises InvalidMessage as that State would."""
+    px, py, pz, vx, vy, vz, ax, ay, az, p, q, r, thrust = values
+    if (type(t) is type(px) is type(py) is type(pz) is type(vx) is type(vy) is type(vz) is type(ax) is type(ay)
+            is type(az) is type(p) is type(q) is type(r) is type(thrust) is float
+            and type(session) is int and type(seq) is int and type(flags) is int
+            and 0 <= session < SESSION_LIMIT and 0 <= seq < SEQ_LIMIT and 0 <= flags <= _KNOWN_FLAGS
+            and not flags & ~_KNOWN_FLAGS and 0.0 <= t <= TIME_MAX and 0.0 <= thrust <= THRUST_MAX
+            and -POS_CAP <= px <= POS_CAP and -POS_CAP <= py <= POS_CAP and -POS_CAP <= pz <= POS_CAP
+            and -VEL_CAP <= vx <= VEL_CAP and -VEL_CAP <= vy <= VEL_CAP and -VEL_CAP <= vz <= VEL_CAP
+            and -ANGLE_CAP <= ax <= ANGLE_CAP and -ANGLE_CAP <= ay <= ANGLE_CAP and -ANGLE_CAP <= az <= ANGLE_CAP
+            and -RATE_CAP <= p <= RATE_CAP and -RATE_CAP <= q <= RATE_CAP and -RATE_CAP <= r <= RATE_CAP):
+        # What State's checks would store as it is: pack it as _encode_hot packs that State
+        return b"".join((_STATE_HEAD, _packed_uint(session), _SEQ_KEY, _packed_uint(seq), _STATE_FLOATS.pack(
+            _S0, t, _S1, px, _S2, py, _S3, pz, _S4, vx, _S5, vy, _S6, vz, _S7, ax, _S8, ay, _S9, az, _S10, p,
+            _S11, q, _S12, r, _S13, thrust), _STATE_TAIL, _packed_uint(flags)))
+    # Anything else the State's own checks take: raise its InvalidMessage, or encode what it stores
+    return encode(State(session, seq, t, values[0:3], values[3:6], values[6:9], values[9:12], thrust, flags))
+
+
+_COMMAND_HEAD, _COMMAND_FLOATS = _HOT_COMMAND.head, _HOT_COMMAND.floats
+_COMMAND_SEPS = _HOT_COMMAND.seps
+_STATE_SIZE, _COMMAND_SIZE = _STATE_FLOATS.size, _COMMAND_FLOATS.size
+_session_prefix: tuple[int | None, bytes] = (None, b"")  # the last session asked for, packed, then the key "seq"
+
+
 def _decode_hot(data: bytes, session: int | None) -> Message | None:
     """The COMMAND or STATE in `data` when it has exactly the hot layout and its message's constructor takes
     the values (the very checks the map's values would go through); None for anything else, which `decode` then
     takes the whole way, to accept it or to name the reason it drops it. So this path changes no outcome, only
     its cost."""
-    if data.startswith(_HOT_STATE.head):
-        hot = _HOT_STATE
-    elif data.startswith(_HOT_COMMAND.head):
-        hot = _HOT_COMMAND
+    global _session_prefix
+    if data.startswith(_STATE_HEAD):
+        at, state = len(_STATE_HEAD), True
+    elif data.startswith(_COMMAND_HEAD):
+        at, state = len(_COMMAND_HEAD), False
     else:
         return None
-    sid, at = _unpacked_uint(data, len(hot.head))
-    if (session is not None and sid != session) or not data.startswith(_SEQ_KEY, at):
-        return None
-    seq, at = _unpacked_uint(data, at + len(_SEQ_KEY))
-    end = at + hot.floats.size
-    if hot is _HOT_STATE:
-        if not data.startswith(hot.tail_key, end):
+    if session is None:
+        sid, at = _unpacked_uint(data, at)
+        if not data.startswith(_SEQ_KEY, at):
             return None
-        flags, after = _unpacked_uint(data, end + len(hot.tail_key))
+        at += len(_SEQ_KEY)
+    else:  # the session expected, in its narrowest form (another width is taken the general way)
+        if _session_prefix[0] != session:
+            _session_prefix = (session, _packed_uint(session) + _SEQ_KEY)
+        prefix = _session_prefix[1]
+        if not data.startswith(prefix, at):
+            return None
+        sid, at = session, at + len(prefix)
+    seq, at = _unpacked_uint(data, at)
+    if state:
+        end = at + _STATE_SIZE
+        if not data.startswith(_STATE_TAIL, end):
+            return None
+        flags, after = _unpacked_uint(data, end + len(_STATE_TAIL))
         if after != len(data):
             return None
-    elif end != len(data):
-        return None
-    values = hot.floats.unpack_from(data, at)
-    if values[0::2] != hot.seps:
-        return None
-    f = values[1::2]
-    try:
-        if hot is _HOT_STATE:
+        values = _STATE_FLOATS.unpack_from(data, at)
+        if values[0::2] != _STATE_SEPS:
+            return None
+        f = values[1::2]
+        try:
             return State(sid, seq, f[0], f[1:4], f[4:7], f[7:10], f[10:13], f[13], flags)
-        return Command(sid, seq, f[0], f[1:4], f[4])
+        except InvalidMessage:
+            return None
+    if at + _COMMAND_SIZE != len(data):
+        return None
+    values = _COMMAND_FLOATS.unpack_from(data, at)
+    if values[0::2] != _COMMAND_SEPS:
+        return None
+    try:
+        return Command(sid, seq, values[1], values[3:8:2], values[9])
     except InvalidMessage:
         return None
 

@@ -3,13 +3,15 @@ same bytes out, and for any datagram in, the same message or the same drop reaso
 
 from __future__ import annotations
 
+import math
 import random
 
 import msgpack
+import numpy as np
 import pytest
 
 from protocol import codec
-from protocol.errors import DecodeError
+from protocol.errors import DecodeError, InvalidMessage
 from protocol.messages import Command, State
 
 SESSION = 0x5EED_0F_C0DE
@@ -86,3 +88,30 @@ def test_a_non_canonical_but_valid_datagram_is_taken_the_general_way() -> None:
                               "a": [0.5, -0.25, 0], "yaw": 0.0})
     assert codec.decode(shuffled, SESSION) == msg
     assert codec._decode_hot(shuffled, SESSION) is None
+
+
+def test_encode_state_from_floats_is_the_states_encoding_and_refuses_what_state_refuses() -> None:
+    rng = random.Random(17)
+    for msg in messages(rng, 2000):
+        if type(msg) is State:
+            values = [*msg.pos, *msg.vel, *msg.att, *msg.rates, msg.thrust]
+            assert codec.encode_state(msg.session, msg.seq, msg.t, values, msg.flags) == codec.encode(msg)
+    values = [1.0, 2.0, 3.0, 0.1, 0.2, 0.3, 0.01, 0.02, 0.03, 0.0, 0.0, 0.0, 9.81]
+    # an exact int and a numpy float are what State stores as floats: the same bytes as the float
+    for at, other in ((0, 1), (12, np.float64(9.81))):
+        changed = values.copy()
+        changed[at] = other
+        assert codec.encode_state(SESSION, 3, 0.5, changed) == codec.encode(
+            State(SESSION, 3, 0.5, changed[0:3], changed[3:6], changed[6:9], changed[9:12], changed[12]))
+    for at, bad in ((0, math.nan), (4, math.inf), (7, 2e3), (12, -1.0), (5, True), (1, "1")):
+        changed = values.copy()
+        changed[at] = bad
+        with pytest.raises(InvalidMessage) as raised:
+            codec.encode_state(SESSION, 3, 0.5, changed)
+        with pytest.raises(InvalidMessage) as expected:
+            State(SESSION, 3, 0.5, changed[0:3], changed[3:6], changed[6:9], changed[9:12], changed[12])
+        assert raised.value.reason is expected.value.reason
+    for session, seq, t, flags in ((-1, 3, 0.5, 0), (SESSION, 2**63, 0.5, 0), (SESSION, 3, -0.1, 0),
+                                   (SESSION, 3, 0.5, 2)):
+        with pytest.raises(InvalidMessage):
+            codec.encode_state(session, seq, t, values, flags)
