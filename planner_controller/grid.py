@@ -40,7 +40,8 @@ def check_positive(name: str, value: float) -> float:
 
 def cell_of(point: ArrayLike, h: float = 1.0) -> Cell:
     """The cell (i, j, k) that contains a point (m), for cells of size h (m): i = floor(x / h), etc."""
-    h = check_positive("h", h)
+    if not (type(h) is float and 0.0 < h < math.inf):  # the common case checked here, without a call
+        h = check_positive("h", h)
     x, y, z = point  # type: ignore[misc]
     try:
         return (math.floor(x / h), math.floor(y / h), math.floor(z / h))

@@ -111,6 +111,9 @@ class Tick(NamedTuple):
         return float(np.linalg.norm(np.subtract(self.r, self.z)))
 
 
+_new_tick = tuple.__new__  # what Tick's generated __new__ calls, for the tick to call directly
+
+
 class RouteFollower:
     """Flies Sigma_k along a route, z waiting in its cell for the vehicle (module docstring), and turns it into
     acceleration commands for the plant."""
@@ -144,6 +147,11 @@ class RouteFollower:
         """The kinematic model's position (m), as a new array."""
         return np.array(self._z)
 
+    @property
+    def position(self) -> Vec3:
+        """The kinematic model's position (m), as the three floats the tick keeps (no array)."""
+        return self._z
+
     def set_route(self, route: Route) -> None:
         """Follow a new route (from the planner) from where z is now."""
         self.route = route
@@ -174,7 +182,7 @@ class RouteFollower:
         z_next = self.model.tick_step(z, v, dt)
         next_cell = cell_of(z_next, route.h)  # also the next tick's cell
         here = route.cells[index]
-        wait = (index < len(route) - 1 and self.waited < self.wait_limit
+        wait = (index < len(route.cells) - 1 and self.waited < self.wait_limit
                 and (self.waiting or next_cell != here)
                 and cell_of(r, route.h) not in (here, route.cells[index + 1]))
         if wait:
@@ -187,4 +195,4 @@ class RouteFollower:
         self.waiting = wait
         u_a = self.law.tick_command(v, z, r, r_dot)
         self._z, self._z_cell = z_next, next_cell
-        return Tick(t, z, v, r, r_dot, u_a, cell, index)
+        return _new_tick(Tick, (t, z, v, r, r_dot, u_a, cell, index))  # Tick(...) without its Python __new__

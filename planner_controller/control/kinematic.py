@@ -63,7 +63,9 @@ class KinematicModel:
     def tick_step(self, z: Sequence[float], v: Sequence[float], dt: float) -> Vec3:
         """`step` for one tick, each vector three floats, and dt (s) already checked: z + v dt, no array."""
         (zx, zy, zz), (vx, vy, vz) = z, v
-        self._check_speed(math.sqrt(vx * vx + vy * vy + vz * vz))
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if not speed <= self.v_max * (1.0 + _SPEED_RTOL):  # _check_speed's test, without its call every tick
+            self._check_speed(speed)
         return (zx + vx * dt, zy + vy * dt, zz + vz * dt)
 
     def _check_speed(self, speed: float) -> None:

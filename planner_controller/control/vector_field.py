@@ -127,11 +127,6 @@ def _affine_cell_field(z: ArrayLike, centre: FloatArray, gain: FloatArray, bias:
     return bias - gain * offset
 
 
-def _clip_unit(x: float) -> float:
-    """x clipped to [-1, 1] as np.clip does (NaN stays NaN)."""
-    return -1.0 if x < -1.0 else 1.0 if x > 1.0 else x
-
-
 class CellField(NamedTuple):
     """The field of one route position in plain floats: f_j = bias_j - gain_j clip(2 (z_j - c_j) / h, -1, 1).
 
@@ -148,8 +143,11 @@ class CellField(NamedTuple):
         """Velocity (m/s) at one point z (m)."""
         (cx, cy, cz), (gx, gy, gz), (bx, by, bz), scale = self
         x, y, w = z
-        return (bx - gx * _clip_unit((x - cx) * scale), by - gy * _clip_unit((y - cy) * scale),
-                bz - gz * _clip_unit((w - cz) * scale))
+        # Each offset clipped to [-1, 1] as np.clip does (NaN stays NaN), in the expression: no call per axis
+        sx, sy, sw = (x - cx) * scale, (y - cy) * scale, (w - cz) * scale
+        return (bx - gx * (-1.0 if sx < -1.0 else 1.0 if sx > 1.0 else sx),
+                by - gy * (-1.0 if sy < -1.0 else 1.0 if sy > 1.0 else sy),
+                bz - gz * (-1.0 if sw < -1.0 else 1.0 if sw > 1.0 else sw))
 
 
 def exit_field(

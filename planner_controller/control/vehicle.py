@@ -52,8 +52,9 @@ class Planner(Protocol):
 class RouteSource(Protocol):
     """Where a vehicle's routes come from; `poll` is called once per tick, before the control step."""
 
-    def poll(self, k: int, t: float, z: FloatArray, r: FloatArray) -> PlanUpdate | None:
-        """A new route to fly from tick k (time t s, model position z m, vehicle position r m), or None."""
+    def poll(self, k: int, t: float, z: Sequence[float], r: Sequence[float]) -> PlanUpdate | None:
+        """A new route to fly from tick k (time t s, model position z m as three floats, vehicle position r m),
+        or None."""
 
     def events(self) -> list[dict[str, Any]]: ...
 
@@ -73,10 +74,10 @@ class ClockedPlanner:
         self.planner = planner
         self.ticks = ticks
 
-    def poll(self, k: int, t: float, z: FloatArray, r: FloatArray) -> PlanUpdate | None:
+    def poll(self, k: int, t: float, z: Sequence[float], r: Sequence[float]) -> PlanUpdate | None:
         if k == 0 or k % self.ticks:
             return None
-        return self.planner.update(t, z, r)
+        return self.planner.update(t, np.array(z), r)  # the planner's array, made on its turn only
 
     def events(self) -> list[dict[str, Any]]:
         return self.planner.events()
@@ -133,7 +134,7 @@ class Vehicle:
         if self.status is not ExitStatus.RUNNING:
             return None
         try:
-            plan = self.source.poll(k, t, self.follower.z, r)
+            plan = self.source.poll(k, t, self.follower.position, r)
         except Exception as exc:  # a planner failure ends the flight now, not at its duration
             self.status, self.error = ExitStatus.PLANNER_ERROR, exc
             return None
