@@ -30,6 +30,7 @@ import hmac
 import os
 import secrets
 import stat
+import struct
 import time
 from collections import OrderedDict
 from collections.abc import Callable
@@ -47,6 +48,7 @@ STAMP_WINDOW_S = 60.0  # s, how far from the receiver's wall clock the first sta
 MAX_LINKS = 64  # links whose last stamp a receiver remembers
 _MARK_BYTE = bytes([MARK])
 _SHA256_BLOCK = 64  # bytes, SHA-256's block: the size of HMAC's padded key
+_LINK_STAMP = struct.Struct(">IQ")  # link and stamp, after the mark
 
 
 class KeyFileError(ProtocolError):
@@ -120,6 +122,7 @@ class LinkAuth:
         self._clock = clock
         self._stamp = 0  # us, the last stamp sent
         self._heard: OrderedDict[int, int] = OrderedDict()  # link -> highest stamp accepted (us)
+        self._latest: int | None = None  # the link heard last: already at the end of _heard
 
     def sign(self, body: bytes) -> bytes:
         """The signed datagram of `body`. Raises EncodeError if it would exceed MAX_DATAGRAM bytes."""
@@ -150,8 +153,7 @@ class LinkAuth:
         end = len(data) - TAG_SIZE
         if not hmac.compare_digest(self._tag(data[:end]), data[end:]):
             raise DecodeError(DropReason.BAD_TAG)
-        link = int.from_bytes(data[1:5], "big")
-        stamp = int.from_bytes(data[5:HEADER_SIZE], "big")
+        link, stamp = _LINK_STAMP.unpack_from(data, 1)
         heard = self._heard
         last = heard.get(link)
         if link == self.link:
@@ -164,5 +166,7 @@ class LinkAuth:
         elif stamp <= last:
             raise DecodeError(DropReason.REPLAY, f"link {link:#010x}: stamp {stamp} <= {last}")
         heard[link] = stamp
-        heard.move_to_end(link)
+        if link != self._latest:  # the least recently heard are forgotten first
+            heard.move_to_end(link)
+            self._latest = link
         return data[HEADER_SIZE:end]

@@ -67,7 +67,7 @@ class _Hot:
     "flags" and the flags. The ints (session, seq, flags) have msgpack's variable width, the floats are float64
     always (msgpack packs every Python float so)."""
 
-    __slots__ = ("head", "floats", "seps", "template", "tail_key")
+    __slots__ = ("head", "floats", "seps", "tail_key")
 
     def __init__(self, cls: type[Command] | type[State], float_fields: tuple[tuple[str, int], ...],
                  tail_key: str | None) -> None:
@@ -80,7 +80,6 @@ class _Hot:
             seps += [b"\xcb"] * (width - 1)
         self.seps = tuple(seps)
         self.floats = struct.Struct(">" + "".join(f"{len(sep)}sd" for sep in seps))
-        self.template = [item for sep in seps for item in (sep, 0.0)]  # pack's arguments, floats to fill in
         self.tail_key = None if tail_key is None else msgpack.packb(tail_key)
 
 
@@ -118,18 +117,21 @@ def _unpacked_uint(data: bytes, at: int) -> tuple[int, int]:
     return int.from_bytes(data[at + 1:at + 1 + width], "big"), at + 1 + width
 
 
-def _encode_hot(hot: _Hot, msg: Command | State, floats: tuple[float, ...]) -> bytes:
-    args = hot.template.copy()
-    args[1::2] = floats
-    parts = [hot.head, _packed_uint(msg.session), _SEQ_KEY, _packed_uint(msg.seq), hot.floats.pack(*args)]
-    if hot.tail_key is not None:
-        parts += (hot.tail_key, _packed_uint(msg.flags))
-    return b"".join(parts)
-
-
 _STATE_HEAD, _STATE_FLOATS, _STATE_TAIL = _HOT_STATE.head, _HOT_STATE.floats, _HOT_STATE.tail_key
 _STATE_SEPS = _HOT_STATE.seps
 _S0, _S1, _S2, _S3, _S4, _S5, _S6, _S7, _S8, _S9, _S10, _S11, _S12, _S13 = _STATE_SEPS
+_COMMAND_HEAD, _COMMAND_FLOATS = _HOT_COMMAND.head, _HOT_COMMAND.floats
+_COMMAND_SEPS = _HOT_COMMAND.seps
+_C0, _C1, _C2, _C3, _C4 = _COMMAND_SEPS
+
+
+def _encode_state(session: int, seq: int, t: float, px: float, py: float, pz: float, vx: float, vy: float,
+                  vz: float, ax: float, ay: float, az: float, p: float, q: float, r: float, thrust: float,
+                  flags: int) -> bytes:
+    """A STATE's datagram in the hot layout, from values its message stores (checked already)."""
+    return b"".join((_STATE_HEAD, _packed_uint(session), _SEQ_KEY, _packed_uint(seq), _STATE_FLOATS.pack(
+        _S0, t, _S1, px, _S2, py, _S3, pz, _S4, vx, _S5, vy, _S6, vz, _S7, ax, _S8, ay, _S9, az, _S10, p,
+        _S11, q, _S12, r, _S13, thrust), _STATE_TAIL, _packed_uint(flags)))
 
 
 def encode_state(session: int, seq: int, t: float, values: Sequence[float], flags: int = 0) -> bytes:
@@ -146,16 +148,12 @@ def encode_state(session: int, seq: int, t: float, values: Sequence[float], flag
             and -VEL_CAP <= vx <= VEL_CAP and -VEL_CAP <= vy <= VEL_CAP and -VEL_CAP <= vz <= VEL_CAP
             and -ANGLE_CAP <= ax <= ANGLE_CAP and -ANGLE_CAP <= ay <= ANGLE_CAP and -ANGLE_CAP <= az <= ANGLE_CAP
             and -RATE_CAP <= p <= RATE_CAP and -RATE_CAP <= q <= RATE_CAP and -RATE_CAP <= r <= RATE_CAP):
-        # What State's checks would store as it is: pack it as _encode_hot packs that State
-        return b"".join((_STATE_HEAD, _packed_uint(session), _SEQ_KEY, _packed_uint(seq), _STATE_FLOATS.pack(
-            _S0, t, _S1, px, _S2, py, _S3, pz, _S4, vx, _S5, vy, _S6, vz, _S7, ax, _S8, ay, _S9, az, _S10, p,
-            _S11, q, _S12, r, _S13, thrust), _STATE_TAIL, _packed_uint(flags)))
+        # What State's checks would store as it is: pack it as `encode` packs that State
+        return _encode_state(session, seq, t, px, py, pz, vx, vy, vz, ax, ay, az, p, q, r, thrust, flags)
     # Anything else the State's own checks take: raise its InvalidMessage, or encode what it stores
     return encode(State(session, seq, t, values[0:3], values[3:6], values[6:9], values[9:12], thrust, flags))
 
 
-_COMMAND_HEAD, _COMMAND_FLOATS = _HOT_COMMAND.head, _HOT_COMMAND.floats
-_COMMAND_SEPS = _HOT_COMMAND.seps
 _STATE_SIZE, _COMMAND_SIZE = _STATE_FLOATS.size, _COMMAND_FLOATS.size
 _session_prefix: tuple[int | None, bytes] = (None, b"")  # the last session asked for, packed, then the key "seq"
 
@@ -214,10 +212,13 @@ def _decode_hot(data: bytes, session: int | None) -> Message | None:
 def encode(msg: Message) -> bytes:
     """The datagram of `msg`. Raises EncodeError for a non-message or a datagram over MAX_DATAGRAM bytes."""
     kind = type(msg)
-    if kind is State:
-        return _encode_hot(_HOT_STATE, msg, (msg.t, *msg.pos, *msg.vel, *msg.att, *msg.rates, msg.thrust))
     if kind is Command:
-        return _encode_hot(_HOT_COMMAND, msg, (msg.t, *msg.a, msg.yaw))
+        ax, ay, az = msg.a
+        return b"".join((_COMMAND_HEAD, _packed_uint(msg.session), _SEQ_KEY, _packed_uint(msg.seq),
+                         _COMMAND_FLOATS.pack(_C0, msg.t, _C1, ax, _C2, ay, _C3, az, _C4, msg.yaw)))
+    if kind is State:
+        return _encode_state(msg.session, msg.seq, msg.t, *msg.pos, *msg.vel, *msg.att, *msg.rates, msg.thrust,
+                             msg.flags)
     spec = _BY_CLASS.get(kind)
     if spec is None:
         raise EncodeError(f"not a protocol message: {type(msg).__name__}")

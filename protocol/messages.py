@@ -150,15 +150,6 @@ def _vec3(field: str, value: object, cap: float) -> Vec3:
     )
 
 
-def _fast_vec3(value: object, cap: float) -> bool:
-    """Whether `value` is already what _vec3 stores: a tuple of three floats, each in [-cap, cap]."""
-    if type(value) is not tuple or len(value) != 3:
-        return False
-    x, y, z = value
-    return (type(x) is float and type(y) is float and type(z) is float
-            and -cap <= x <= cap and -cap <= y <= cap and -cap <= z <= cap)
-
-
 def _uint(field: str, value: object, limit: int) -> int:
     """An int in [0, limit)."""
     if type(value) is not int:
@@ -377,8 +368,18 @@ class State:
             type(session) is int and type(seq) is int and type(t) is float and type(thrust) is float
             and type(flags) is int and 0 <= session < SESSION_LIMIT and 0 <= seq < SEQ_LIMIT
             and 0.0 <= t <= TIME_MAX and 0.0 <= thrust <= THRUST_MAX and not flags & ~_KNOWN_FLAGS and flags >= 0
-            and _fast_vec3(pos, POS_CAP) and _fast_vec3(vel, VEL_CAP) and _fast_vec3(att, ANGLE_CAP)
-            and _fast_vec3(rates, RATE_CAP)
+            # each vector a tuple of three floats within its cap, what _vec3 stores as it is (no call)
+            and type(pos) is tuple and len(pos) == 3 and type(vel) is tuple and len(vel) == 3
+            and type(att) is tuple and len(att) == 3 and type(rates) is tuple and len(rates) == 3
+            and type(pos[0]) is type(pos[1]) is type(pos[2]) is type(vel[0]) is type(vel[1]) is type(vel[2])
+            is type(att[0]) is type(att[1]) is type(att[2]) is type(rates[0]) is type(rates[1]) is type(rates[2])
+            is float
+            and -POS_CAP <= pos[0] <= POS_CAP and -POS_CAP <= pos[1] <= POS_CAP and -POS_CAP <= pos[2] <= POS_CAP
+            and -VEL_CAP <= vel[0] <= VEL_CAP and -VEL_CAP <= vel[1] <= VEL_CAP and -VEL_CAP <= vel[2] <= VEL_CAP
+            and -ANGLE_CAP <= att[0] <= ANGLE_CAP and -ANGLE_CAP <= att[1] <= ANGLE_CAP
+            and -ANGLE_CAP <= att[2] <= ANGLE_CAP
+            and -RATE_CAP <= rates[0] <= RATE_CAP and -RATE_CAP <= rates[1] <= RATE_CAP
+            and -RATE_CAP <= rates[2] <= RATE_CAP
         ):
             session = _uint("session", session, SESSION_LIMIT)
             seq = _uint("seq", seq, SEQ_LIMIT)

@@ -44,6 +44,7 @@ yield_cpu: Callable[[], None] = getattr(os, "sched_yield", lambda: None)  # not 
 DEFAULT_SPIN_S = 0.0002  # s a receive busy-polls before it sleeps in poll(), backing off after misses; 0: never
 SPIN_BACKOFF_MAX = 64  # receives, the longest run of receives that skip the spin after missed spins
 
+_DONTWAIT = socket.MSG_DONTWAIT
 _log = logging.getLogger(__name__)
 _T = TypeVar("_T")
 
@@ -241,7 +242,12 @@ class UdpEndpoint(Transport):
         return (_socket_call("gethostbyname", socket.gethostbyname, host), int(port))
 
     def send_raw(self, data: bytes, addr: Address) -> None:
-        _socket_call("sendto", self._sock.sendto, data, addr)
+        try:  # _socket_call's handling, without its call: a send every tick
+            self._sock.sendto(data, addr)
+        except BlockingIOError:
+            pass
+        except OSError as exc:
+            raise TransportError("sendto", str(exc), exc.errno) from exc
         self.counters.sent += 1
 
     def recv_until(self, deadline: float) -> tuple[Message, Address] | None:
@@ -265,7 +271,12 @@ class UdpEndpoint(Transport):
         started = monotonic()
         spin_until = min(started + spin_s, deadline)
         while True:
-            got = _socket_call("recvfrom_into", receive, buffer, 0, socket.MSG_DONTWAIT)
+            try:  # _socket_call's handling, without its call: every turn of the spin
+                got = receive(buffer, 0, _DONTWAIT)
+            except BlockingIOError:
+                got = None
+            except OSError as exc:
+                raise TransportError("recvfrom_into", str(exc), exc.errno) from exc
             if got is not None:
                 size, sender = got
                 msg = self._accept(self._view[:size], sender)
