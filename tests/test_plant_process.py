@@ -566,7 +566,7 @@ def test_hover_command_brakes_altitude_first_to_rest(vel):
     assert u[2] == pytest.approx(np.clip(-vel[2] / tau, -a_max, a_max))  # the altitude takes what it needs
     v_xy = np.array(vel[:2])
     if v_xy.any():  # the rest brakes straight against the horizontal velocity
-        assert abs(np.cross(u[:2], v_xy)) < 1e-12 and u[:2] @ v_xy < 0.0
+        assert abs(u[0] * v_xy[1] - u[1] * v_xy[0]) < 1e-12 and u[:2] @ v_xy < 0.0  # parallel, opposed
     # on r'' = u_a the vehicle comes to rest, and a climb of |vz| <= a_max * tau stops within |vz| * tau
     h, r, v = 1e-4, np.zeros(3), np.array(vel)
     for _ in range(60_000):
