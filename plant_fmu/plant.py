@@ -369,10 +369,32 @@ class Plant:
         elif self._me:
             self._call("fmi2SetReal", component, self._in_vr, n, values)
             self._integrate(t, dt)
+        elif self._fmu.fmiCallLogger is None:
+            return self._fmi2_step(component, t, dt, n)
         else:
             self._fmi2("fmi2SetReal", component, self._in_vr, n, values)
             self._fmi2("fmi2DoStep", component, t, dt, 1)
         return self._outputs()
+
+    def _fmi2_step(self, component: Any, t: float, dt: float, n: int) -> list[float]:
+        """An FMI 2.0 co-simulation step's three calls (fmi2SetReal, fmi2DoStep, fmi2GetReal) as `_fmi2` makes
+        each, in one frame: fmpy's ctypes functions, its table read at every step, the same errors."""
+        functions = self._fmu._functions
+        out = self._out_val
+        name = "fmi2SetReal"
+        try:
+            status = functions[name](component, self._in_vr, n, self._in_val)
+            if status <= fmi2Warning:
+                name = "fmi2DoStep"
+                status = functions[name](component, t, dt, 1)
+                if status <= fmi2Warning:
+                    name = "fmi2GetReal"
+                    status = functions[name](component, self._out_vr, len(out), out)
+        except OSError as exc:  # the shared library crashed on entry
+            raise FmuCallError(name, 4, str(exc)) from None
+        if status > fmi2Warning:
+            raise FmuCallError(name, status, self._log[-1] if self._log else "")
+        return out[:] if self._out_all else self._output_list()
 
     def _fmi2(self, name: str, *args: Any) -> None:
         """The FMI 2.0 call `name` of every step (fmi2SetReal, fmi2DoStep, fmi2GetReal) through fmpy's ctypes
@@ -403,6 +425,10 @@ class Plant:
             self._call("fmi3GetFloat64", self._fmu.component, self._out_vr, n, self._out_val, n)
         else:
             self._fmi2("fmi2GetReal", self._fmu.component, self._out_vr, n, self._out_val)
+        return self._output_list()
+
+    def _output_list(self) -> list[float]:
+        """The output array as the 13 floats of OUTPUTS."""
         if self._out_all:  # every output bound, in OUTPUTS' order: the FMU's array is the list
             return self._out_val[:]
         out = self._out_val[:]
