@@ -187,15 +187,19 @@ def _decode_hot(data: bytes, session: int | None) -> Message | None:
         end = at + _STATE_SIZE
         if not data.startswith(_STATE_TAIL, end):
             return None
-        flags, after = _unpacked_uint(data, end + len(_STATE_TAIL))
-        if after != len(data):
-            return None
+        end += len(_STATE_TAIL)
+        if end + 1 == len(data) and data[end] < 0x80:  # flags as msgpack packs every value State allows
+            flags = data[end]
+        else:
+            flags, end = _unpacked_uint(data, end)
+            if end != len(data):
+                return None
         values = _STATE_FLOATS.unpack_from(data, at)
         if values[0::2] != _STATE_SEPS:
             return None
-        f = values[1::2]
-        try:
-            return State(sid, seq, f[0], f[1:4], f[4:7], f[7:10], f[10:13], f[13], flags)
+        try:  # the floats are values[1::2]: t, pos, vel, att, rates, thrust
+            return State(sid, seq, values[1], values[3:8:2], values[9:14:2], values[15:20:2], values[21:26:2],
+                         values[27], flags)
         except InvalidMessage:
             return None
     if at + _COMMAND_SIZE != len(data):
