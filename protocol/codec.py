@@ -125,13 +125,26 @@ _COMMAND_SEPS = _HOT_COMMAND.seps
 _C0, _C1, _C2, _C3, _C4 = _COMMAND_SEPS
 
 
+_session_packed: tuple[int | None, bytes] = (None, b"")  # the last session packed, then the key "seq"
+
+
+def _session_and_seq_key(session: int) -> bytes:
+    """msgpack's packing of `session`, then the key "seq": the same for every COMMAND and STATE of a session,
+    so the last one is kept (read once: a thread that replaces it meanwhile costs a packing, never a mix-up)."""
+    global _session_packed
+    kept = _session_packed
+    if kept[0] != session:
+        kept = _session_packed = (session, _packed_uint(session) + _SEQ_KEY)
+    return kept[1]
+
+
 def _encode_state(session: int, seq: int, t: float, px: float, py: float, pz: float, vx: float, vy: float,
                   vz: float, ax: float, ay: float, az: float, p: float, q: float, r: float, thrust: float,
                   flags: int) -> bytes:
     """A STATE's datagram in the hot layout, from values its message stores (checked already)."""
-    return b"".join((_STATE_HEAD, _packed_uint(session), _SEQ_KEY, _packed_uint(seq), _STATE_FLOATS.pack(
+    return b"".join((_STATE_HEAD, _session_and_seq_key(session), _packed_uint(seq), _STATE_FLOATS.pack(
         _S0, t, _S1, px, _S2, py, _S3, pz, _S4, vx, _S5, vy, _S6, vz, _S7, ax, _S8, ay, _S9, az, _S10, p,
-        _S11, q, _S12, r, _S13, thrust), _STATE_TAIL, _packed_uint(flags)))
+        _S11, q, _S12, r, _S13, thrust), _STATE_TAIL, bytes((flags,)) if flags < 0x80 else _packed_uint(flags)))
 
 
 def encode_state(session: int, seq: int, t: float, values: Sequence[float], flags: int = 0) -> bytes:
@@ -155,7 +168,6 @@ def encode_state(session: int, seq: int, t: float, values: Sequence[float], flag
 
 
 _STATE_SIZE, _COMMAND_SIZE = _STATE_FLOATS.size, _COMMAND_FLOATS.size
-_session_prefix: tuple[int | None, bytes] = (None, b"")  # the last session asked for, packed, then the key "seq"
 
 
 def _decode_hot(data: bytes, session: int | None) -> Message | None:
@@ -163,7 +175,6 @@ def _decode_hot(data: bytes, session: int | None) -> Message | None:
     the values (the very checks the map's values would go through); None for anything else, which `decode` then
     takes the whole way, to accept it or to name the reason it drops it. So this path changes no outcome, only
     its cost."""
-    global _session_prefix
     if data.startswith(_STATE_HEAD):
         at, state = len(_STATE_HEAD), True
     elif data.startswith(_COMMAND_HEAD):
@@ -176,9 +187,7 @@ def _decode_hot(data: bytes, session: int | None) -> Message | None:
             return None
         at += len(_SEQ_KEY)
     else:  # the session expected, in its narrowest form (another width is taken the general way)
-        if _session_prefix[0] != session:
-            _session_prefix = (session, _packed_uint(session) + _SEQ_KEY)
-        prefix = _session_prefix[1]
+        prefix = _session_and_seq_key(session)
         if not data.startswith(prefix, at):
             return None
         sid, at = session, at + len(prefix)
@@ -218,7 +227,7 @@ def encode(msg: Message) -> bytes:
     kind = type(msg)
     if kind is Command:
         ax, ay, az = msg.a
-        return b"".join((_COMMAND_HEAD, _packed_uint(msg.session), _SEQ_KEY, _packed_uint(msg.seq),
+        return b"".join((_COMMAND_HEAD, _session_and_seq_key(msg.session), _packed_uint(msg.seq),
                          _COMMAND_FLOATS.pack(_C0, msg.t, _C1, ax, _C2, ay, _C3, az, _C4, msg.yaw)))
     if kind is State:
         return _encode_state(msg.session, msg.seq, msg.t, *msg.pos, *msg.vel, *msg.att, *msg.rates, msg.thrust,
