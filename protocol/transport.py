@@ -254,6 +254,7 @@ class UdpEndpoint(Transport):
         if self._closed:
             raise TransportError("recvfrom_into", "endpoint is closed")
         poll = self._poller.poll
+        wake_read = self._wake_read
         receive = self._sock.recvfrom_into
         buffer = self._buffer
         # Spin first, when spin_s > 0: on an idle machine a lockstep answer comes within tens of microseconds,
@@ -299,11 +300,12 @@ class UdpEndpoint(Transport):
             timeout_ms = math.ceil(remaining * 1000.0) if remaining > 0.0 else 0
             events = _socket_call("poll", poll, timeout_ms)
             if events:
-                if any(fd == self._wake_read for fd, _ in events):
-                    self._drain_wake()
-                    return None
+                for fd, _ in events:
+                    if fd == wake_read:
+                        self._drain_wake()
+                        return None
                 # MSG_DONTWAIT: poll can report a datagram the kernel then discards; never block here.
-                got = _socket_call("recvfrom_into", receive, buffer, 0, socket.MSG_DONTWAIT)
+                got = _socket_call("recvfrom_into", receive, buffer, 0, _DONTWAIT)
                 if got is not None:
                     size, sender = got
                     msg = self._accept(self._view[:size], sender)

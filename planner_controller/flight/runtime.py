@@ -389,6 +389,7 @@ class FlightRun:
                     log.datagram(pair[1])
                 log.trace(tick, tick_att, bound)
 
+        ox, oy, oz = self._offset
         k = 0
         try:
             while (tick := self._advance(k, r, r_dot)) is not None:
@@ -396,7 +397,8 @@ class FlightRun:
                 state = client.step(self._command(k, tick), record)  # a step calls it once the COMMAND is sent
                 exchanged = client.exchanged
                 self.received = True
-                r, r_dot, att = self.world(state.pos), state.vel, state.att
+                x, y, z = state.pos  # world(): the FMU frame shifted by the offset, in floats
+                r, r_dot, att = (ox + x, oy + y, oz + z), state.vel, state.att
                 k += 1
                 self.sim_time = k * dt
             if exchanged is not None:
