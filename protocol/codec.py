@@ -8,10 +8,13 @@ reason is one `DropReason`; no other exception leaves it for any input bytes.
 
 from __future__ import annotations
 
+import functools
+import itertools
 import operator
 import struct
 from collections.abc import Sequence
 from dataclasses import fields
+from typing import Any
 
 import msgpack
 
@@ -220,6 +223,94 @@ def _decode_hot(data: bytes, session: int | None) -> Message | None:
         return Command(sid, seq, values[1], values[3:8:2], values[9])
     except InvalidMessage:
         return None
+
+
+_WIDE_FORMS = ((0x80, None, 0), (0x100, _UINT8, 1), (0x10000, _UINT16, 2), (0x100000000, _UINT32, 4))
+_WIDE_LIMITS = tuple(limit for limit, _, _ in _WIDE_FORMS)
+_EXACT_SEQ = 2**53  # seqs below this are exact in the float64 rows of encode_exchanges
+_COMMAND_VALUES, _STATE_VALUES = 5, 14  # t, a, yaw; t, pos, vel, att, rates, thrust
+
+
+def _uint_form(n: int) -> tuple[int | None, int]:
+    """msgpack's form of an int in [0, 2**64): its header byte (None for a positive fixint, the int itself) and
+    the bytes of big-endian value after it (0: the fixint)."""
+    for limit, header, width in _WIDE_FORMS:
+        if n < limit:
+            return header, width
+    return _UINT64, 8
+
+
+def _hot_fields(tag: str, hot: _Hot, head: bytes, seq_form: tuple[int | None, int]) -> tuple[list, bytes]:
+    """numpy record fields that lay out one hot message as _encode_hot packs it, and the bytes of a record of
+    them with zeros where seq and the floats go: the bytes up to seq (constants, "c" fields), seq ("s"),
+    then each separator and its big-endian float64 ("f" fields)."""
+    header, width = seq_form
+    fields_: list = [(f"c{tag}head", "u1", (len(head),))]
+    template = [head]
+    if header is not None:
+        fields_.append((f"c{tag}seqh", "u1"))
+        template.append(bytes((header,)))
+    fields_.append((f"s{tag}seq", "u1" if header is None else f">u{width}"))
+    template.append(bytes(max(1, width)))
+    for i, sep in enumerate(hot.seps):
+        fields_ += [(f"c{tag}sep{i}", "u1", (len(sep),)), (f"f{tag}{i}", ">f8")]
+        template += [sep, bytes(8)]
+    return fields_, b"".join(template)
+
+
+@functools.lru_cache(maxsize=16)
+def _exchange_record(session: int, command_form: tuple[int | None, int], state_form: tuple[int | None, int],
+                     flags: int) -> tuple[Any, bytes]:
+    """The numpy record dtype of one COMMAND/STATE pair of a session, for the given forms of their seqs, and one
+    such record with every constant in place (the session, keys, headers, separators, the flags)."""
+    import numpy as np
+
+    packed = _packed_uint(session)
+    command, command_bytes = _hot_fields("command", _HOT_COMMAND, _HOT_COMMAND.head + packed + _SEQ_KEY,
+                                         command_form)
+    state, state_bytes = _hot_fields("state", _HOT_STATE, _HOT_STATE.head + packed + _SEQ_KEY, state_form)
+    tail = _HOT_STATE.tail_key + _packed_uint(flags)
+    dtype = np.dtype([*command, *state, ("cstatetail", "u1", (len(tail),))])
+    template = command_bytes + state_bytes + tail
+    assert dtype.itemsize == len(template)
+    return dtype, template
+
+
+def encode_exchanges(exchanges: Sequence[tuple[Command, State]]) -> bytes:
+    """The datagrams of lockstep COMMAND/STATE pairs, one after another: b"".join(encode(c) + encode(s)) byte for
+    byte, packed in bulk. Every pair's numbers go into one float64 row (a seq below 2**53 is exact there), the
+    rows into numpy records laid out as the hot layout's bytes (one record dtype per run of pairs with the same
+    forms of seq, its constants copied from one template record), and those out as bytes. Pairs of more than
+    one session or flags value, or with a seq too large for a float row, are packed one by one (no lockstep
+    run has them)."""
+    if not exchanges:
+        return b""
+    import numpy as np  # here: the plant process, which encodes one datagram at a time, never loads it for this
+
+    command, state = exchanges[0]
+    session, flags = command.session, state.flags
+    table = np.array([(c.seq, c.t, *c.a, c.yaw, s.seq, s.t, *s.pos, *s.vel, *s.att, *s.rates, s.thrust)
+                      for c, s in exchanges])
+    seqs = table[:, ::1 + _COMMAND_VALUES][:, :2]  # columns 0 and 6: the COMMAND's seq and the STATE's
+    if (seqs.max() >= _EXACT_SEQ or any(c.session != session or s.session != session or s.flags != flags
+                                        for c, s in exchanges)):
+        return b"".join(encode(c) + encode(s) for c, s in exchanges)
+    seqs = seqs.astype(np.uint64)
+    kinds = np.searchsorted(_WIDE_LIMITS, seqs, side="right")  # each seq's form: an index into _WIDE_FORMS (+ u64)
+    key = kinds[:, 0] * len(_WIDE_LIMITS) + kinds[:, 1]
+    starts = [0, *(np.flatnonzero(key[1:] != key[:-1]) + 1).tolist(), len(exchanges)]
+    parts = []
+    for start, end in itertools.pairwise(starts):
+        block, seq = table[start:end], seqs[start:end]
+        dtype, template = _exchange_record(session, _uint_form(int(seq[0, 0])), _uint_form(int(seq[0, 1])), flags)
+        records = np.frombuffer(bytearray(template * (end - start)), dtype=dtype)
+        records["scommandseq"], records["sstateseq"] = seq[:, 0], seq[:, 1]
+        for i in range(_COMMAND_VALUES):
+            records[f"fcommand{i}"] = block[:, 1 + i]
+        for i in range(_STATE_VALUES):
+            records[f"fstate{i}"] = block[:, 2 + _COMMAND_VALUES + i]
+        parts.append(records.tobytes())
+    return b"".join(parts)
 
 
 def encode(msg: Message) -> bytes:

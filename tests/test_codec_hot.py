@@ -115,3 +115,26 @@ def test_encode_state_from_floats_is_the_states_encoding_and_refuses_what_state_
                                    (SESSION, 3, 0.5, 2)):
         with pytest.raises(InvalidMessage):
             codec.encode_state(session, seq, t, values, flags)
+
+
+def exchanges(rng: random.Random, session: int, seqs: range, flags: int) -> list[tuple[Command, State]]:
+    def real() -> float:
+        return rng.choice([0.0, -0.0, 1.5, rng.uniform(-1e3, 1e3), rng.uniform(-1.0, 1.0)])
+
+    def vec() -> tuple[float, float, float]:
+        return (real(), real(), real())
+
+    return [(Command(session, k, abs(real()), vec(), real()),
+             State(session, k, abs(real()), vec(), vec(), vec(), vec(), abs(real()), flags)) for k in seqs]
+
+
+@pytest.mark.parametrize("session", [0, 127, 128, SESSION, 2**64 - 1])
+def test_the_bulk_encoding_of_lockstep_steps_is_each_message_s_encoding(session: int) -> None:
+    rng = random.Random(session)
+    for start in (0, 126, 254, 65534, 2**32 - 2, 2**53 - 2, 2**63 - 4):  # across every width of seq, and 2**53
+        for flags in (0, 1):
+            pairs = exchanges(rng, session, range(start, start + 4), flags)
+            assert codec.encode_exchanges(pairs) == b"".join(codec.encode(c) + codec.encode(s) for c, s in pairs)
+    mixed = exchanges(rng, session, range(5), 0) + exchanges(rng, 7, range(5, 9), 1)  # packed one by one
+    assert codec.encode_exchanges(mixed) == b"".join(codec.encode(c) + codec.encode(s) for c, s in mixed)
+    assert codec.encode_exchanges([]) == b""

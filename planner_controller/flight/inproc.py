@@ -22,7 +22,6 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 
 from plant_fmu.plant import InitialState, Plant, PlantError
-from protocol.codec import encode
 from protocol.errors import InvalidMessage, PlantClosed, ProtocolError
 from protocol.messages import Command, Hello, HelloAck, Mode, State
 
@@ -88,13 +87,12 @@ class InprocClient:
         return state
 
     @property
-    def exchanged(self) -> tuple[bytes, bytes]:
-        """The datagram bodies the last step would have sent and received over UDP, encoded here: nothing
-        went over a wire, so no bytes are in hand (PlantClient.exchanged's counterpart for the message log)."""
+    def last(self) -> tuple[Command, State]:
+        """The last step's COMMAND and STATE: nothing went over a wire, so no datagram bodies are in hand (the
+        counterpart of PlantClient.exchanged: the message log encodes these, RunLog.exchange)."""
         if self._last is None:
-            raise ProtocolError("exchanged before any step")
-        command, state = self._last
-        return encode(command), encode(state)
+            raise ProtocolError("no step yet")
+        return self._last
 
     def bye(self, reason: str = "") -> None:
         """End the session."""

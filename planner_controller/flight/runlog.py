@@ -14,9 +14,10 @@ columns, every other column float64; each field carries its unit (field metadata
 the run's metadata (key "run", a JSON object).
 
 The message log (`messages.msgpack.zst`) holds every COMMAND and STATE datagram body as sent or received,
-msgpack, one zstd frame per flush. Each frame is preceded by a zstd skippable frame that holds the block's
-sizes, so `zstd -d` reads the whole log as the plain msgpack stream, and `read_messages` stops at the last
-complete block of a log cut short.
+msgpack, one zstd frame per flush (a run over the in-process link sends none: its steps' messages are kept
+and encoded at the flush, in bulk, into the bytes they would have been). Each frame is preceded by a zstd
+skippable frame that holds the block's sizes, so `zstd -d` reads the whole log as the plain msgpack stream,
+and `read_messages` stops at the last complete block of a log cut short.
 
 Run folders are made DIR_MODE (0700) and their files FILE_MODE (0600): the message log and the STATEs hold
 the session id, the only secret of an unauthenticated link. The umask can narrow these modes, not widen them.
@@ -40,10 +41,13 @@ from typing import IO, TYPE_CHECKING, Any
 import msgpack
 import numpy as np
 
+from protocol.codec import encode_exchanges
+
 if TYPE_CHECKING:
     import pyarrow as pa
 
     from planner_controller.control.controller import Tick
+    from protocol.messages import Command, State
 
 TRACE_COLUMNS = (
     "t",
@@ -68,6 +72,8 @@ SESSION_FILE = "session.json"  # what the plant was asked for: FMU, dt, initial 
 FLUSH_EVERY = 200  # trace rows between flushes (1 s of a 200 Hz run)
 ROW_GROUP_TICKS = 10 * FLUSH_EVERY  # trace rows per Parquet row group, the size of the recording block
 MESSAGE_BLOCK_BYTES = 1 << 20  # bytes of message bodies that force a flush of the message log
+EXCHANGES_PER_ENCODING = 2 * FLUSH_EVERY  # in-process steps kept unencoded at most: a lockstep run flushes (and
+# encodes) every FLUSH_EVERY rows, one step a row, so its blocks hold the messages they held encoded one by one
 MAX_MESSAGE_BLOCK_BYTES = 16 << 20  # bytes; a block said to be larger is refused on reading
 ZSTD_LEVEL = 3
 SKIPPABLE_MAGIC = 0x184D2A50  # a zstd skippable frame (RFC 8878 section 3.1.2), which zstd decoders skip
@@ -209,6 +215,7 @@ class RunLog:
         self._events: IO[str] = private_open(folder / "events.jsonl")
         self._messages: IO[bytes] = private_open(folder / MESSAGE_LOG, "wb")
         self._pending = bytearray()  # message bodies since the last flush
+        self._exchanges: list[tuple[Command, State]] = []  # in-process steps since then, not yet encoded
         self._closed = False
         # pyarrow is imported by the first flush (FLUSH_EVERY rows in), in a background thread meanwhile;
         # `eager`: now, for a run that must not pause in its loop (realtime)
@@ -239,10 +246,32 @@ class RunLog:
 
     def datagram(self, body: bytes | memoryview) -> None:
         """A COMMAND's or a STATE's datagram body, as sent or received (a view is copied at once)."""
+        if self._exchanges:
+            self._encode_exchanges()
         pending = self._pending
         pending += body
         if len(pending) >= MESSAGE_BLOCK_BYTES:
             self._write_messages()
+
+    def datagrams(self, command: bytes, state: bytes | memoryview) -> None:
+        """A lockstep step's COMMAND and STATE datagram bodies, as sent and received."""
+        self.datagram(command)
+        self.datagram(state)
+
+    def exchange(self, command: Command, state: State) -> None:
+        """A lockstep step's COMMAND and STATE, exchanged in this process (the in-process link): logged as the
+        datagrams that would have carried them, encoded at the next flush, all at once (codec.encode_exchanges:
+        the same bytes as encoding each)."""
+        exchanges = self._exchanges
+        exchanges.append((command, state))
+        if len(exchanges) >= EXCHANGES_PER_ENCODING:
+            self._encode_exchanges()
+            if len(self._pending) >= MESSAGE_BLOCK_BYTES:
+                self._write_messages()
+
+    def _encode_exchanges(self) -> None:
+        self._pending += encode_exchanges(self._exchanges)
+        self._exchanges.clear()
 
     def event(self, t: float, event: str, **fields: Any) -> None:
         self._events.write(json.dumps(_json_value({"t": t, "event": event, **fields})) + "\n")
@@ -264,6 +293,8 @@ class RunLog:
                                schema=self.schema)
 
     def _write_messages(self) -> None:
+        if self._exchanges:
+            self._encode_exchanges()
         if not self._pending:
             return
         if self._codec is None:

@@ -377,7 +377,11 @@ class FlightRun:
         dt = self.scenario.run.dt
         r, r_dot, att = self.initial()
         log = self.log
-        exchanged = None  # the last step's datagram bodies (the STATE's a view, valid until the next receive)
+        # The last step's datagram bodies (the STATE's a view, valid until the next receive), or over the
+        # in-process link, where no bytes exist, its COMMAND and STATE, which the log encodes at its next flush
+        in_process = not isinstance(client, PlantClient)
+        keep = log.exchange if in_process else log.datagrams
+        exchanged = None
         unrecorded: tuple[Any, Tick, Any, float] | None = None  # (exchanged, tick, att, bound), for `record`
 
         def record() -> None:
@@ -385,8 +389,7 @@ class FlightRun:
             if unrecorded is not None:
                 (pair, tick, tick_att, bound), unrecorded = unrecorded, None
                 if pair is not None:
-                    log.datagram(pair[0])
-                    log.datagram(pair[1])
+                    keep(*pair)
                 log.trace(tick, tick_att, bound)
 
         ox, oy, oz = self._offset
@@ -395,15 +398,14 @@ class FlightRun:
             while (tick := self._advance(k, r, r_dot)) is not None:
                 unrecorded = (exchanged, tick, att, self.bound)
                 state = client.step(self._command(k, tick), record)  # a step calls it once the COMMAND is sent
-                exchanged = client.exchanged
+                exchanged = client.last if in_process else client.exchanged
                 self.received = True
                 x, y, z = state.pos  # world(): the FMU frame shifted by the offset, in floats
                 r, r_dot, att = (ox + x, oy + y, oz + z), state.vel, state.att
                 k += 1
                 self.sim_time = k * dt
             if exchanged is not None:
-                log.datagram(exchanged[0])
-                log.datagram(exchanged[1])
+                keep(*exchanged)
         finally:
             record()
 
