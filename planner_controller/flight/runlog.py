@@ -2,7 +2,8 @@
 metrics.json. What is written is flushed as it goes, so a run that dies leaves what it had.
 
 The trace (`trace.parquet`) is one row per tick, recorded into a preallocated block of numpy arrays that
-never grows (ROW_GROUP_TICKS rows; a tick writes one row, no text, no tuple). Every FLUSH_EVERY rows the rows
+never grows (ROW_GROUP_TICKS rows; a tick keeps one flat tuple of its floats, no text, which the flush writes
+into the block with the rest since the last, in one conversion). Every FLUSH_EVERY rows the rows
 since the last flush go to the journal `trace.journal.arrows` (an Arrow IPC stream, which is readable up to
 its last complete batch however the process ends), and every ROW_GROUP_TICKS rows the block becomes one
 Parquet row group. A Parquet file is readable only once its footer is written, on close; then the journal
@@ -196,10 +197,12 @@ class RunLog:
                 f.write(scenario_text)
         self.metadata = dict(metadata or {})
         self.schema: pa.Schema | None = None  # the trace's, made with the Arrow writers (_open)
-        # Row-major, so a tick writes its floats as one contiguous slice, from one flat tuple (one conversion:
-        # six slices cost twice as much). The cell comes as a tuple of ints, which is immutable: a tick keeps a
-        # reference, and a block turns them into an int32 array at once.
+        # Row-major: a tick keeps its floats as one flat tuple, and the flush writes the tuples since the last
+        # into their rows at once (one conversion of them all: a row's own slice assignment costs several times
+        # as much). The cell comes as a tuple of ints, which is immutable: a tick keeps a reference, and a block
+        # turns them into an int32 array at once.
         self._floats = np.zeros((ROW_GROUP_TICKS, len(_BLOCK_FLOATS)))
+        self._rows: list[tuple[float, ...]] = []  # the floats of the rows since the last flush, for the block
         self._cells: list[tuple[int, int, int]] = [(0, 0, 0)] * ROW_GROUP_TICKS
         self._n = 0  # rows in the block
         self._journaled = 0  # rows of the block already in the journal
@@ -237,7 +240,7 @@ class RunLog:
     def trace(self, tick: Tick, att: tuple[float, float, float], bound: float) -> None:
         """One tick's row: t, z, r, r', v, u_a (from `tick`), the attitude (rad), cell, the bound (m)."""
         i = self._n
-        self._floats[i, :20] = (tick.t, *tick.z, *tick.r, *tick.r_dot, *tick.v, *tick.u_a, *att, bound)
+        self._rows.append((tick.t, *tick.z, *tick.r, *tick.r_dot, *tick.v, *tick.u_a, *att, bound))
         self._cells[i] = tick.cell
         self._n = i + 1
         self.rows += 1
@@ -278,9 +281,11 @@ class RunLog:
         self._events.flush()
 
     def _complete(self, start: int, end: int) -> None:
-        """Rows [start, end) of the block get their error |r - z| (m; as Tick.error computes
-        it, a dot product per row, so the numbers are those of a tick, bit for bit)."""
+        """Rows [start, end) of the block, those since the last flush, get their floats and their error |r - z|
+        (m; as Tick.error computes it, a dot product per row, so the numbers are those of a tick, bit for bit)."""
         floats = self._floats[start:end]
+        floats[:, :20] = self._rows
+        self._rows.clear()
         floats[:, 20] = [math.sqrt(d.dot(d)) for d in floats[:, 4:7] - floats[:, 1:4]]
 
     def _batch(self, start: int, end: int) -> pa.RecordBatch:
