@@ -72,16 +72,17 @@ class InprocClient:
             raise ProtocolError(f"command seq {command.seq} out of turn, expected {self._steps}")
         if meanwhile is not None:
             meanwhile()
-        t = self._steps * self._dt
+        t, dt = self._steps * self._dt, self._dt
         try:
-            s = self.plant.step(t, self._dt, command.a, command.yaw)
-            state = State(command.session, command.seq, s.t, s.pos, s.vel, s.att, s.rates, s.thrust, 0)
+            v = self.plant.step_outputs(t, dt, command.a, command.yaw)  # the 13 outputs, PlantState's order
+            state = State(command.session, command.seq, t + dt, (v[0], v[1], v[2]), (v[3], v[4], v[5]),
+                          (v[6], v[7], v[8]), (v[9], v[10], v[11]), v[12], 0)
         except PlantError as exc:
             self.session = None
             raise PlantClosed(f"plant failed: {exc}") from None
         except InvalidMessage as exc:
             self.session = None
-            raise PlantClosed(f"plant failed: state out of range at t = {s.t:.3f} s ({exc})") from None
+            raise PlantClosed(f"plant failed: state out of range at t = {t + dt:.3f} s ({exc})") from None
         self._steps += 1
         self._last = (command, state)
         return state
