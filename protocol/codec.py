@@ -150,10 +150,16 @@ def _encode_state(session: int, seq: int, t: float, px: float, py: float, pz: fl
         _S11, q, _S12, r, _S13, thrust), _STATE_TAIL, bytes((flags,)) if flags < 0x80 else _packed_uint(flags)))
 
 
+_STATE_OUTPUTS = 13  # encode_state's values: pos, vel, att, rates, thrust
+
+
 def encode_state(session: int, seq: int, t: float, values: Sequence[float], flags: int = 0) -> bytes:
     """The datagram of State(session, seq, t, values[0:3], values[3:6], values[6:9], values[9:12], values[12],
     flags), byte for byte `encode` of that message, without building it: the plant's STATE of every step, from
     the FMU's 13 outputs (plant_fmu.plant.Plant.step_outputs). Raises InvalidMessage as that State would."""
+    if len(values) != _STATE_OUTPUTS:  # State would refuse the vectors its slices of `values` make
+        raise InvalidMessage(DropReason.WRONG_LENGTH, "values",
+                             f"{len(values)} entries, expected {_STATE_OUTPUTS} (pos, vel, att, rates, thrust)")
     px, py, pz, vx, vy, vz, ax, ay, az, p, q, r, thrust = values
     if (type(t) is type(px) is type(py) is type(pz) is type(vx) is type(vy) is type(vz) is type(ax) is type(ay)
             is type(az) is type(p) is type(q) is type(r) is type(thrust) is float
@@ -190,6 +196,8 @@ def _decode_hot(data: bytes, session: int | None) -> Message | None:
             return None
         at += len(_SEQ_KEY)
     else:  # the session expected, in its narrowest form (another width is taken the general way)
+        if type(session) is not int or not 0 <= session < SESSION_LIMIT:
+            return None  # no datagram can carry it: the general way drops it as from a wrong session
         prefix = _session_and_seq_key(session)
         if not data.startswith(prefix, at):
             return None
@@ -299,7 +307,7 @@ def encode_exchanges(exchanges: Sequence[tuple[Command, State]]) -> bytes:
         return b"".join(encode(c) + encode(s) for c, s in exchanges)
     seqs = seqs.astype(np.uint64)
     kinds = np.searchsorted(_WIDE_LIMITS, seqs, side="right")  # each seq's form: an index into _WIDE_FORMS (+ u64)
-    key = kinds[:, 0] * len(_WIDE_LIMITS) + kinds[:, 1]
+    key = kinds[:, 0] * (len(_WIDE_LIMITS) + 1) + kinds[:, 1]  # a pair of forms, each of len + 1 (u64 last)
     starts = [0, *(np.flatnonzero(key[1:] != key[:-1]) + 1).tolist(), len(exchanges)]
     parts = []
     for start, end in itertools.pairwise(starts):

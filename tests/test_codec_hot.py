@@ -3,6 +3,7 @@ same bytes out, and for any datagram in, the same message or the same drop reaso
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 
@@ -115,6 +116,17 @@ def test_encode_state_from_floats_is_the_states_encoding_and_refuses_what_state_
                                    (SESSION, 3, 0.5, 2)):
         with pytest.raises(InvalidMessage):
             codec.encode_state(session, seq, t, values, flags)
+    for count in (12, 14):  # State refuses the vectors such a list slices into
+        with pytest.raises(InvalidMessage, match="wrong_length"):
+            codec.encode_state(SESSION, 3, 0.5, [0.0] * count)
+
+
+def test_an_expected_session_no_datagram_can_carry_is_a_wrong_session_drop() -> None:
+    data = codec.encode(Command(5, 1, 0.0, (0.0, 0.0, 0.0), 0.0))
+    for expected in (-1, 2**64):
+        with pytest.raises(DecodeError) as raised:
+            codec.decode(data, expected)
+        assert raised.value.reason.value == "wrong_session"
 
 
 def exchanges(rng: random.Random, session: int, seqs: range, flags: int) -> list[tuple[Command, State]]:
@@ -135,6 +147,12 @@ def test_the_bulk_encoding_of_lockstep_steps_is_each_message_s_encoding(session:
         for flags in (0, 1):
             pairs = exchanges(rng, session, range(start, start + 4), flags)
             assert codec.encode_exchanges(pairs) == b"".join(codec.encode(c) + codec.encode(s) for c, s in pairs)
+    # a COMMAND's seq and its STATE's in different forms, in every pair of forms (lockstep pairs share a seq)
+    edges = (5, 200, 70000, 2**32 + 5, 2**40)
+    uneven = [(c, dataclasses.replace(st, seq=other)) for (c, st), other in
+              zip(exchanges(rng, session, [a for a in edges for _ in edges], 0), [b for _ in edges for b in edges],
+                  strict=True)]
+    assert codec.encode_exchanges(uneven) == b"".join(codec.encode(c) + codec.encode(s) for c, s in uneven)
     mixed = exchanges(rng, session, range(5), 0) + exchanges(rng, 7, range(5, 9), 1)  # packed one by one
     assert codec.encode_exchanges(mixed) == b"".join(codec.encode(c) + codec.encode(s) for c, s in mixed)
     assert codec.encode_exchanges([]) == b""
