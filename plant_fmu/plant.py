@@ -371,9 +371,9 @@ class Plant:
             self._integrate(t, dt)
         elif self._fmu.fmiCallLogger is None:
             return self._fmi2_step(component, t, dt, n)
-        else:
-            self._fmi2("fmi2SetReal", component, self._in_vr, n, values)
-            self._fmi2("fmi2DoStep", component, t, dt, 1)
+        else:  # an FMI call logger is set: through fmpy's wrapper, which logs
+            self._call("fmi2SetReal", component, self._in_vr, n, values)
+            self._call("fmi2DoStep", component, t, dt, 1)
         return self._outputs()
 
     def _fmi2_step(self, component: Any, t: float, dt: float, n: int) -> list[float]:
@@ -394,10 +394,10 @@ class Plant:
             raise FmuCallError(name, 4, str(exc)) from None
         if status > fmi2Warning:
             raise FmuCallError(name, status, self._log[-1] if self._log else "")
-        return out[:] if self._out_all else self._output_list()
+        return self._output_list()
 
     def _fmi2(self, name: str, *args: Any) -> None:
-        """The FMI 2.0 call `name` of every step (fmi2SetReal, fmi2DoStep, fmi2GetReal) through fmpy's ctypes
+        """The FMI 2.0 call `name` (fmi2GetReal of a read, a reset, a Model Exchange step) through fmpy's ctypes
         function itself, its argument types set by fmpy: fmpy's Python wrapper of it (a method, its logging hook,
         its status check) costs about as much as the call. Raises what `_call` raises: a status above
         fmi2Warning, with the FMU's last log message, or the library failing. With an FMI call logger set on

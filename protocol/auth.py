@@ -122,7 +122,6 @@ class LinkAuth:
         self._clock = clock
         self._stamp = 0  # us, the last stamp sent
         self._heard: OrderedDict[int, int] = OrderedDict()  # link -> highest stamp accepted (us)
-        self._latest: int | None = None  # the link heard last: already at the end of _heard
 
     def sign(self, body: bytes) -> bytes:
         """The signed datagram of `body`. Raises EncodeError if it would exceed MAX_DATAGRAM bytes."""
@@ -166,7 +165,5 @@ class LinkAuth:
         elif stamp <= last:
             raise DecodeError(DropReason.REPLAY, f"link {link:#010x}: stamp {stamp} <= {last}")
         heard[link] = stamp
-        if link != self._latest:  # the least recently heard are forgotten first
-            heard.move_to_end(link)
-            self._latest = link
+        heard.move_to_end(link)  # the least recently heard are forgotten first
         return data[HEADER_SIZE:end]

@@ -164,8 +164,8 @@ def encode_state(session: int, seq: int, t: float, values: Sequence[float], flag
     if (type(t) is type(px) is type(py) is type(pz) is type(vx) is type(vy) is type(vz) is type(ax) is type(ay)
             is type(az) is type(p) is type(q) is type(r) is type(thrust) is float
             and type(session) is int and type(seq) is int and type(flags) is int
-            and 0 <= session < SESSION_LIMIT and 0 <= seq < SEQ_LIMIT and 0 <= flags <= _KNOWN_FLAGS
-            and not flags & ~_KNOWN_FLAGS and 0.0 <= t <= TIME_MAX and 0.0 <= thrust <= THRUST_MAX
+            and 0 <= session < SESSION_LIMIT and 0 <= seq < SEQ_LIMIT and flags >= 0 and not flags & ~_KNOWN_FLAGS
+            and 0.0 <= t <= TIME_MAX and 0.0 <= thrust <= THRUST_MAX
             and -POS_CAP <= px <= POS_CAP and -POS_CAP <= py <= POS_CAP and -POS_CAP <= pz <= POS_CAP
             and -VEL_CAP <= vx <= VEL_CAP and -VEL_CAP <= vy <= VEL_CAP and -VEL_CAP <= vz <= VEL_CAP
             and -ANGLE_CAP <= ax <= ANGLE_CAP and -ANGLE_CAP <= ay <= ANGLE_CAP and -ANGLE_CAP <= az <= ANGLE_CAP
@@ -233,23 +233,15 @@ def _decode_hot(data: bytes, session: int | None) -> Message | None:
         return None
 
 
-_WIDE_FORMS = ((0x80, None, 0), (0x100, _UINT8, 1), (0x10000, _UINT16, 2), (0x100000000, _UINT32, 4))
-_WIDE_LIMITS = tuple(limit for limit, _, _ in _WIDE_FORMS)
+_SEQ_FORMS = ((None, 0), (_UINT8, 1), (_UINT16, 2), (_UINT32, 4), (_UINT64, 8))  # msgpack's forms of an int:
+# its header byte (None: a positive fixint, the int itself) and the bytes of its big-endian value after it
+_WIDE_LIMITS = (0x80, 0x100, 0x10000, 0x100000000)  # the first int of each form but the fixint
 _EXACT_SEQ = 2**53  # seqs below this are exact in the float64 rows of encode_exchanges
 _COMMAND_VALUES, _STATE_VALUES = 5, 14  # t, a, yaw; t, pos, vel, att, rates, thrust
 
 
-def _uint_form(n: int) -> tuple[int | None, int]:
-    """msgpack's form of an int in [0, 2**64): its header byte (None for a positive fixint, the int itself) and
-    the bytes of big-endian value after it (0: the fixint)."""
-    for limit, header, width in _WIDE_FORMS:
-        if n < limit:
-            return header, width
-    return _UINT64, 8
-
-
 def _hot_fields(tag: str, hot: _Hot, head: bytes, seq_form: tuple[int | None, int]) -> tuple[list, bytes]:
-    """numpy record fields that lay out one hot message as _encode_hot packs it, and the bytes of a record of
+    """numpy record fields that lay out one hot message as `encode` packs it, and the bytes of a record of
     them with zeros where seq and the floats go: the bytes up to seq (constants, "c" fields), seq ("s"),
     then each separator and its big-endian float64 ("f" fields)."""
     header, width = seq_form
@@ -306,13 +298,13 @@ def encode_exchanges(exchanges: Sequence[tuple[Command, State]]) -> bytes:
                                         for c, s in exchanges)):
         return b"".join(encode(c) + encode(s) for c, s in exchanges)
     seqs = seqs.astype(np.uint64)
-    kinds = np.searchsorted(_WIDE_LIMITS, seqs, side="right")  # each seq's form: an index into _WIDE_FORMS (+ u64)
-    key = kinds[:, 0] * (len(_WIDE_LIMITS) + 1) + kinds[:, 1]  # a pair of forms, each of len + 1 (u64 last)
+    kinds = np.searchsorted(_WIDE_LIMITS, seqs, side="right")  # each seq's form: an index into _SEQ_FORMS
+    key = kinds[:, 0] * len(_SEQ_FORMS) + kinds[:, 1]  # the pair of forms
     starts = [0, *(np.flatnonzero(key[1:] != key[:-1]) + 1).tolist(), len(exchanges)]
     parts = []
     for start, end in itertools.pairwise(starts):
         block, seq = table[start:end], seqs[start:end]
-        dtype, template = _exchange_record(session, _uint_form(int(seq[0, 0])), _uint_form(int(seq[0, 1])), flags)
+        dtype, template = _exchange_record(session, _SEQ_FORMS[kinds[start, 0]], _SEQ_FORMS[kinds[start, 1]], flags)
         records = np.frombuffer(bytearray(template * (end - start)), dtype=dtype)
         records["scommandseq"], records["sstateseq"] = seq[:, 0], seq[:, 1]
         for i in range(_COMMAND_VALUES):
