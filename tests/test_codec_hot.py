@@ -13,7 +13,7 @@ import pytest
 
 from protocol import codec
 from protocol.errors import DecodeError, InvalidMessage
-from protocol.messages import Command, State
+from protocol.messages import ANGLE_CAP, POS_CAP, RATE_CAP, THRUST_MAX, TIME_MAX, VEL_CAP, Command, State
 
 SESSION = 0x5EED_0F_C0DE
 WIDTHS = (0, 1, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**63 - 1)  # every msgpack uint width's edges
@@ -96,7 +96,7 @@ def test_encode_state_from_floats_is_the_states_encoding_and_refuses_what_state_
     for msg in messages(rng, 2000):
         if type(msg) is State:
             values = [*msg.pos, *msg.vel, *msg.att, *msg.rates, msg.thrust]
-            assert codec.encode_state(msg.session, msg.seq, msg.t, values, msg.flags) == codec.encode(msg)
+            assert codec.encode_state(msg.session, msg.seq, msg.t, values, msg.flags) == mapped(msg)
     values = [1.0, 2.0, 3.0, 0.1, 0.2, 0.3, 0.01, 0.02, 0.03, 0.0, 0.0, 0.0, 9.81]
     # an exact int and a numpy float are what State stores as floats: the same bytes as the float
     for at, other in ((0, 1), (12, np.float64(9.81))):
@@ -116,6 +116,33 @@ def test_encode_state_from_floats_is_the_states_encoding_and_refuses_what_state_
                                    (SESSION, 3, 0.5, 2)):
         with pytest.raises(InvalidMessage):
             codec.encode_state(session, seq, t, values, flags)
+    # at, just inside and just past each cap, and values of other kinds, in every place: encode_state packs what
+    # State stores (msgpack's own packing of its map) or refuses it for State's reason
+    caps = [POS_CAP] * 3 + [VEL_CAP] * 3 + [ANGLE_CAP] * 3 + [RATE_CAP] * 3 + [THRUST_MAX]
+    for at, cap in enumerate(caps):
+        low = 0.0 if at == 12 else -cap
+        for bad in (cap, math.nextafter(cap, math.inf), low, math.nextafter(low, -math.inf), -0.0, math.nan,
+                    3, True, np.float64(0.25), None):
+            changed = values.copy()
+            changed[at] = bad
+            try:
+                expected = mapped(State(SESSION, 3, 0.5, changed[0:3], changed[3:6], changed[6:9], changed[9:12],
+                                        changed[12]))
+            except InvalidMessage as exc:
+                with pytest.raises(InvalidMessage) as raised:
+                    codec.encode_state(SESSION, 3, 0.5, changed)
+                assert raised.value.reason is exc.reason, (at, bad)
+            else:
+                assert codec.encode_state(SESSION, 3, 0.5, changed) == expected, (at, bad)
+    for t in (0.0, TIME_MAX, math.nextafter(TIME_MAX, math.inf), -0.0, math.nextafter(0.0, -1.0), math.nan):
+        try:
+            expected = mapped(State(SESSION, 3, t, values[0:3], values[3:6], values[6:9], values[9:12], values[12]))
+        except InvalidMessage as exc:
+            with pytest.raises(InvalidMessage) as raised:
+                codec.encode_state(SESSION, 3, t, values)
+            assert raised.value.reason is exc.reason, t
+        else:
+            assert codec.encode_state(SESSION, 3, t, values) == expected, t
     for count in (12, 14):  # State refuses the vectors such a list slices into
         with pytest.raises(InvalidMessage, match="wrong_length"):
             codec.encode_state(SESSION, 3, 0.5, [0.0] * count)
