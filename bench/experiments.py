@@ -25,7 +25,6 @@ per variant on a loaded 2-core machine, so `make bench` runs the quick one only;
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import statistics
@@ -36,6 +35,9 @@ import time
 from pathlib import Path
 
 from planner_controller.scenario import REPO_ROOT
+from planner_controller.studies.experiments import results
+from planner_controller.studies.experiments.e6 import E6
+from planner_controller.studies.experiments.e7 import E7
 
 BASELINE_S = {"quick": 15.0, "full": 220.0}  # s, the issue's wall times (issue 15, "Benchmark")
 BASELINE_RUNS = 381  # runs of the full baseline (E1-E6, before E7)
@@ -66,13 +68,13 @@ def experiments_time(variant: str, quick: bool, out: Path) -> dict[str, float]:
     cpu = cpu_of_children() - cpu
     if done.returncode not in (0, 1):  # 1: some run did not complete, which is a result, not a failure
         raise RuntimeError(f"experiments ({variant}) exited {done.returncode}: {done.stderr.strip()[-300:]}")
-    results = json.loads((out / "results.json").read_text())
-    tuning = (results["E6"].get("tuning") or {}).values()
-    return {"wall_s": wall, "cpu_s": cpu, "e1_e6_s": results["wall_time_s"], "e7_s": results["E7"]["wall_time_s"],
-            "runs": results["run_count"] + results["E7"]["run_count"],
-            "last_run_s": (results["wall_time_s"] + results["E7"]["wall_time_s"] if "phased" in VARIANTS[variant]
-                           else max(results["wall_time_s"], results["E7"]["wall_time_s"])),
-            "tuning_s": sum(t["wall_time_s"] for t in tuning if isinstance(t, dict) and t.get("wall_time_s"))}
+    r = results.load(out / "results.json")
+    e6, e7 = r.of(E6), r.of(E7)
+    return {"wall_s": wall, "cpu_s": cpu, "e1_e6_s": r.wall_time_s, "e7_s": e7.wall_time_s,
+            "runs": r.run_count + e7.run_count,
+            "last_run_s": (r.wall_time_s + e7.wall_time_s if "phased" in VARIANTS[variant]
+                           else max(r.wall_time_s, e7.wall_time_s)),
+            "tuning_s": sum(t.wall_time_s for t in e6.tuning.kinds.values())}
 
 
 def compare(quick: bool, rounds: int, variants: list[str], keep: Path | None = None) -> dict[str, dict[str, float]]:

@@ -39,7 +39,8 @@ TARGET_BEFORE_S = 0.5
 TARGET_AFTER_S = 0.3
 LEAN = ("--no-figures", "--no-recording")
 FMU = REPO / "build" / "fmu" / "quadrotor.fmu"  # the comparison route's plant
-PACKAGES = ("planner_controller", "plant_fmu", "protocol")  # what `make install` compiles ahead
+PACKAGES = ("planner_controller", "plant_fmu", "protocol")  # what `make install` compiles ahead: the Makefile's
+# PACKAGES, which must name the same
 RUN_IMPORTS = "import planner_controller.cli, planner_controller.api, planner_controller.flight.runtime"
 
 
