@@ -33,7 +33,6 @@ def with_speed(path: Path, v_max: float, kind: str = "asr", k: float = 1.0) -> S
     )
 
 
-
 BOUND_SPEEDS = (0.3, 0.6, 0.9, 1.4)
 BOUND_GAINS = (1.0, 2.0)
 

@@ -66,8 +66,33 @@ def test_workers_are_not_forked_from_the_command_s_process(one_worker):
     (["run", "s.toml"], False),
     (["limits"], False),
 ])
-def test_the_fork_server_starts_for_the_commands_that_fly_on_a_local_cluster(argv, clustered):
+def test_the_commands_that_fly_on_a_local_cluster_are_known(argv, clustered):
     assert cli.local_cluster(cli.parser().parse_args(argv)) is clustered
+
+
+class ServerStarted(Exception):
+    pass
+
+
+@pytest.mark.parametrize("clustered", [True, False])
+def test_a_command_starts_the_fork_server_before_its_work_exactly_when_it_flies_on_a_local_cluster(
+        clustered, monkeypatch, capsys):
+    """cli.command starts the server first for a clustered command, and never for another (a cheap command,
+    `limits`, stands for both: which commands are clustered is the test above)."""
+    from planner_controller.studies import forkserver
+
+    def start() -> None:
+        raise ServerStarted
+
+    monkeypatch.setattr(forkserver, "start", start)
+    monkeypatch.setattr(cli, "local_cluster", lambda args: clustered)
+    args = cli.parser().parse_args(["limits"])
+    if clustered:
+        with pytest.raises(ServerStarted):
+            cli.command(args)
+        assert capsys.readouterr().out == ""  # nothing of the command's own work before it
+    else:
+        assert cli.command(args) == cli.EXIT_OK
 
 
 WORKER_CPU = """

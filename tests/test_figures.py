@@ -89,7 +89,11 @@ def test_every_colour_has_a_legend_entry_and_requests_are_named(flown):
 
 
 def test_the_error_segments_join_z_and_r_at_the_same_instants(flown):
-    """One collection of ERROR_LINES segments in each trajectory figure, from z to r at evenly spread ticks."""
+    """One collection of segments in each trajectory figure: ERROR_LINES of them (fewer only for a shorter run),
+    each from z to r at one tick, the ticks increasing from the first to the last, evenly spread (no gap above
+    the even spacing rounded up)."""
+    import math
+
     import numpy as np
 
     from planner_controller.flight import plots
@@ -97,16 +101,21 @@ def test_the_error_segments_join_z_and_r_at_the_same_instants(flown):
     trace = flown.trace
     z = np.column_stack([trace["z_x"], trace["z_y"], trace["z_z"]])
     r = np.column_stack([trace["r_x"], trace["r_y"], trace["r_z"]])
-    ticks = np.unique(np.linspace(0, len(z) - 1, plots.ERROR_LINES).astype(int))
+    n = len(z)
     for kind, dims in (("trajectory_xy", 2), ("trajectory_3d", 3)):
         fig = flown.plot(kind)
         found = [c for c in fig.axes[0].collections if c.get_gid() == plots.ERROR_GID]
         assert len(found) == 1, kind
-        segments = found[0].get_segments() if dims == 2 else found[0]._segments3d
-        segments = np.asarray(segments, dtype=float)
-        assert segments.shape == (len(ticks), 2, dims), kind
-        np.testing.assert_allclose(segments[:, 0], z[ticks, :dims])
-        np.testing.assert_allclose(segments[:, 1], r[ticks, :dims])
+        segments = np.asarray(found[0].get_segments() if dims == 2 else found[0]._segments3d, dtype=float)
+        assert segments.shape == (min(n, plots.ERROR_LINES), 2, dims), kind
+        ticks, after = [], -1
+        for start, end in segments:  # each segment's tick: the first after the last one's with z and r there
+            at = next(k for k in range(after + 1, n)
+                      if np.array_equal(z[k, :dims], start) and np.array_equal(r[k, :dims], end))
+            ticks.append(at)
+            after = at
+        assert ticks[0] == 0 and ticks[-1] == n - 1, kind
+        assert max(np.diff(ticks)) <= math.ceil((n - 1) / (plots.ERROR_LINES - 1)), kind
         matplotlib.pyplot.close(fig)
 
 
