@@ -79,9 +79,10 @@ replay: install
 	@test -n "$(RUN)" || { echo "make replay: set RUN=runs/<run folder>"; exit 2; }
 	$(PY) -m planner_controller replay $(RUN) $(FMU_ARG) $(MAP_ARG)
 
-# the thesis's chapter-6 experiments, ours beside them: runs/experiments-<UTC stamp>/report.md (QUICK=1: reduced)
+# the thesis's chapter-6 experiments, ours beside them: runs/experiments-<UTC stamp>/report.md (QUICK=1: reduced;
+# ONLY=E1,E3: those experiments alone, with those they need)
 experiments: install
-	$(PY) -m planner_controller experiments $(if $(QUICK),--quick) $(LINK_ARG)
+	$(PY) -m planner_controller experiments $(if $(QUICK),--quick) $(if $(ONLY),--only $(ONLY)) $(LINK_ARG)
 
 # tune the gains on the FMU: runs/tune-<controller>-<objective>-<UTC stamp>/ with gains.toml and report.md
 tune: install

@@ -102,6 +102,8 @@ def parser() -> argparse.ArgumentParser:
                              help="pooled: every experiment's runs in one pool, the figures drawn by the workers "
                                   "(default); phased: E7 after E1-E6, the figures drawn at the end (the scheduling "
                                   "before, to measure against)")
+    experiments.add_argument("--only", metavar="E1,E3,...",
+                             help="these experiments alone (and those they need: E6 needs E1), comma-separated")
     experiments.add_argument("--run-figures", action="store_true",
                              help="the runs behind the thesis's figures (E1's figure speeds, E3-E5) write their own "
                                   "PNGs too (the report draws its figures either way)")

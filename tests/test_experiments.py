@@ -131,19 +131,33 @@ def test_the_runs_and_the_report_s_numbers_are_those_of_the_reference(quick):
     was recorded on origin/main fc9f805, with the hand-written scheduler the engine replaced). Runs and numbers
     added since are not checked."""
     result, _ = quick
-    found, reference = digest(result.folder), json.loads(REFERENCE.read_text())
-    # the missions (E3-E5, and E7's E4) fly the mission planner, which others change: fixed routes only
-    missions = ("e3/", "e4/", "e5/", "e7/surveillance")
-    reference["runs"] = {k: v for k, v in reference["runs"].items() if not k.startswith(missions)}
-    reference["results"] = {k: v for k, v in reference["results"].items()
-                            if not k.startswith(("E3", "E4", "E5", "E7.e4", "E7.E4", "run_count"))}
+    found, reference = digest(result.folder), fixed_route_reference()
     assert reference["runs"].keys() <= found["runs"].keys()
-    for name, expected in reference["runs"].items():  # metrics added to metrics.json since are not checked
-        trace = expected.pop("trace")
-        assert {key: found["runs"][name].get(key) for key in expected} == expected, name
-        assert same_fingerprint(found["runs"][name]["trace"], trace), name
+    assert_runs_match(found["runs"], reference["runs"])
     for path, expected in reference["results"].items():
         assert found["results"].get(path) == expected, path
+
+
+MISSIONS = ("e3/", "e4/", "e5/", "e7/surveillance")  # the runs that fly the mission planner (E3-E5, E7's E4)
+
+
+def fixed_route_reference() -> dict:
+    """The reference without the missions, which fly the mission planner, which others change: fixed routes only."""
+    reference = json.loads(REFERENCE.read_text())
+    reference["runs"] = {k: v for k, v in reference["runs"].items() if not k.startswith(MISSIONS)}
+    reference["results"] = {k: v for k, v in reference["results"].items()
+                            if not k.startswith(("E3", "E4", "E5", "E7.e4", "E7.E4", "run_count"))}
+    return reference
+
+
+def assert_runs_match(found: dict, reference: dict) -> None:
+    """Each reference run's metrics as recorded (metrics added to metrics.json since are not checked) and its
+    trace's fingerprint, in the digest's runs `found`."""
+    for name, expected in reference.items():
+        expected = dict(expected)
+        trace = expected.pop("trace")
+        assert {key: found[name].get(key) for key in expected} == expected, name
+        assert same_fingerprint(found[name]["trace"], trace), name
 
 
 def test_every_table_row_matches_its_runs_metrics(quick):

@@ -381,14 +381,20 @@ def failed_text(count: int) -> str:
     return f", {count} failed run{'s' if count != 1 else ''} not counted" if count else ""
 
 
-def header(md: Markdown, quick: bool, run_count: int, workers: int, wall_time_s: float) -> None:
-    """The report's title, how it was made, where its numbers come from and its conventions."""
-    command = "python -m planner_controller experiments" + (" --quick" if quick else "")
+def header(md: Markdown, quick: bool, run_count: int, workers: int, wall_time_s: float,
+           only: Sequence[str] | None = None) -> None:
+    """The report's title, how it was made, where its numbers come from and its conventions; `only`: the
+    experiments run, when not all were (`experiments --only`)."""
+    command = ("python -m planner_controller experiments" + (" --quick" if quick else "")
+               + (f" --only {','.join(only)}" if only else ""))
     md.add("# Chapter 6 experiments: the thesis's numbers and ours", "",
            f"Written by `{command}`: {run_count} runs in lockstep over {workers} worker processes, "
            f"{wall_time_s:.0f} s of wall time for the runs (and the tuning they need).")
     if quick:
         md.add("This is the reduced `--quick` grid: its numbers are a smoke test, not the results.")
+    if only:
+        md.add(f"Only {', '.join(only)} {'was' if len(only) == 1 else 'were'} run: the other experiments' "
+               "sections are left out, and so are the verdicts that need them.")
     md.add("")
     paragraph(md, SOURCES if md.links else PUBLISHED)
     paragraph(md, CONVENTIONS)

@@ -50,6 +50,7 @@ import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from types import ModuleType
 from typing import Any, TextIO
 
 from distributed import Future
@@ -108,9 +109,41 @@ class ExperimentResult:
         return self.records.to_json()
 
 
+def select(only: str | Iterable[str] | None) -> tuple[frozenset[str] | None, dict[str, tuple[str, ...]]]:
+    """The experiments that `--only` names (comma-separated, in any case) with those whose records theirs are
+    built from (each module's NEEDS: E6's reads E1's), and what was added for which: {added: (by, ...)}; None,
+    every experiment, for None. ExperimentInputError for a name that is no experiment's, or none at all."""
+    if only is None:
+        return None, {}
+    modules = {m.NAME: m for m in EXPERIMENTS}
+    given = [str(name).strip() for name in (only.split(",") if isinstance(only, str) else only) if str(name).strip()]
+    unknown = [name for name in given if name.upper() not in modules]
+    if unknown or not given:
+        found = ", ".join(repr(name) for name in unknown) if unknown else "none"
+        raise ExperimentInputError(f"--only: expected experiment names among {', '.join(modules)}, separated by "
+                                   f"commas, found {found}")
+    asked = {name.upper() for name in given}
+    chosen, added = set(asked), dict[str, list[str]]()
+    wanted = sorted(asked)  # each name goes in once: when asked for, or when first needed
+    while wanted:
+        name = wanted.pop()
+        for need in getattr(modules[name], "NEEDS", ()):
+            if need not in asked:
+                added.setdefault(need, []).append(name)
+            if need not in chosen:
+                chosen.add(need)
+                wanted.append(need)
+    return frozenset(chosen), {need: tuple(by) for need, by in added.items()}
+
+
+def modules_of(plan: Plan) -> tuple[ModuleType, ...]:
+    """The experiment modules the plan flies, in the registry's order."""
+    return tuple(m for m in EXPERIMENTS if plan.experiments is None or m.NAME in plan.experiments)
+
+
 def phase_studies(plan: Plan, phase: int) -> dict[str, Study]:
-    """Every study of the experiments of a phase."""
-    return {name: study for m in EXPERIMENTS if phase == m.PHASE for name, study in m.studies(plan).items()}
+    """Every study of the plan's experiments of a phase."""
+    return {name: study for m in modules_of(plan) if phase == m.PHASE for name, study in m.studies(plan).items()}
 
 
 SCHEDULES = ("pooled", "phased")  # how the runs are handed to the workers (run_experiments)
@@ -121,8 +154,10 @@ DRAW_PRIORITY = -1.0  # the figure tasks' Dask priority: below every run's (a ru
 
 def run_experiments(out: Path | None = None, config: ExperimentConfig = FULL, workers: int = 2,
                     gains: Mapping[str, Path] | None = None, stream: TextIO = sys.stderr,
-                    link: str = BATCH_LINK, schedule: str = SCHEDULE, run_figures: bool = False) -> ExperimentResult:
-    """Run every experiment and write the report; `gains` (kind -> gains file) replaces the tuning command;
+                    link: str = BATCH_LINK, schedule: str = SCHEDULE, run_figures: bool = False,
+                    only: str | Iterable[str] | None = None) -> ExperimentResult:
+    """Run the experiments and write the report; `only` (`select`): these experiments alone, with those they
+    need, the report and results.json without the others; `gains` (kind -> gains file) replaces the tuning command;
     `link` (engine.LINKS): how the runs reach their plants; `schedule` (SCHEDULES): "pooled", every
     experiment's runs in one pool with the figures drawn by the workers, or "phased", E7 after E1-E6 and the
     figures drawn here at the end (the scheduling before, kept to measure against: bench/experiments.py);
@@ -132,10 +167,14 @@ def run_experiments(out: Path | None = None, config: ExperimentConfig = FULL, wo
         raise ExperimentInputError(f"--link: expected one of {', '.join(LINKS)}, found {link!r}")
     if schedule not in SCHEDULES:
         raise ExperimentInputError(f"--schedule: expected one of {', '.join(SCHEDULES)}, found {schedule!r}")
+    experiments, added = select(only)  # before the folder: a bad name leaves nothing behind
+    if added:
+        print("experiments: also " + "; ".join(f"{need}, which {' and '.join(by)} needs" for need, by in added.items()),
+              file=stream, flush=True)
     folder = experiment_folder(out)
     started = time.monotonic()
     fmus = {name: build.build(name) for name in build.MODELS}
-    batch = Batch(Plan(folder, config, fmus, link, run_figures), workers, gains, started)
+    batch = Batch(Plan(folder, config, fmus, link, run_figures, experiments), workers, gains, started)
     try:
         with Engine(workers) as engine:  # before the bar: a bad --workers is one line and nothing else
             batch.start_tuning()  # once the workers are forked: no thread runs beside a fork
@@ -173,9 +212,10 @@ class Batch:
             self.tuning_note = "not run with --quick (the full run tunes the gains with the tuning command)"
         elif gains is None and not tuning_available():
             self.tuning_note = "the tuning command (planner_controller/studies/tune.py) is not in this checkout"
-        self.tuning = gains is None and self.tuning_note is None
+        flies_e6 = e6 in modules_of(plan)
+        self.tuning = gains is None and self.tuning_note is None and flies_e6
         # E6's tuned sweeps by controller kind: known now (given gains), or once the kind's tuning ends
-        self.tuned_sweeps = {kind: e6.tuned_studies(plan, {kind: t}) for kind, t in self.tuned.items()}
+        self.tuned_sweeps = {kind: e6.tuned_studies(plan, {kind: t}) for kind, t in self.tuned.items() if flies_e6}
         self.executor: concurrent.futures.ThreadPoolExecutor | None = None
         self.pending: dict[str, concurrent.futures.Future] = {}
         self.done: dict[str, Any] = {}  # experiment name -> its record
@@ -206,8 +246,8 @@ class Batch:
         """Fly the studies of the phases of `group` in one pool, with one progress bar, collecting each phase
         as its runs end; with `draw_on_workers`, hand each collected experiment's figures to the workers."""
         group_started = self.started if 1 in group else time.monotonic()
-        tally = Tally("experiments" if 1 in group else ", ".join(m.NAME for m in EXPERIMENTS if m.PHASE in group),
-                      stream)
+        names = ", ".join(m.NAME for m in modules_of(self.plan) if m.PHASE in group)
+        tally = Tally("experiments" if 1 in group else names, stream)
         chosen = [study for phase in group for study in self.phase(phase).values()]
         for study in chosen:
             tally.expect(study)
@@ -302,7 +342,7 @@ def collect(plan: Plan, phase: int, outcomes: Mapping[str, list[Outcome]], done:
     """The records of the experiments of a phase (in the registry's order, each seeing those before it),
     added to `done`."""
     done = dict(done)
-    for m in EXPERIMENTS:
+    for m in modules_of(plan):
         if phase == m.PHASE:
             done[m.NAME] = m.collect(Collected(plan, outcomes, dict(done), tuned, tuning_note, wall_time))
     return done
@@ -325,19 +365,20 @@ def summary(result: ExperimentResult) -> str:
     """The lines the command prints: where the report is, the headline numbers, the wall time."""
     r = result.records
     lines = [f"report: {result.report}"]
-    for kind, s in r.of(e1.E1).sweeps.items():
+    e1_, e6_ = r.get(e1.E1), r.get(e6.E6)
+    for kind, s in e1_.sweeps.items() if e1_ else ():
         lines.append(f"  E1 {kind}: highest safe v_max {speed(s.max_safe_v_max)} m/s "
                      f"(thesis {s.thesis_max_safe_v_max} m/s)")
-    e6_ = r.of(e6.E6)
-    for s in e6_.sweeps:
+    for s in e6_.sweeps if e6_ else ():
         if s.k is not None:
             lines.append(f"  E6 asr {s.gains} k={s.k:.4g}: highest safe v_max {speed(s.max_safe_v_max)} m/s")
-    ratios = [x.max_ratio for x in e6_.double_integrator.rows if x.max_ratio is not None]
+    ratios = [x.max_ratio for x in e6_.double_integrator.rows if x.max_ratio is not None] if e6_ else []
     if ratios:
         lines.append(f"  E6 double integrator: max error / bound {max(ratios):.3f}")
     if result.errors:
         lines.append(f"  {result.errors} run(s) failed (an error or a plant fault): see 'Runs that failed'")
-    lines.append(f"  E1-E6: {r.run_count} runs in {r.wall_time_s:.1f} s of wall time")
+    if any(m.PHASE == 1 and r.get(record_type(m)) for m in EXPERIMENTS):
+        lines.append(f"  E1-E6: {r.run_count} runs in {r.wall_time_s:.1f} s of wall time")
     e7_ = r.get(e7.E7)
     if e7_:
         lines.append(f"  E7: {e7_.run_count} runs in {e7_.wall_time_s:.1f} s of wall time")
@@ -353,7 +394,7 @@ def main(args: Any) -> int:
     interrupted)."""
     try:
         result = run_experiments(args.out, QUICK if args.quick else FULL, args.workers, link=args.link,
-                                 schedule=args.schedule, run_figures=args.run_figures)
+                                 schedule=args.schedule, run_figures=args.run_figures, only=args.only)
     except ExperimentInputError as exc:
         print(str(exc), file=sys.stderr)
         return EXIT_BAD_INPUT

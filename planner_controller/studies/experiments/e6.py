@@ -18,7 +18,6 @@ from planner_controller.control.laws import law_class
 from planner_controller.scenario import REPO_ROOT
 from planner_controller.studies import report
 from planner_controller.studies.batch import Outcome, Study, all_at_once, until_unsafe
-from planner_controller.studies.experiments.e2 import E2
 from planner_controller.studies.experiments.plan import COMPARISON, ROUTES_DIR, Collected, Plan
 from planner_controller.studies.experiments.records import ResultsError, RouteRow, Sweep, from_json, row, sweep, to_json
 from planner_controller.studies.experiments.tuning import TUNE_OBJECTIVE, Tuned
@@ -49,6 +48,7 @@ if TYPE_CHECKING:
 
 NAME = "E6"
 PHASE = 1
+NEEDS = ("E1",)  # the experiments whose records this one's is built from (PD with Table 1 is E1's)
 DI_STUDY = "E6 double integrator"
 
 
@@ -245,7 +245,7 @@ def render(md: Markdown, r: Any) -> None:
     md.figures(r.figures.get("E6", ()))
     di = e6.double_integrator
     md.add("### The bound as a theorem (double integrator)", "")
-    paragraph(md, DI_INTRO.format(routes=len(r.of(E2).routes), speeds=join(di.speeds), ks=join(di.k)))
+    paragraph(md, DI_INTRO.format(routes=len(r.config.routes), speeds=join(di.speeds), ks=join(di.k)))
     md.table(["k (1/s)", "v_max (m/s)", "max error (m)", "bound (m)", "input bound within u_max",
               "max error / bound", "worst route", "run"],
              [[*cells(x.worst, DI_KEYS), fmt(x.max_ratio), x.worst.route if x.worst else "n/a", md.run(x.worst)]

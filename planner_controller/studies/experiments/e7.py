@@ -31,7 +31,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -432,6 +432,7 @@ def findings(r: Any) -> list[str]:
 REPRODUCED = "reproduced"
 UNDER_CONDITIONS = "reproduced under stated conditions"
 NOT_REPRODUCED = "not reproduced"
+NOT_RUN = "not run"
 
 
 def _label(criterion: str) -> str:
@@ -444,7 +445,8 @@ def _condition_text(e: Pair) -> str:
 
 def defaults_text(r: Any) -> str:
     """Our defaults, as the E2 runs (flown with them) record them: "α = 0.185, k = 1"."""
-    flown = [x.interface for x in r.of(E2).rows if x.interface]
+    e2 = r.get(E2)
+    flown = [x.interface for x in e2.rows if x.interface] if e2 else []
     return f"α = {flown[0].alpha:g}, k = {flown[0].k:g}" if flown else "our defaults"
 
 
@@ -547,16 +549,27 @@ def _fine_verdict(r: Any) -> tuple[str, str]:
 
 
 def verdicts(r: Any) -> list[tuple[str, str, str]]:
-    """(claim, verdict, reason) per thesis claim, from the results (experiments.results.Results)."""
-    return [
-        ("The ASR interface stays in its cells at higher speeds than PD (section 6.2)", *_ordering_verdict(r)),
-        ("ASR safe up to 1.4 m/s, PD up to 0.9 m/s (section 6.2)", *_speeds_verdict(r)),
-        ("The tracking error stays within 2 v_max/k (figures 40-42)", *_bound_verdict(r)),
-        ("At 0.8 m/s in the narrow passage the ASR gets through, PD collides (figures 35-36)", *_e3_verdict(r)),
-        ("The steady error after turns is about 0.15 m (section 6.3)", *_steady_verdict(r)),
-        ("The surveillance mission's trajectory satisfies formula 8 (figures 37-39)", *_mission_verdict(r)),
-        ("The vehicle flies through the fine-resolution area and back (figure 43)", *_fine_verdict(r)),
-    ]
+    """(claim, verdict, reason) per thesis claim, from the results (experiments.results.Results); NOT_RUN for a
+    claim whose experiment was left out (`experiments --only`)."""
+    found = []
+    for claim, needs, verdict in CLAIMS:
+        missing = [name for name in needs if r.experiments.get(name) is None]
+        found.append((claim, *(verdict(r) if not missing else
+                               (NOT_RUN, f"{' and '.join(missing)} {'was' if len(missing) == 1 else 'were'} not "
+                                         "run (--only)"))))
+    return found
+
+
+CLAIMS: tuple[tuple[str, tuple[str, ...], Callable[[Any], tuple[str, str]]], ...] = (
+    # (thesis claim, the experiments its verdict needs, the verdict); E7 refines some where it was run
+    ("The ASR interface stays in its cells at higher speeds than PD (section 6.2)", ("E1",), _ordering_verdict),
+    ("ASR safe up to 1.4 m/s, PD up to 0.9 m/s (section 6.2)", ("E1",), _speeds_verdict),
+    ("The tracking error stays within 2 v_max/k (figures 40-42)", ("E2",), _bound_verdict),
+    ("At 0.8 m/s in the narrow passage the ASR gets through, PD collides (figures 35-36)", ("E3",), _e3_verdict),
+    ("The steady error after turns is about 0.15 m (section 6.3)", ("E4",), _steady_verdict),
+    ("The surveillance mission's trajectory satisfies formula 8 (figures 37-39)", ("E4",), _mission_verdict),
+    ("The vehicle flies through the fine-resolution area and back (figure 43)", ("E5",), _fine_verdict),
+)
 
 
 # ---- the report's parts -----------------------------------------------------------------------------------
@@ -569,9 +582,9 @@ the run, and the run at every lower speed, met the criterion. (E6's sweeps stop 
 unsafe speed, so they have no 5 cm answer.)"""
 
 
-def render_verdicts(md: report.Markdown, r: Any) -> None:
-    """The verdict per thesis claim, at the top of the report."""
-    md.add("## Verdicts", "", "Per claim of the thesis, from this run's results (E1-E7):")
+def render_verdicts(md: report.Markdown, r: Any, run: str) -> None:
+    """The verdict per thesis claim, at the top of the report; `run`: the experiments run ("E1-E7")."""
+    md.add("## Verdicts", "", f"Per claim of the thesis, from this run's results ({run}):")
     md.table(["thesis claim", "verdict", "why"], verdicts(r))
 
 

@@ -69,8 +69,9 @@ class Plan:
     """Builds the jobs of every experiment, and knows their scenarios."""
 
     def __init__(self, folder: Path, config: ExperimentConfig, fmus: Mapping[str, Path], link: str = BATCH_LINK,
-                 run_figures: bool = False):
+                 run_figures: bool = False, experiments: Iterable[str] | None = None):
         self.folder = folder
+        self.experiments = None if experiments is None else frozenset(experiments)  # names flown; None: every one
         self.config = config
         self.fmus = fmus
         self.link = link  # engine.LINKS: how every job reaches its plant

@@ -114,8 +114,14 @@ def render(results: Results | Mapping[str, Any], links: bool = True) -> str:
     """report.md from the results (or results.json's data); with `links`, each row links to its run."""
     r = results if isinstance(results, Results) else Results.from_json(results)
     md = report.Markdown(links)
-    report.header(md, r.quick, r.run_count, r.workers, r.wall_time_s)
-    e7.render_verdicts(md, r)
+    run = [m.NAME for m in EXPERIMENTS if r.get(record_type(m))]
+    every = len(run) == len(EXPERIMENTS)
+    e7_ = r.get(e7.E7)
+    if e7_ and not any(m.PHASE == 1 for m in EXPERIMENTS if m.NAME in run):  # E7 alone: its runs, its time
+        report.header(md, r.quick, e7_.run_count, r.workers, e7_.wall_time_s, run)
+    else:
+        report.header(md, r.quick, r.run_count, r.workers, r.wall_time_s, None if every else run)
+    e7.render_verdicts(md, r, f"{run[0]}-{run[-1]}" if every else ", ".join(run))
     md.add("## Summary")
     md.table(["experiment", "thesis", "ours"],
              [line for m in EXPERIMENTS if r.get(record_type(m)) for line in m.summary(r)])
