@@ -63,16 +63,31 @@ def test_a_name_that_is_no_experiment_is_one_line_exit_2_and_no_folder(tmp_path,
     assert not out.exists()
 
 
-def test_verdicts_of_experiments_not_run_say_so_and_the_others_are_unchanged():
-    whole = synthetic_results(1.4, 0.9, [])
+# E1's answers (ASR, PD) and E7's pairs: reproduced by E1 itself, and the three ways E7 can qualify it
+CASES = [(1.4, 0.9, []), (1.1, 1.2, [(1.3, 1.1), (1.0, 1.2)]), (1.1, 1.2, [(1.4, 0.9)]), (1.1, 1.2, [(1.0, 1.2)])]
+
+
+@pytest.mark.parametrize(("asr", "pd", "pairs"), CASES)
+def test_a_verdict_without_an_experiment_it_needs_is_not_run_and_one_judged_without_another_says_so(asr, pd, pairs):
+    whole = synthetic_results(asr, pd, pairs)
     every = {claim: (verdict, why) for claim, verdict, why in conditions.verdicts(whole)}
+    # what each claim's verdict reads beside what it needs, in CLAIMS' order (from the verdict functions)
+    reading = dict(zip(every, [{"E2", "E7"}, {"E7"}, set(), set(), {"E2", "E7"}, set(), set()], strict=True))
     for drop in NAMES:
         part = dataclasses.replace(whole, experiments={k: v for k, v in whole.experiments.items() if k != drop})
-        for (claim, needs, _), (claim_, verdict, why) in zip(conditions.CLAIMS, conditions.verdicts(part),
-                                                             strict=True):
-            assert claim == claim_
+        seen = conditions.verdicts(part)
+        assert [claim for claim, _, _ in seen] == list(every)
+        for claim, verdict, why in seen:
+            needs = next(n for c, n, _, _ in conditions.CLAIMS if c == claim)
+            reads = reading[claim]
             if drop in needs:
                 assert (verdict, why) == (conditions.NOT_RUN, f"{drop} was not run (--only)")
+            elif drop in reads:
+                assert why.endswith(f" (judged without {drop}, not run: --only)")
+                assert "E7 was not run" not in why and "no E7 condition" not in why
+                if drop == "E7":  # only E1's and E4's own numbers are left to judge by
+                    assert verdict in (conditions.REPRODUCED, conditions.NOT_REPRODUCED)
+                    assert "E7" not in why.removesuffix(f" (judged without {drop}, not run: --only)")
             else:
                 assert (verdict, why) == every[claim]
 
@@ -111,9 +126,25 @@ def test_the_report_and_results_hold_the_chosen_experiments_alone(only_e3_e6):
     assert "Only E1, E3, E6 were run" in text
     read = results.load(result.folder / "results.json")
     verdicts = {claim: verdict for claim, verdict, _ in conditions.verdicts(read)}
-    assert [verdicts[claim] == conditions.NOT_RUN for claim, _, _ in conditions.CLAIMS] == \
-        [not set(needs) <= {"E1", "E3", "E6"} for _, needs, _ in conditions.CLAIMS]
+    assert [verdicts[claim] == conditions.NOT_RUN for claim, _, _, _ in conditions.CLAIMS] == \
+        [not set(needs) <= {"E1", "E3", "E6"} for _, needs, _, _ in conditions.CLAIMS]
     figures = sorted(p.name for p in (result.folder / "figures").iterdir())
     assert figures and all(name.split("_")[0] in ("e1", "e3", "e6") for name in figures)
     assert results.render(read) == text  # it reads back the same
     assert Path(result.folder / "e7").exists() is False
+
+
+def test_e7_alone_on_the_phased_schedule_flies_no_empty_phase_and_its_report_counts_its_runs(tmp_path, fmu_paths):
+    stream = io.StringIO()
+    result = experiments.run_experiments(tmp_path / "out", experiments.QUICK, workers=2, stream=stream,
+                                         schedule="phased", only="e7")
+    e7 = result.records.of(conditions.E7)
+    assert e7.run_count > 0 and list(result.records.experiments) == ["E7"]
+    assert "experiments:" not in stream.getvalue()  # no bar (and no read-back) for the empty E1-E6 phase
+    assert sorted(p.name for p in result.folder.iterdir()) == ["e7", "e7-scenarios", "figures", "report.md",
+                                                              "results.json"]
+    text = result.report.read_text()
+    assert f"`python -m planner_controller experiments --quick --only E7`: {e7.run_count} runs" in text
+    assert "## Summary" not in text  # E7 has no summary lines: no empty table
+    assert all(verdict == conditions.NOT_RUN for _, verdict, _ in conditions.verdicts(result.records))
+    assert "not run:" not in experiments.summary(result)  # the console lists the judged verdicts only

@@ -73,7 +73,7 @@ from planner_controller.studies.batch import (
 from planner_controller.studies.engine import BATCH_LINK, LINKS, Engine, EngineInputError
 from planner_controller.studies.experiments import e1, e4, e6, e7, records
 from planner_controller.studies.experiments.plan import COMPARISON, FULL, QUICK, Collected, ExperimentConfig, Plan
-from planner_controller.studies.experiments.results import EXPERIMENTS, Results, record_type, write
+from planner_controller.studies.experiments.results import EXPERIMENTS, Results, ran, write
 from planner_controller.studies.experiments.tuning import TUNED_KINDS, Tuned, given_gains, tune, tuning_available
 from planner_controller.studies.report import FAILURE_KEYS, relative, speed
 from plant_fmu import build
@@ -246,9 +246,13 @@ class Batch:
         """Fly the studies of the phases of `group` in one pool, with one progress bar, collecting each phase
         as its runs end; with `draw_on_workers`, hand each collected experiment's figures to the workers."""
         group_started = self.started if 1 in group else time.monotonic()
+        chosen = [study for phase in group for study in self.phase(phase).values()]
+        if not chosen and not self.pending:  # no run to fly (`--only` left this group's experiments out)
+            for phase in group:
+                self._collect(phase, time.monotonic() - group_started, engine if draw_on_workers else None)
+            return
         names = ", ".join(m.NAME for m in modules_of(self.plan) if m.PHASE in group)
         tally = Tally("experiments" if 1 in group else names, stream)
-        chosen = [study for phase in group for study in self.phase(phase).values()]
         for study in chosen:
             tally.expect(study)
         if self.pending:
@@ -306,8 +310,8 @@ class Batch:
                                 for o in unique if o.error is not None or o.fault is not None)
         if engine is not None:
             partial = self.results()
-            for m in EXPERIMENTS:
-                if phase == m.PHASE and partial.get(record_type(m)) is not None:
+            for m in ran(partial):
+                if phase == m.PHASE:
                     self.draws[m.NAME] = engine.submit(draw, self.plan.folder, partial, (m.NAME,), key=f"draw-{m.NAME}",
                                                        priority=DRAW_PRIORITY - 1.0 / getattr(m, "DRAW_COST_S", 1.0))
 
@@ -355,8 +359,8 @@ def draw(folder: Path, results: Results, names: Iterable[str] | None = None) -> 
 
     chosen = set(names) if names is not None else None
     f = Figures(folder)
-    for m in EXPERIMENTS:
-        if (chosen is None or m.NAME in chosen) and results.get(record_type(m)) is not None:
+    for m in ran(results):
+        if chosen is None or m.NAME in chosen:
             m.draw(f, results)
     return {section: tuple(items) for section, items in f.made.items()}
 
@@ -377,13 +381,14 @@ def summary(result: ExperimentResult) -> str:
         lines.append(f"  E6 double integrator: max error / bound {max(ratios):.3f}")
     if result.errors:
         lines.append(f"  {result.errors} run(s) failed (an error or a plant fault): see 'Runs that failed'")
-    if any(m.PHASE == 1 and r.get(record_type(m)) for m in EXPERIMENTS):
+    if any(m.PHASE == 1 for m in ran(r)):
         lines.append(f"  E1-E6: {r.run_count} runs in {r.wall_time_s:.1f} s of wall time")
     e7_ = r.get(e7.E7)
     if e7_:
         lines.append(f"  E7: {e7_.run_count} runs in {e7_.wall_time_s:.1f} s of wall time")
-        for verdict in e7.verdicts(r):
-            lines.append(f"  {verdict[1]}: {verdict[0]}")
+        for claim, verdict, _ in e7.verdicts(r):
+            if verdict != e7.NOT_RUN:
+                lines.append(f"  {verdict}: {claim}")
     lines.append(f"wall time: {result.wall_time_s:.1f} s")
     return "\n".join(lines)
 

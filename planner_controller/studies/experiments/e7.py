@@ -467,9 +467,9 @@ def _ordering_verdict(r: Any) -> tuple[str, str]:
         return UNDER_CONDITIONS, (f"E1 ({defaults_text(r)}) gives ASR {report.speed(asr)} against PD "
                                   f"{report.speed(pd)} m/s; the ASR is ahead ({_label(criterion)} criterion) in "
                                   f"{len(listed)} of {len(e7.pairs)} E7 conditions: {shown}{more}")
-    why = "E7 was not run" if not e7 else f"in none of E7's {len(e7.pairs)} conditions either"
+    why = f"; in none of E7's {len(e7.pairs)} conditions either" if e7 else ""
     return NOT_REPRODUCED, (f"E1 ({defaults_text(r)}) gives ASR {report.speed(asr)} against PD "
-                            f"{report.speed(pd)} m/s; {why}")
+                            f"{report.speed(pd)} m/s{why}")
 
 
 def _speeds_verdict(r: Any) -> tuple[str, str]:
@@ -484,6 +484,8 @@ def _speeds_verdict(r: Any) -> tuple[str, str]:
         e = exact[0]
         return UNDER_CONDITIONS, f"exactly 1.4 and 0.9 m/s ({_label(e.criterion)} criterion) at {_condition_text(e)}"
     near = [best[c] for c in ("strict", "tolerant") if best.get(c)]
+    if not e7:
+        return NOT_REPRODUCED, f"E1 gives ASR {report.speed(asr)} and PD {report.speed(pd)} m/s"
     if not near:
         return NOT_REPRODUCED, "no E7 condition gave both speeds"
     e = min(near, key=lambda x: x.distance)
@@ -549,26 +551,35 @@ def _fine_verdict(r: Any) -> tuple[str, str]:
 
 
 def verdicts(r: Any) -> list[tuple[str, str, str]]:
-    """(claim, verdict, reason) per thesis claim, from the results (experiments.results.Results); NOT_RUN for a
-    claim whose experiment was left out (`experiments --only`)."""
+    """(claim, verdict, reason) per thesis claim, from the results (experiments.results.Results). Left out by
+    `experiments --only`: an experiment a claim needs makes its verdict NOT_RUN; one it also reads (E7, which
+    can qualify a verdict, and E2, which states our defaults) leaves it judged without, and its reason says so."""
     found = []
-    for claim, needs, verdict in CLAIMS:
+    for claim, needs, reads, verdict in CLAIMS:
         missing = [name for name in needs if r.experiments.get(name) is None]
-        found.append((claim, *(verdict(r) if not missing else
-                               (NOT_RUN, f"{' and '.join(missing)} {'was' if len(missing) == 1 else 'were'} not "
-                                         "run (--only)"))))
+        if missing:
+            found.append((claim, NOT_RUN, f"{' and '.join(missing)} {'was' if len(missing) == 1 else 'were'} not run "
+                                          "(--only)"))
+            continue
+        judged, why = verdict(r)
+        unread = [name for name in reads if r.experiments.get(name) is None]
+        found.append((claim, judged, f"{why} (judged without {' and '.join(unread)}, not run: --only)" if unread
+                      else why))
     return found
 
 
-CLAIMS: tuple[tuple[str, tuple[str, ...], Callable[[Any], tuple[str, str]]], ...] = (
-    # (thesis claim, the experiments its verdict needs, the verdict); E7 refines some where it was run
-    ("The ASR interface stays in its cells at higher speeds than PD (section 6.2)", ("E1",), _ordering_verdict),
-    ("ASR safe up to 1.4 m/s, PD up to 0.9 m/s (section 6.2)", ("E1",), _speeds_verdict),
-    ("The tracking error stays within 2 v_max/k (figures 40-42)", ("E2",), _bound_verdict),
-    ("At 0.8 m/s in the narrow passage the ASR gets through, PD collides (figures 35-36)", ("E3",), _e3_verdict),
-    ("The steady error after turns is about 0.15 m (section 6.3)", ("E4",), _steady_verdict),
-    ("The surveillance mission's trajectory satisfies formula 8 (figures 37-39)", ("E4",), _mission_verdict),
-    ("The vehicle flies through the fine-resolution area and back (figure 43)", ("E5",), _fine_verdict),
+CLAIMS: tuple[tuple[str, tuple[str, ...], tuple[str, ...], Callable[[Any], tuple[str, str]]], ...] = (
+    # (thesis claim, the experiments its verdict needs, those it also reads where they were run, the verdict):
+    # E7 qualifies a verdict with its conditions, E2's runs state our defaults (defaults_text)
+    ("The ASR interface stays in its cells at higher speeds than PD (section 6.2)", ("E1",), ("E2", "E7"),
+     _ordering_verdict),
+    ("ASR safe up to 1.4 m/s, PD up to 0.9 m/s (section 6.2)", ("E1",), ("E7",), _speeds_verdict),
+    ("The tracking error stays within 2 v_max/k (figures 40-42)", ("E2",), (), _bound_verdict),
+    ("At 0.8 m/s in the narrow passage the ASR gets through, PD collides (figures 35-36)", ("E3",), (),
+     _e3_verdict),
+    ("The steady error after turns is about 0.15 m (section 6.3)", ("E4",), ("E2", "E7"), _steady_verdict),
+    ("The surveillance mission's trajectory satisfies formula 8 (figures 37-39)", ("E4",), (), _mission_verdict),
+    ("The vehicle flies through the fine-resolution area and back (figure 43)", ("E5",), (), _fine_verdict),
 )
 
 

@@ -43,6 +43,11 @@ def record_type(module: ModuleType) -> type:
     return getattr(module, module.NAME)
 
 
+def ran(r: Results) -> tuple[ModuleType, ...]:
+    """The modules of the experiments that have a record in `r` (all of them but with `--only`), in order."""
+    return tuple(m for m in EXPERIMENTS if r.experiments.get(m.NAME) is not None)
+
+
 @dataclass(frozen=True)
 class Results:
     """What results.json holds: the run's settings, one record per experiment, the failed runs, the figures."""
@@ -114,22 +119,22 @@ def render(results: Results | Mapping[str, Any], links: bool = True) -> str:
     """report.md from the results (or results.json's data); with `links`, each row links to its run."""
     r = results if isinstance(results, Results) else Results.from_json(results)
     md = report.Markdown(links)
-    run = [m.NAME for m in EXPERIMENTS if r.get(record_type(m))]
+    modules = ran(r)
+    run = [m.NAME for m in modules]
     every = len(run) == len(EXPERIMENTS)
     e7_ = r.get(e7.E7)
-    if e7_ and not any(m.PHASE == 1 for m in EXPERIMENTS if m.NAME in run):  # E7 alone: its runs, its time
+    if e7_ and not any(m.PHASE == 1 for m in modules):  # E7 alone: its runs, its time
         report.header(md, r.quick, e7_.run_count, r.workers, e7_.wall_time_s, run)
     else:
         report.header(md, r.quick, r.run_count, r.workers, r.wall_time_s, None if every else run)
     e7.render_verdicts(md, r, f"{run[0]}-{run[-1]}" if every else ", ".join(run))
-    md.add("## Summary")
-    md.table(["experiment", "thesis", "ours"],
-             [line for m in EXPERIMENTS if r.get(record_type(m)) for line in m.summary(r)])
-    for m in EXPERIMENTS:
-        if r.get(record_type(m)):
-            m.render(md, r)
+    if summary := [line for m in modules for line in m.summary(r)]:
+        md.add("## Summary")
+        md.table(["experiment", "thesis", "ours"], summary)
+    for m in modules:
+        m.render(md, r)
     md.add("## Where our numbers differ from the thesis's, and why", "",
-           *[line for m in EXPERIMENTS if r.get(record_type(m)) for line in m.findings(r)])
+           *[line for m in modules for line in m.findings(r)])
     report.paragraph(md, report.DIFFERENCES)
     if r.errors:
         md.add("## Runs that failed", "")
