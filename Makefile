@@ -5,7 +5,9 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 FMU_DIR := build/fmu
 FMU_SOURCES := $(wildcard plant_fmu/fmus/*/*.c plant_fmu/fmus/*/*.h plant_fmu/fmus/*/*.xml) plant_fmu/build.py
-FMUS := $(FMU_DIR)/quadrotor.fmu $(FMU_DIR)/double_integrator.fmu
+FMU_SOURCES += plant_fmu/native/fmi2_step.c plant_fmu/native/__init__.py
+# the FMUs, and the step library plant_fmu/plant.py steps an FMI 2.0 FMU through (built by the same command)
+FMUS := $(FMU_DIR)/quadrotor.fmu $(FMU_DIR)/double_integrator.fmu build/native/libfmi2_step.so
 # The project's bytecode, compiled ahead. An editable install leaves it to the interpreter to write on first
 # import, which an environment with PYTHONDONTWRITEBYTECODE forbids: then every process compiles every module
 # it imports anew (about a third of a run's start-up, bench/startup.py). A stale .pyc is never used: Python

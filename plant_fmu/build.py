@@ -7,6 +7,10 @@ are other builds of a model folder: another layer and model description around t
 ``.fmu`` carries its sources under ``sources/`` as well as the binary, so another tool can rebuild it
 (``fmpy compile``).
 
+Beside the FMUs it builds the step library, ``build/native/``, from ``plant_fmu/native/fmi2_step.c``: not part of
+any FMU, it makes an FMI 2.0 co-simulation step one call from Python (plant_fmu/plant.py uses it when it is
+there, and steps through fmpy's three calls when it is not).
+
 Run as ``python -m plant_fmu.build [--out DIR] [MODEL ...]``; ``make fmu`` calls it.
 """
 
@@ -24,6 +28,8 @@ from pathlib import Path
 
 import fmpy
 from fmpy.validation import validate_fmu
+
+from plant_fmu import native
 
 FMUS_DIR = Path(__file__).resolve().parent / "fmus"
 COMMON_DIR = FMUS_DIR / "common"
@@ -78,6 +84,35 @@ class FmuSources:
         return h.hexdigest()
 
 
+def build_native(force: bool = False) -> Path:
+    """Compile the step library (native.LIBRARY) with gcc; skip it when its source and flags did not change."""
+    target = native.LIBRARY
+    target.parent.mkdir(parents=True, exist_ok=True)
+    stamp = target.with_suffix(".sha256")
+    digest = hashlib.sha256(native.SOURCE.read_bytes() + " ".join(CFLAGS).encode()).hexdigest()
+    if not force and target.is_file() and stamp.is_file() and stamp.read_text().strip() == digest:
+        target.touch()  # up to date: tell make so
+        return target
+    stamp.unlink(missing_ok=True)
+    partial = target.with_suffix(".part")
+    gcc([*CFLAGS, "-o", str(partial), str(native.SOURCE)], "the step library")
+    partial.replace(target)  # whole or not at all: a process loading it never sees half a file
+    stamp.write_text(digest + "\n")
+    return target
+
+
+def gcc(arguments: list[str], what: str) -> None:
+    """Run gcc; BuildError naming `what` if it is missing or fails; its warnings on stderr."""
+    try:
+        result = subprocess.run(["gcc", *arguments], capture_output=True, text=True, check=False)
+    except FileNotFoundError as exc:
+        raise BuildError(f"gcc not found: install gcc to build {what}") from exc
+    if result.returncode != 0:
+        raise BuildError(f"gcc failed for {what}:\n{result.stderr}")
+    if result.stderr.strip():
+        print(result.stderr, file=sys.stderr)
+
+
 def fmi_include_dir() -> Path:
     """The FMI 2.0 and 3.0 headers that fmpy ships."""
     return Path(fmpy.__file__).resolve().parent / "c-code"
@@ -85,19 +120,8 @@ def fmi_include_dir() -> Path:
 
 def compile_binary(sources: FmuSources, target: Path) -> None:
     """Compile the shared library of one FMU with gcc."""
-    command = [
-        "gcc", *CFLAGS,
-        "-I", str(fmi_include_dir()), "-I", str(COMMON_DIR), "-I", str(sources.model_dir),
-        "-o", str(target), *map(str, sources.c_files), "-lm",
-    ]
-    try:
-        result = subprocess.run(command, capture_output=True, text=True, check=False)
-    except FileNotFoundError as exc:
-        raise BuildError("gcc not found: install gcc to build the FMUs") from exc
-    if result.returncode != 0:
-        raise BuildError(f"gcc failed for {sources.name}:\n{result.stderr}")
-    if result.stderr.strip():
-        print(result.stderr, file=sys.stderr)
+    gcc([*CFLAGS, "-I", str(fmi_include_dir()), "-I", str(COMMON_DIR), "-I", str(sources.model_dir),
+         "-o", str(target), *map(str, sources.c_files), "-lm"], sources.name)
 
 
 def package(sources: FmuSources, fmu_path: Path) -> None:
@@ -162,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in args.models:
             path = build(name, args.out, args.force)
             print(f"{path}: built and validated, 0 problems")
+        print(f"{build_native(args.force)}: built")
     except BuildError as exc:
         print(f"plant_fmu.build: {exc}", file=sys.stderr)
         return 1

@@ -47,6 +47,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Float64
 
+from plant_fmu import native
 from plant_fmu.contract import (
     INITIAL_STATE_PARAMETERS,
     OPTIONAL_INPUTS,
@@ -188,9 +189,13 @@ def rk4_step(f: Any, t: float, x: list[float], h: float) -> list[float]:
 
 
 class Plant:
-    """One instance of an FMU, stepped with held inputs; reusable across runs through :meth:`reset`."""
+    """One instance of an FMU, stepped with held inputs; reusable across runs through :meth:`reset`.
 
-    def __init__(self, path: str | Path, variables: Mapping[str, str] | None = None, instance_name: str = "plant"):
+    `native_step`: step an FMI 2.0 co-simulation FMU in one call of the step library (plant_fmu/native) when it
+    is built; False, or without it, through fmpy's three calls (the same calls and results: for comparison)."""
+
+    def __init__(self, path: str | Path, variables: Mapping[str, str] | None = None, instance_name: str = "plant",
+                 native_step: bool = True):
         self.path = Path(path)
         md, self.kind = read_description(self.path)
         self.model_name: str = md.modelName
@@ -237,6 +242,18 @@ class Plant:
         self._has_yaw = "yaw_cmd" in inputs
         self._out_layout = tuple(self._out_index.get(name, -1) for name in REQUIRED_OUTPUTS + OPTIONAL_OUTPUTS)
         self._out_all = self._out_layout == tuple(range(len(REQUIRED_OUTPUTS + OPTIONAL_OUTPUTS)))
+        # An FMI 2.0 co-simulation step as one call of the step library (plant_fmu/native), when it is built:
+        # its arguments bound here, once, to this instance and its arrays
+        self._step_args: native.StepArgs | None = None
+        self._native_step = native.step_function() if native_step and not (self._fmi3 or self._me) else None
+        if self._native_step is not None:
+            functions = self._fmu._functions  # fmpy's table of the library's functions (as _fmi2 reads it)
+            address = [ctypes.cast(functions[name], ctypes.c_void_p).value for name in native.CALLS]
+            self._step_args = native.StepArgs(*address, self._fmu.component, ctypes.addressof(self._in_vr),
+                                              len(self._in_val), ctypes.addressof(self._in_val),
+                                              ctypes.addressof(self._out_vr), len(self._out_val),
+                                              ctypes.addressof(self._out_val), 0)
+            self._step_address = ctypes.addressof(self._step_args)
         if self._fmi3:  # the flags fmi3DoStep writes back
             self._step_flags = [fmi3Boolean() for _ in range(3)]
             self._last_time = fmi3Float64()
@@ -377,8 +394,18 @@ class Plant:
         return self._outputs()
 
     def _fmi2_step(self, component: Any, t: float, dt: float, n: int) -> list[float]:
-        """An FMI 2.0 co-simulation step's three calls (fmi2SetReal, fmi2DoStep, fmi2GetReal) as `_fmi2` makes
-        each, in one frame: fmpy's ctypes functions, its table read at every step, the same errors."""
+        """An FMI 2.0 co-simulation step's three calls (fmi2SetReal, fmi2DoStep, fmi2GetReal): in one call of
+        the step library, or as `_fmi2` makes each, in one frame (fmpy's ctypes functions, its table read at
+        every step); the same calls either way, and the same errors."""
+        args = self._step_args
+        if args is not None:
+            try:
+                status = self._native_step(self._step_address, t, dt)
+            except OSError as exc:  # the shared library crashed on entry
+                raise FmuCallError(native.CALLS[args.call - 1], 4, str(exc)) from None
+            if status > fmi2Warning:
+                raise FmuCallError(native.CALLS[args.call - 1], status, self._log[-1] if self._log else "")
+            return self._output_list()
         functions = self._fmu._functions
         out = self._out_val
         name = "fmi2SetReal"

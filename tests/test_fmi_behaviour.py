@@ -202,9 +202,10 @@ def test_serialized_fmu_state_round_trips(fmu_paths, model):
         shutil.rmtree(unzipped, ignore_errors=True)
 
 
+@pytest.mark.parametrize("native_step", [True, False])  # one call of the step library, or fmpy's three
 @pytest.mark.parametrize("model", MODELS)
-def test_do_step_at_the_wrong_communication_point_is_an_error(fmu_paths, model):
-    with Plant(fmu_paths[model]) as plant:
+def test_do_step_at_the_wrong_communication_point_is_an_error(fmu_paths, model, native_step):
+    with Plant(fmu_paths[model], native_step=native_step) as plant:
         plant.reset()
         plant.step(0.0, DT, (0.0, 0.0, 0.0))
         with pytest.raises(FmuCallError) as info:
