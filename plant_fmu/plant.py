@@ -247,13 +247,17 @@ class Plant:
         self._step_args: native.StepArgs | None = None
         self._native_step = native.step_function() if native_step and not (self._fmi3 or self._me) else None
         if self._native_step is not None:
-            functions = self._fmu._functions  # fmpy's table of the library's functions (as _fmi2 reads it)
-            address = [ctypes.cast(functions[name], ctypes.c_void_p).value for name in native.CALLS]
-            self._step_args = native.StepArgs(*address, self._fmu.component, ctypes.addressof(self._in_vr),
-                                              len(self._in_val), ctypes.addressof(self._in_val),
-                                              ctypes.addressof(self._out_vr), len(self._out_val),
-                                              ctypes.addressof(self._out_val), 0)
-            self._step_address = ctypes.addressof(self._step_args)
+            try:  # fmpy's table of the library's functions, as _fmi2 reads it: ctypes functions of the library
+                functions = self._fmu._functions
+                address = [ctypes.cast(functions[name], ctypes.c_void_p).value for name in native.CALLS]
+            except (AttributeError, KeyError, TypeError, ctypes.ArgumentError):  # another fmpy's: its three calls
+                self._native_step = None
+            else:
+                self._step_args = native.StepArgs(*address, self._fmu.component, ctypes.addressof(self._in_vr),
+                                                  len(self._in_val), ctypes.addressof(self._in_val),
+                                                  ctypes.addressof(self._out_vr), len(self._out_val),
+                                                  ctypes.addressof(self._out_val), 0)
+                self._step_address = ctypes.addressof(self._step_args)
         if self._fmi3:  # the flags fmi3DoStep writes back
             self._step_flags = [fmi3Boolean() for _ in range(3)]
             self._last_time = fmi3Float64()
@@ -370,6 +374,8 @@ class Plant:
         """`step`, its state as the 13 floats of OUTPUTS (PlantState's order: pos, vel, att, rates, thrust;
         0.0 for an output the FMU lacks) and no PlantState: the plant server encodes them straight into its
         STATE."""
+        if self._closed:  # its instance is freed: a call into it would crash the process
+            raise PlantError(f"{self.path}: the plant is closed")
         values = self._in_val
         values[0], values[1], values[2] = accel[0], accel[1], accel[2]
         if self._has_yaw:
@@ -558,6 +564,7 @@ class Plant:
         if self._closed:
             return
         self._closed = True
+        self._step_args = None  # its addresses are the instance's, which is freed below
         try:
             if self._initialized:
                 self._call("terminate")

@@ -11,7 +11,9 @@ from plant_fmu import build
 
 @pytest.fixture(scope="session")
 def fmu_paths() -> dict[str, Path]:
-    """Paths of the quadrotor and double-integrator FMUs, built from this checkout's sources."""
+    """Paths of the quadrotor and double-integrator FMUs, built from this checkout's sources (and the plant's step
+    library with them, so that no test steps through a stale one)."""
+    build.build_native()
     return {name: build.build(name) for name in build.MODELS}
 
 

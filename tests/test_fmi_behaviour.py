@@ -206,6 +206,7 @@ def test_serialized_fmu_state_round_trips(fmu_paths, model):
 @pytest.mark.parametrize("model", MODELS)
 def test_do_step_at_the_wrong_communication_point_is_an_error(fmu_paths, model, native_step):
     with Plant(fmu_paths[model], native_step=native_step) as plant:
+        assert (plant._step_args is not None) is native_step
         plant.reset()
         plant.step(0.0, DT, (0.0, 0.0, 0.0))
         with pytest.raises(FmuCallError) as info:

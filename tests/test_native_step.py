@@ -13,7 +13,7 @@ import subprocess
 import pytest
 
 from plant_fmu import build, native
-from plant_fmu.plant import InitialState, Plant
+from plant_fmu.plant import InitialState, Plant, PlantError
 from tests.test_plant_swap import FOREIGN_MAP
 
 DT = 0.005  # s
@@ -105,3 +105,25 @@ def test_without_the_library_or_with_one_of_another_layout_the_plant_steps_throu
     monkeypatch.undo()
     with Plant(fmu_paths["quadrotor"]) as plant:
         assert plant._step_args is not None and fly(plant, 5, 200) == expected
+
+
+def test_with_an_fmi_call_logger_the_three_calls_go_through_fmpy_and_are_logged(fmu_paths):
+    with Plant(fmu_paths["double_integrator"]) as plant, Plant(fmu_paths["double_integrator"]) as plain:
+        plant.reset()
+        plain.reset()
+        logged = []
+        plant._fmu.fmiCallLogger = logged.append
+        for k in range(3):
+            assert plant.step_outputs(k * DT, DT, (0.5, -1.0, 2.0)) == plain.step_outputs(k * DT, DT, (0.5, -1.0, 2.0))
+        calls = [line.split("(")[0] for line in logged if line.startswith("fmi2")]
+        assert calls == ["fmi2SetReal", "fmi2DoStep", "fmi2GetReal"] * 3
+
+
+def test_a_closed_plant_refuses_a_step_instead_of_calling_into_the_freed_instance(fmu_paths):
+    plant = Plant(fmu_paths["quadrotor"])
+    plant.reset()
+    plant.step(0.0, DT, (0.0, 0.0, 0.0))
+    plant.close()
+    assert plant._step_args is None
+    with pytest.raises(PlantError, match="the plant is closed"):
+        plant.step(DT, DT, (0.0, 0.0, 0.0))

@@ -10,10 +10,9 @@ from collections.abc import Callable
 from functools import cache
 from pathlib import Path
 
-from fmpy import sharedLibraryExtension
-
 SOURCE = Path(__file__).resolve().with_name("fmi2_step.c")
-LIBRARY = Path(__file__).resolve().parents[2] / "build" / "native" / f"libfmi2_step{sharedLibraryExtension}"
+# one name on every platform (ctypes loads a shared library by any name), the one the Makefile knows
+LIBRARY = Path(__file__).resolve().parents[2] / "build" / "native" / "libfmi2_step.so"
 ABI = 1  # FMI2_STEP_ABI of fmi2_step.c: a library of another layout is not used
 CALLS = ("fmi2SetReal", "fmi2DoStep", "fmi2GetReal")  # StepArgs.call - 1 -> the call it made last
 
@@ -33,12 +32,11 @@ def step_function() -> Callable[[int, float, float], int] | None:
     built, cannot be loaded, or is of another ABI."""
     try:
         library = ctypes.CDLL(str(LIBRARY))
-        abi = library.fmi2_step_abi
+        abi, step = library.fmi2_step_abi, library.fmi2_step
     except (OSError, AttributeError):
         return None
     abi.argtypes, abi.restype = [], ctypes.c_int
     if abi() != ABI:
         return None
-    step = library.fmi2_step
     step.argtypes, step.restype = [ctypes.c_void_p, ctypes.c_double, ctypes.c_double], ctypes.c_int
     return step
