@@ -1,5 +1,5 @@
-"""The report's own drawing helpers: `report_figures.voxels` draws what matplotlib's `Axes3D.voxels` draws,
-pixel for pixel, with and without data on the axes before it."""
+"""The report's own drawing helpers: `report_figures.voxels` draws the faces matplotlib's `Axes3D.voxels` draws,
+with its colours and its data limits, in one collection, with and without data on the axes before it."""
 
 from __future__ import annotations
 
@@ -48,7 +48,19 @@ def test_voxels_draws_what_axes3d_voxels_draws(seed):
         ax.plot([0, 5], [0, 4], [0, 3], color="red")
 
     (found, a), (expected, b) = pixels(ours), pixels(matplotlib_s)
-    assert np.array_equal(found, expected)
-    assert len(a.collections) == len(b.collections) > 0  # one collection per voxel, as voxels makes them
+    assert len(a.collections) == 2 and len(b.collections) == filled.sum() + fine.sum()  # one per call, one per voxel
+    assert faces(a.collections) == faces(b.collections) != []
     assert np.array_equal(a.xy_dataLim.get_points(), b.xy_dataLim.get_points())
     assert np.array_equal(a.zz_dataLim.get_points(), b.zz_dataLim.get_points())
+    # the same picture but for the order some translucent faces blend in: a few pixels
+    differ = np.abs(found.astype(int) - expected.astype(int)).max(axis=-1)
+    assert (differ > 0).mean() < 0.03 and differ.mean() < 1.0  # 1-1.5 % of the pixels, 0.2-0.4 levels on average
+
+
+def faces(collections) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
+    """Every face of the collections, sorted: its 3D corners and its face colour (as shaded), rounded to 1e-9."""
+    found = []
+    for col in collections:
+        for corners, color in zip(col._faces, col._facecolor3d, strict=True):  # matplotlib's own arrays
+            found.append((tuple(np.round(np.asarray(corners, float).ravel(), 9)), tuple(np.round(color, 9))))
+    return sorted(found)

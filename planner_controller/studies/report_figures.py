@@ -81,10 +81,12 @@ def _voxel_faces(filled: np.ndarray) -> dict[tuple[int, int, int], list[np.ndarr
 
 
 def voxels(ax, corners: np.ndarray, filled: np.ndarray, colors: np.ndarray, **kwargs: Any) -> None:
-    """`ax.voxels(*corners, filled, facecolors=colors, **kwargs)` with the same artists, drawn the same, pixel for
-    pixel, in a fraction of its time: the faces of every voxel shaded in one call instead of one per voxel, and
-    each voxel's collection added without rescaling the axes (world_3d sets the limits itself). Each voxel
-    stays a collection of its own, so the faces and the paths are depth-sorted as before."""
+    """`ax.voxels(*corners, filled, facecolors=colors, **kwargs)`'s faces, shaded as it shades them, and its data
+    limits, in a fraction of its time: every face in one collection, shaded in one call, added without
+    rescaling the axes (world_3d sets the limits itself). `Axes3D.voxels` makes a collection per voxel, and
+    drawing a figure costs about a millisecond per collection (a world of 1,500 voxels: half of its figure's
+    time); in one collection the faces are depth-sorted face by face rather than voxel by voxel, which only
+    changes the order some translucent faces blend in."""
     from mpl_toolkits.mplot3d import art3d
 
     x, y, z = (np.broadcast_to(c, tuple(np.array(filled.shape) + 1)) for c in corners)
@@ -101,11 +103,7 @@ def voxels(ax, corners: np.ndarray, filled: np.ndarray, colors: np.ndarray, **kw
     colored = np.concatenate([np.repeat(mcolors_rgba(colors[coord]), len(faces), axis=0)
                               for coord, faces in polygons.items()])
     shaded = art3d._shade_colors(colored, art3d._generate_normals(every))  # as Poly3DCollection(shade=True) does
-    start = 0
-    for faces in polygons.values():
-        ax.add_collection3d(art3d.Poly3DCollection(faces, facecolors=shaded[start:start + len(faces)],
-                                                   edgecolors=None, **kwargs), autolim=False)
-        start += len(faces)
+    ax.add_collection3d(art3d.Poly3DCollection(every, facecolors=shaded, edgecolors=None, **kwargs), autolim=False)
 
 
 def mcolors_rgba(color: Any) -> np.ndarray:
