@@ -54,7 +54,9 @@ def test_no_choice_is_every_experiment():
 
 
 @pytest.mark.parametrize(("only", "found"), [("E8", "'E8'"), ("E1,x", "'x'"), (",,", "none"), ("", "none"),
-                                             ("E1;E2", "'E1;E2'")])
+                                             ("E1;E2", "'E1;E2'"), ("a,b,c,d,e", "'a', 'b', 'c' and 2 more"),
+                                             ("E" * 100_000, f"'{'E' * 20}...'")],
+                         ids=["unknown", "one-unknown", "commas", "empty", "semicolon", "many", "long"])
 def test_a_name_that_is_no_experiment_is_one_line_exit_2_and_no_folder(tmp_path, capsys, only, found):
     out = tmp_path / "e"
     assert cli.main(["experiments", "--quick", "--only", only, "--out", str(out)]) == 2

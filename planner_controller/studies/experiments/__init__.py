@@ -109,6 +109,9 @@ class ExperimentResult:
         return self.records.to_json()
 
 
+SHOWN_NAMES, SHOWN_CHARS = 3, 20  # of the names --only gets wrong, how many its error shows, and how much of each
+
+
 def select(only: str | Iterable[str] | None) -> tuple[frozenset[str] | None, dict[str, tuple[str, ...]]]:
     """The experiments that `--only` names (comma-separated, in any case) with those whose records theirs are
     built from (each module's NEEDS: E6's reads E1's), and what was added for which: {added: (by, ...)}; None,
@@ -118,8 +121,10 @@ def select(only: str | Iterable[str] | None) -> tuple[frozenset[str] | None, dic
     modules = {m.NAME: m for m in EXPERIMENTS}
     given = [str(name).strip() for name in (only.split(",") if isinstance(only, str) else only) if str(name).strip()]
     unknown = [name for name in given if name.upper() not in modules]
-    if unknown or not given:
-        found = ", ".join(repr(name) for name in unknown) if unknown else "none"
+    if unknown or not given:  # at most SHOWN_NAMES of them, each cut to SHOWN_CHARS: the message stays one short line
+        shown = [repr(name if len(name) <= SHOWN_CHARS else name[:SHOWN_CHARS] + "...") for name in unknown]
+        more = len(shown) - SHOWN_NAMES
+        found = (", ".join(shown[:SHOWN_NAMES]) + (f" and {more} more" if more > 0 else "")) if unknown else "none"
         raise ExperimentInputError(f"--only: expected experiment names among {', '.join(modules)}, separated by "
                                    f"commas, found {found}")
     asked = {name.upper() for name in given}
