@@ -126,6 +126,7 @@ def test_the_report_and_results_hold_the_chosen_experiments_alone(only_e3_e6):
     assert sections == ["E1", "E3", "E6"]
     assert "`python -m planner_controller experiments --quick --only E1,E3,E6`" in text
     assert "Only E1, E3, E6 were run" in text
+    assert "tuning they need" not in text  # --quick tunes nothing (the committed full report says it: its tuning ran)
     read = results.load(result.folder / "results.json")
     verdicts = {claim: verdict for claim, verdict, _ in conditions.verdicts(read)}
     assert [verdicts[claim] == conditions.NOT_RUN for claim, _, _, _ in conditions.CLAIMS] == \
@@ -147,6 +148,7 @@ def test_e7_alone_on_the_phased_schedule_flies_no_empty_phase_and_its_report_cou
                                                               "results.json"]
     text = result.report.read_text()
     assert f"`python -m planner_controller experiments --quick --only E7`: {e7.run_count} runs" in text
+    assert "tuning they need" not in text
     assert "## Summary" not in text  # E7 has no summary lines: no empty table
     assert all(verdict == conditions.NOT_RUN for _, verdict, _ in conditions.verdicts(result.records))
     assert "not run:" not in experiments.summary(result)  # the console lists the judged verdicts only

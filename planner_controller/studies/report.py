@@ -382,14 +382,15 @@ def failed_text(count: int) -> str:
 
 
 def header(md: Markdown, quick: bool, run_count: int, workers: int, wall_time_s: float,
-           only: Sequence[str] | None = None) -> None:
+           only: Sequence[str] | None = None, tuned: bool = True) -> None:
     """The report's title, how it was made, where its numbers come from and its conventions; `only`: the
-    experiments run, when not all were (`experiments --only`)."""
+    experiments run, when not all were (`experiments --only`); `tuned`: the tuning command ran (its time is in
+    the wall time)."""
     command = ("python -m planner_controller experiments" + (" --quick" if quick else "")
                + (f" --only {','.join(only)}" if only else ""))
     md.add("# Chapter 6 experiments: the thesis's numbers and ours", "",
            f"Written by `{command}`: {run_count} runs in lockstep over {workers} worker processes, "
-           f"{wall_time_s:.0f} s of wall time for the runs (and the tuning they need).")
+           f"{wall_time_s:.0f} s of wall time for the runs{' (and the tuning they need)' if tuned else ''}.")
     if quick:
         md.add("This is the reduced `--quick` grid: its numbers are a smoke test, not the results.")
     if only:

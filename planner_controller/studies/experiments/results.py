@@ -122,11 +122,12 @@ def render(results: Results | Mapping[str, Any], links: bool = True) -> str:
     modules = ran(r)
     run = [m.NAME for m in modules]
     every = len(run) == len(EXPERIMENTS)
-    e7_ = r.get(e7.E7)
+    e6_, e7_ = r.get(e6.E6), r.get(e7.E7)
+    tuned = e6_ is not None and any(t.wall_time_s > 0 for t in e6_.tuning.kinds.values())  # not given gains
     if e7_ and not any(m.PHASE == 1 for m in modules):  # E7 alone: its runs, its time
-        report.header(md, r.quick, e7_.run_count, r.workers, e7_.wall_time_s, run)
+        report.header(md, r.quick, e7_.run_count, r.workers, e7_.wall_time_s, run, tuned=False)
     else:
-        report.header(md, r.quick, r.run_count, r.workers, r.wall_time_s, None if every else run)
+        report.header(md, r.quick, r.run_count, r.workers, r.wall_time_s, None if every else run, tuned)
     e7.render_verdicts(md, r, f"{run[0]}-{run[-1]}" if every else ", ".join(run))
     if summary := [line for m in modules for line in m.summary(r)]:
         md.add("## Summary")
