@@ -15,6 +15,7 @@ from planner_controller import cli
 from planner_controller.studies import experiments
 from planner_controller.studies.experiments import e7 as conditions
 from planner_controller.studies.experiments import results
+from planner_controller.studies.experiments.e6 import E6
 from tests.test_experiments import REFERENCE, assert_runs_match, digest, fixed_route_reference, synthetic_results
 
 NAMES = tuple(m.NAME for m in results.EXPERIMENTS)
@@ -54,9 +55,10 @@ def test_no_choice_is_every_experiment():
 
 
 @pytest.mark.parametrize(("only", "found"), [("E8", "'E8'"), ("E1,x", "'x'"), (",,", "none"), ("", "none"),
-                                             ("E1;E2", "'E1;E2'"), ("a,b,c,d,e", "'a', 'b', 'c' and 2 more"),
-                                             ("E" * 100_000, f"'{'E' * 20}...'")],
-                         ids=["unknown", "one-unknown", "commas", "empty", "semicolon", "many", "long"])
+                                             ("E1;E2", "'E1;E2'"), ("a,b,c,d,e,a,b", "'a', 'b', 'c' and 2 more"),
+                                             ("E" * 100_000, f"'{'E' * 19}..."),
+                                             ("\U0010ffff" * 20, repr("\U0010ffff" * 2)[:20] + "...")],
+                         ids=["unknown", "one-unknown", "commas", "empty", "semicolon", "many", "long", "escapes"])
 def test_a_name_that_is_no_experiment_is_one_line_exit_2_and_no_folder(tmp_path, capsys, only, found):
     out = tmp_path / "e"
     assert cli.main(["experiments", "--quick", "--only", only, "--out", str(out)]) == 2
@@ -152,3 +154,15 @@ def test_e7_alone_on_the_phased_schedule_flies_no_empty_phase_and_its_report_cou
     assert "## Summary" not in text  # E7 has no summary lines: no empty table
     assert all(verdict == conditions.NOT_RUN for _, verdict, _ in conditions.verdicts(result.records))
     assert "not run:" not in experiments.summary(result)  # the console lists the judged verdicts only
+
+
+def test_the_header_counts_the_tuning_only_when_the_tuning_command_ran():
+    committed = results.load(Path(__file__).parents[1] / "docs" / "results" / "results.json")  # a full run, tuned
+    assert "(and the tuning they need)" in results.render(committed).splitlines()[2]
+    e6 = committed.of(E6)
+    given = dataclasses.replace(e6, tuning=dataclasses.replace(e6.tuning, kinds={
+        kind: dataclasses.replace(t, wall_time_s=0.0) for kind, t in e6.tuning.kinds.items()}))  # gains files
+    without = {k: v for k, v in committed.experiments.items() if k != "E6"}
+    for r in (dataclasses.replace(committed, experiments={**committed.experiments, "E6": given}),
+              dataclasses.replace(committed, experiments=without)):
+        assert "tuning" not in results.render(r).splitlines()[2]

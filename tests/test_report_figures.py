@@ -3,6 +3,8 @@ with its colours and its data limits, in one collection, with and without data o
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -35,20 +37,36 @@ def test_voxels_draws_what_axes3d_voxels_draws(seed):
     fine = rng.random((2, 2, 2)) < 0.5
     corners = np.indices(np.array(filled.shape) + 1) * 1.0
     fine_corners = np.array([1.0, 1.0, 1.0])[:, None, None, None] + np.indices((3, 3, 3)) * 0.5
-    style = {"edgecolor": "#40404020", "linewidth": 0.2}
+    edges = ("#40404020", "#60400060")  # each group its own, as world_3d's coarse and fine voxels
 
-    def ours(ax):
-        report_figures.voxels(ax, corners, filled, colors, **style)
-        report_figures.voxels(ax, fine_corners, fine, np.full(fine.shape, "#d4a017c0", dtype=object), **style)
-        ax.plot([0, 5], [0, 4], [0, 3], color="red")
+    def ours(ax, had_data):
+        if had_data:
+            ax.plot([0, 5], [0, 4], [0, 3], color="red")
+        report_figures.voxels(ax, [report_figures.Voxels(corners, filled, colors, edges[0]),
+                                   report_figures.Voxels(fine_corners, fine,
+                                                         np.full(fine.shape, "#d4a017c0", dtype=object), edges[1])],
+                              linewidth=0.2)
+        if not had_data:
+            ax.plot([0, 5], [0, 4], [0, 3], color="red")
 
-    def matplotlib_s(ax):
-        ax.voxels(*corners, filled, facecolors=colors, **style)
-        ax.voxels(*fine_corners, fine, facecolors="#d4a017c0", **style)
-        ax.plot([0, 5], [0, 4], [0, 3], color="red")
+    def matplotlib_s(ax, had_data):
+        if had_data:
+            ax.plot([0, 5], [0, 4], [0, 3], color="red")
+        ax.voxels(*corners, filled, facecolors=colors, edgecolor=edges[0], linewidth=0.2)
+        ax.voxels(*fine_corners, fine, facecolors="#d4a017c0", edgecolor=edges[1], linewidth=0.2)
+        if not had_data:
+            ax.plot([0, 5], [0, 4], [0, 3], color="red")
 
+    for had_data in (False, True):  # a line on the axes before the voxels, or after them
+        check(functools.partial(ours, had_data=had_data), functools.partial(matplotlib_s, had_data=had_data),
+              int(filled.sum() + fine.sum()))
+
+
+def check(ours, matplotlib_s, voxel_count: int) -> None:
+    """Our voxels and matplotlib's: the same faces, colours and edges, the same data limits, nearly the same
+    picture."""
     (found, a), (expected, b) = pixels(ours), pixels(matplotlib_s)
-    assert len(a.collections) == 2 and len(b.collections) == filled.sum() + fine.sum()  # one per call, one per voxel
+    assert len(a.collections) == 1 and len(b.collections) == voxel_count  # one in all; one per voxel
     assert faces(a.collections) == faces(b.collections) != []
     assert np.array_equal(a.xy_dataLim.get_points(), b.xy_dataLim.get_points())
     assert np.array_equal(a.zz_dataLim.get_points(), b.zz_dataLim.get_points())
@@ -57,10 +75,23 @@ def test_voxels_draws_what_axes3d_voxels_draws(seed):
     assert (differ > 0).mean() < 0.03 and differ.mean() < 1.0  # 1-1.5 % of the pixels, 0.2-0.4 levels on average
 
 
-def faces(collections) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
-    """Every face of the collections, sorted: its 3D corners and its face colour (as shaded), rounded to 1e-9."""
+def faces(collections) -> list[tuple[tuple[float, ...], ...]]:
+    """Every face of the collections, sorted: its 3D corners, its face colour (as shaded) and its edge colour,
+    rounded to 1e-9."""
     found = []
     for col in collections:
-        for corners, color in zip(col._faces, col._facecolor3d, strict=True):  # matplotlib's own arrays
-            found.append((tuple(np.round(np.asarray(corners, float).ravel(), 9)), tuple(np.round(color, 9))))
+        edges = np.broadcast_to(col._edgecolor3d, (len(col._faces), 4))  # one colour, or one per face
+        for corners, color, edge in zip(col._faces, col._facecolor3d, edges, strict=True):  # matplotlib's arrays
+            found.append((tuple(np.round(np.asarray(corners, float).ravel(), 9)), tuple(np.round(color, 9)),
+                          tuple(np.round(edge, 9))))
     return sorted(found)
+
+
+def test_no_filled_voxel_draws_nothing_and_sets_the_limits_voxels_sets():
+    empty = np.zeros((3, 2, 2), dtype=bool)
+    corners = np.indices((4, 3, 3)) * 1.0
+    (_, a), (_, b) = (pixels(lambda ax: report_figures.voxels(
+        ax, [report_figures.Voxels(corners, empty, np.full(empty.shape, "#808080", dtype=object), "k")], 0.2)),
+        pixels(lambda ax: ax.voxels(*corners, empty, facecolors="#808080", edgecolor="k", linewidth=0.2)))
+    assert not a.collections and not b.collections
+    assert np.array_equal(a.xy_dataLim.get_points(), b.xy_dataLim.get_points())

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -80,30 +81,46 @@ def _voxel_faces(filled: np.ndarray) -> dict[tuple[int, int, int], list[np.ndarr
     return faces
 
 
-def voxels(ax, corners: np.ndarray, filled: np.ndarray, colors: np.ndarray, **kwargs: Any) -> None:
-    """`ax.voxels(*corners, filled, facecolors=colors, **kwargs)`'s faces, shaded as it shades them, and its data
-    limits, in a fraction of its time: every face in one collection, shaded in one call, added without
-    rescaling the axes (world_3d sets the limits itself). `Axes3D.voxels` makes a collection per voxel, and
-    drawing a figure costs about a millisecond per collection (a world of 1,500 voxels: half of its figure's
-    time); in one collection the faces are depth-sorted face by face rather than voxel by voxel, which only
-    changes the order some translucent faces blend in."""
+@dataclass(frozen=True)
+class Voxels:
+    """One `Axes3D.voxels` call's arguments: the grid's corners (3 arrays), which voxels are filled, each
+    voxel's face colour, the edge colour of its faces."""
+
+    corners: np.ndarray
+    filled: np.ndarray
+    colors: np.ndarray
+    edgecolor: str
+
+
+def voxels(ax, groups: Sequence[Voxels], linewidth: float) -> None:
+    """`ax.voxels(*g.corners, g.filled, facecolors=g.colors, edgecolor=g.edgecolor, linewidth=linewidth)` for
+    each group in turn: their faces, shaded as it shades them, and its data limits, in a fraction of its time.
+    Every face of every group goes into one collection, shaded in one call and added without rescaling the axes
+    (world_3d sets the limits itself). `Axes3D.voxels` makes a collection per voxel, and drawing a figure costs
+    about a millisecond per collection (a world of 1,500 voxels: half of its figure's time); in one collection
+    the faces are depth-sorted face by face, rather than voxel by voxel, so translucent faces blend in another
+    order where they overlap."""
     from mpl_toolkits.mplot3d import art3d
 
-    x, y, z = (np.broadcast_to(c, tuple(np.array(filled.shape) + 1)) for c in corners)
-    had_data = ax.has_data()
-    ax.auto_scale_xyz(x, y, z)  # the data limits voxels sets first
-    found = _voxel_faces(filled)
-    polygons = {coord: [np.stack([x[tuple(f.T)], y[tuple(f.T)], z[tuple(f.T)]], axis=-1) for f in faces]
-                for coord, faces in found.items()}
-    if not polygons:
+    every: list[np.ndarray] = []
+    colored, edges = [], []
+    for g in groups:
+        x, y, z = (np.broadcast_to(c, tuple(np.array(g.filled.shape) + 1)) for c in g.corners)
+        had_data = ax.has_data() or bool(every)  # the earlier groups' faces are on the axes for voxels
+        ax.auto_scale_xyz(x, y, z)  # the data limits voxels sets first
+        polygons = {coord: [np.stack([x[tuple(f.T)], y[tuple(f.T)], z[tuple(f.T)]], axis=-1) for f in faces]
+                    for coord, faces in _voxel_faces(g.filled).items()}
+        faces = [face for found in polygons.values() for face in found]
+        if faces and not had_data:  # voxels' first collection on empty axes sets the data limits to its own
+            ax.auto_scale_xyz(*np.concatenate(faces).T, had_data=False)
+        every += faces
+        colored += [np.repeat(mcolors_rgba(g.colors[coord]), len(found), axis=0) for coord, found in polygons.items()]
+        edges.append(np.repeat(mcolors_rgba(g.edgecolor), len(faces), axis=0))
+    if not every:
         return
-    every = [face for faces in polygons.values() for face in faces]
-    if not had_data:  # voxels' first collection on empty axes resets the data limits to its own, the rest add
-        ax.auto_scale_xyz(*np.concatenate(every).T, had_data=False)
-    colored = np.concatenate([np.repeat(mcolors_rgba(colors[coord]), len(faces), axis=0)
-                              for coord, faces in polygons.items()])
-    shaded = art3d._shade_colors(colored, art3d._generate_normals(every))  # as Poly3DCollection(shade=True) does
-    ax.add_collection3d(art3d.Poly3DCollection(every, facecolors=shaded, edgecolors=None, **kwargs), autolim=False)
+    shaded = art3d._shade_colors(np.concatenate(colored), art3d._generate_normals(every))  # as shade=True does
+    ax.add_collection3d(art3d.Poly3DCollection(every, facecolors=shaded, edgecolors=np.concatenate(edges),
+                                               linewidth=linewidth), autolim=False)
 
 
 def mcolors_rgba(color: Any) -> np.ndarray:
@@ -134,15 +151,16 @@ def world_3d(ax, env: Environment, z: np.ndarray, r: np.ndarray) -> None:
     for req, color in _local_colors(env).items():
         filled[req.cell], colors[req.cell] = True, color + "a0"
     ax.set_autoscale_on(False)  # the limits are set below: voxels would rescale the axes once per voxel
-    voxels(ax, np.indices(np.array(shape) + 1) * h, filled, colors, edgecolor="#40404020", linewidth=0.2)
-    for region in env.fine_regions:
+    groups = [Voxels(np.indices(np.array(shape) + 1) * h, filled, colors, "#40404020")]
+    for region in env.fine_regions:  # in the same collection: the fine faces depth-sorted among the coarse ones
         n = region.refinement
         fine = np.zeros((n, n, n), dtype=bool)
         for c in region.obstacles:
             fine[c] = True
         corner = np.array(region.cell) * h
-        voxels(ax, corner[:, None, None, None] + np.indices((n + 1,) * 3) * h / n, fine,
-               np.full(fine.shape, FINE_OBSTACLE + "c0", dtype=object), edgecolor="#60400060", linewidth=0.2)
+        groups.append(Voxels(corner[:, None, None, None] + np.indices((n + 1,) * 3) * h / n, fine,
+                             np.full(fine.shape, FINE_OBSTACLE + "c0", dtype=object), "#60400060"))
+    voxels(ax, groups, linewidth=0.2)
     ax.plot(z[:, 0], z[:, 1], z[:, 2], color="tab:blue", linewidth=1.4, label="abstract model z")
     ax.plot(r[:, 0], r[:, 1], r[:, 2], color="red", linewidth=1.0, label="vehicle r")
     ax.set_xlim(0, shape[0] * h)

@@ -120,9 +120,9 @@ def select(only: str | Iterable[str] | None) -> tuple[frozenset[str] | None, dic
         return None, {}
     modules = {m.NAME: m for m in EXPERIMENTS}
     given = [str(name).strip() for name in (only.split(",") if isinstance(only, str) else only) if str(name).strip()]
-    unknown = [name for name in given if name.upper() not in modules]
+    unknown = list(dict.fromkeys(name for name in given if name.upper() not in modules))  # each once, in order
     if unknown or not given:  # at most SHOWN_NAMES of them, each cut to SHOWN_CHARS: the message stays one short line
-        shown = [repr(name if len(name) <= SHOWN_CHARS else name[:SHOWN_CHARS] + "...") for name in unknown]
+        shown = [text if len(text := repr(name)) <= SHOWN_CHARS else text[:SHOWN_CHARS] + "..." for name in unknown]
         more = len(shown) - SHOWN_NAMES
         found = (", ".join(shown[:SHOWN_NAMES]) + (f" and {more} more" if more > 0 else "")) if unknown else "none"
         raise ExperimentInputError(f"--only: expected experiment names among {', '.join(modules)}, separated by "
