@@ -374,12 +374,21 @@ class Plant:
         """`step`, its state as the 13 floats of OUTPUTS (PlantState's order: pos, vel, att, rates, thrust;
         0.0 for an output the FMU lacks) and no PlantState: the plant server encodes them straight into its
         STATE."""
-        if self._closed:  # its instance is freed: a call into it would crash the process
-            raise PlantError(f"{self.path}: the plant is closed")
         values = self._in_val
         values[0], values[1], values[2] = accel[0], accel[1], accel[2]
         if self._has_yaw:
             values[3] = yaw
+        args = self._step_args  # None once closed, and for another kind of FMU
+        if args is not None and self._fmu.fmiCallLogger is None:  # one call of the step library
+            try:
+                status = self._native_step(self._step_address, t, dt)
+            except OSError as exc:  # the shared library crashed on entry
+                raise FmuCallError(native.CALLS[args.call - 1], 4, str(exc)) from None
+            if status > fmi2Warning:
+                raise FmuCallError(native.CALLS[args.call - 1], status, self._log[-1] if self._log else "")
+            return self._output_list()
+        if self._closed:  # its instance is freed: a call into it would crash the process
+            raise PlantError(f"{self.path}: the plant is closed")
         component = self._fmu.component
         n = len(values)
         if self._fmi3:
@@ -400,18 +409,9 @@ class Plant:
         return self._outputs()
 
     def _fmi2_step(self, component: Any, t: float, dt: float, n: int) -> list[float]:
-        """An FMI 2.0 co-simulation step's three calls (fmi2SetReal, fmi2DoStep, fmi2GetReal): in one call of
-        the step library, or as `_fmi2` makes each, in one frame (fmpy's ctypes functions, its table read at
-        every step); the same calls either way, and the same errors."""
-        args = self._step_args
-        if args is not None:
-            try:
-                status = self._native_step(self._step_address, t, dt)
-            except OSError as exc:  # the shared library crashed on entry
-                raise FmuCallError(native.CALLS[args.call - 1], 4, str(exc)) from None
-            if status > fmi2Warning:
-                raise FmuCallError(native.CALLS[args.call - 1], status, self._log[-1] if self._log else "")
-            return self._output_list()
+        """An FMI 2.0 co-simulation step's three calls (fmi2SetReal, fmi2DoStep, fmi2GetReal) as `_fmi2` makes
+        each, in one frame: fmpy's ctypes functions, its table read at every step, the same errors. Where the step
+        library is built, step_outputs makes them in one call of it instead."""
         functions = self._fmu._functions
         out = self._out_val
         name = "fmi2SetReal"
